@@ -1,0 +1,5 @@
+"""granlab: images of sheared photoelastic disks to granular rheology."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"

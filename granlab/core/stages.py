@@ -1,0 +1,308 @@
+"""Stage interfaces: the classes every plugin derives from.
+
+Six stage families (detector, tracker, force_solver, coarse_grainer,
+rheology_model, slip_predictor) plus readers and report sections. Per-frame
+stages follow MDAnalysis' shape — :meth:`PerFrameStage.prepare`, then
+:meth:`PerFrameStage.process_frame` once per frame with the frame passed
+explicitly (no hidden state between frames), then :meth:`PerFrameStage.merge` of
+the partial tables and :meth:`PerFrameStage.conclude` — and declare whether frames
+may run in parallel.
+
+Each class nests an ``Options`` model (:class:`~granlab.core.options.StageOptions`)
+that validates its YAML block; ``name`` and ``version`` identify results in the run
+cache, so bump ``version`` when a change alters results.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pandas as pd
+
+from .experiment import Experiment
+from .options import StageOptions, validate_options
+
+FAMILIES = (
+    "detector",
+    "tracker",
+    "force_solver",
+    "coarse_grainer",
+    "rheology_model",
+    "slip_predictor",
+    "reader",
+    "report_section",
+)
+
+
+@dataclass
+class StageContext:
+    """What a stage may know about the run besides its inputs."""
+
+    experiment: Experiment
+    run_dir: Path | None = None
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("granlab"))
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+_CHANNEL_INDEX = {"red": 0, "green": 1, "blue": 2}
+
+
+@dataclass
+class FrameData:
+    """One frame handed to :meth:`PerFrameStage.process_frame`.
+
+    ``image`` is (H, W, 3) float32 RGB in [0, 1], already leak-corrected, or None for
+    stages that need no image. ``tables`` holds this frame's rows of the upstream
+    tables the stage declared in ``input_tables``.
+    """
+
+    frame: int
+    image: np.ndarray | None = None
+    tables: dict[str, pd.DataFrame] = field(default_factory=dict)
+    source: str = ""
+
+    def channel(self, name: str) -> np.ndarray:
+        """(H, W) float32 channel ``red``/``green``/``blue`` or ``gray`` (mean)."""
+        if self.image is None:
+            raise ValueError("this frame carries no image")
+        if name == "gray":
+            return self.image.mean(axis=2)
+        return self.image[:, :, _CHANNEL_INDEX[name]]
+
+
+class Stage:
+    """Base of every stage class."""
+
+    family: ClassVar[str] = ""
+    name: ClassVar[str] = ""
+    version: ClassVar[str] = "0"
+    description: ClassVar[str] = ""
+
+    class Options(StageOptions):
+        pass
+
+    def __init__(self, options: StageOptions | Mapping[str, Any] | None = None) -> None:
+        if isinstance(options, StageOptions):
+            if not isinstance(options, self.Options):
+                raise TypeError(f"{type(self).__name__} needs {self.Options.__name__}")
+            self.options = options
+        else:
+            where = f"stages.{self.family}.options"
+            self.options = validate_options(self.Options, dict(options or {}), where, self.name)
+
+    def cache_token(self) -> dict[str, Any]:
+        """What identifies this stage's results: name, version, options."""
+        return {
+            "plugin": self.name,
+            "version": self.version,
+            "options": self.options.model_dump(mode="json"),
+        }
+
+
+class PerFrameStage(Stage):
+    """A stage that works frame by frame (prepare → process_frame → merge → conclude)."""
+
+    parallel: ClassVar[bool] = True
+    needs_image: ClassVar[bool] = True
+    input_tables: ClassVar[tuple[str, ...]] = ()
+    output_table: ClassVar[str] = ""
+
+    def prepare(self, ctx: StageContext) -> None:
+        """Called once, in the parent process, before any frame."""
+
+    def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
+        """Rows of the output table for one frame (must carry a ``frame`` column)."""
+        raise NotImplementedError(f"{type(self).__name__}.process_frame")
+
+    def merge(self, parts: Sequence[pd.DataFrame]) -> pd.DataFrame:
+        """Combine per-frame or per-chunk tables; default: concatenate in frame order."""
+        parts = [p for p in parts if p is not None and len(p.columns)]
+        if not parts:
+            return pd.DataFrame()
+        out = pd.concat(parts, ignore_index=True)
+        return out.sort_values("frame", kind="stable").reset_index(drop=True)
+
+    def conclude(self, table: pd.DataFrame, ctx: StageContext) -> pd.DataFrame:
+        """Post-process the merged table (e.g. a time average); default: unchanged."""
+        return table
+
+
+class Detector(PerFrameStage):
+    """Image → ``particles`` rows of one frame (particle = -1)."""
+
+    family = "detector"
+    output_table = "particles"
+
+
+class Tracker(Stage):
+    """``particles`` of all frames → ``trajectories`` (particle ids ≥ 0)."""
+
+    family = "tracker"
+
+    def track(self, particles: pd.DataFrame, ctx: StageContext) -> pd.DataFrame:
+        raise NotImplementedError(f"{type(self).__name__}.track")
+
+
+class ForceSolver(PerFrameStage):
+    """Image + this frame's disks → ``contacts`` rows (one per disk side)."""
+
+    family = "force_solver"
+    output_table = "contacts"
+    input_tables = ("trajectories",)
+
+
+class CoarseGrainer(PerFrameStage):
+    """Contacts (and trajectories) of a frame → per-frame radial stress rows;
+    ``conclude`` turns them into the time-averaged ``stress_profile``."""
+
+    family = "coarse_grainer"
+    output_table = "stress_profile"
+    needs_image = False
+    input_tables = ("contacts", "trajectories")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A model parameter: name, default, bounds, unit, description."""
+
+    name: str
+    default: float
+    lower: float
+    upper: float
+    unit: str = ""
+    description: str = ""
+    log_scale: bool = False
+
+
+@dataclass
+class ExperimentProfiles:
+    """One experiment's measured fields and boundary data, as a model sees them.
+
+    ``velocity`` is the ``velocity_profile`` table, ``stress`` the ``stress_profile``
+    (None for tracking-only data), ``measured`` the ``rheology_measured`` table.
+    """
+
+    name: str
+    velocity: pd.DataFrame
+    measured: pd.DataFrame
+    stress: pd.DataFrame | None
+    inner_radius_m: float
+    outer_radius_m: float
+    diameter_m: float
+    areal_density_kg_m2: float
+    v_slip_m_s: float
+    inner_wall_speed_m_s: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class RheologyModel(Stage):
+    """A constitutive model: declares parameters, predicts profiles for one experiment.
+
+    ``targets`` names the measured columns the shared fitter compares with
+    :meth:`predict`'s output: ``"v_theta"`` (speed profile, fitted in log v) and/or
+    ``"mu"`` (μ as a function of the measured I, θ).
+    """
+
+    family = "rheology_model"
+    parameters: ClassVar[tuple[Parameter, ...]] = ()
+    targets: ClassVar[tuple[str, ...]] = ("v_theta",)
+
+    def predict(self, params: Mapping[str, float], data: ExperimentProfiles) -> pd.DataFrame:
+        """Predicted profiles on ``data.measured``'s radii: columns ``dr``, ``r`` and any
+        of ``v_theta``, ``gamma_dot``, ``g``, ``mu``, ``I``."""
+        raise NotImplementedError(f"{type(self).__name__}.predict")
+
+
+class SlipPredictor(Stage):
+    """Predicts the outer-wall slip of an experiment from wall-side observables.
+
+    The table passed to :meth:`fit` and :meth:`predict` has one row per experiment
+    with at least ``experiment``, ``mae`` (excess fluctuation), ``v_slip`` (m/s, for
+    fit) and any other features a predictor may use.
+    """
+
+    family = "slip_predictor"
+
+    def fit(self, table: pd.DataFrame) -> dict[str, Any]:
+        raise NotImplementedError(f"{type(self).__name__}.fit")
+
+    def predict(self, fitted: Mapping[str, Any], table: pd.DataFrame) -> pd.DataFrame:
+        """Columns ``experiment``, ``v_slip_pred``, ``v_slip_lo``, ``v_slip_hi`` (m/s)."""
+        raise NotImplementedError(f"{type(self).__name__}.predict")
+
+
+class FrameSource:
+    """A lazily read sequence of frames (what an image reader opens)."""
+
+    path: Path
+
+    def __len__(self) -> int:
+        raise NotImplementedError
+
+    def read(self, index: int) -> np.ndarray:
+        """Frame ``index`` as (H, W, 3) uint8 or uint16 RGB; DataError if undecodable."""
+        raise NotImplementedError
+
+    def label(self, index: int) -> str:
+        """File (and page) of frame ``index``, for error messages."""
+        return f"{self.path}[{index}]"
+
+    def close(self) -> None:
+        pass
+
+
+class Reader(Stage):
+    """Image sources (``kind = "images"``) and foreign tables (``kind = "table"``)."""
+
+    family = "reader"
+    kind: ClassVar[str] = "images"
+    produces: ClassVar[str] = ""  # for table readers: the granlab table produced
+    suffixes: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def can_read(cls, path: Path) -> bool:
+        return path.suffix.lower() in cls.suffixes
+
+    def open(self, path: Path) -> FrameSource:
+        raise NotImplementedError(f"{type(self).__name__}.open")
+
+    def read_table(self, path: Path, experiment: Experiment) -> pd.DataFrame:
+        raise NotImplementedError(f"{type(self).__name__}.read_table")
+
+
+class ReportSection(Stage):
+    """One section of the report: data first (JSON), then figures and Markdown."""
+
+    family = "report_section"
+    order: ClassVar[int] = 100
+    title: ClassVar[str] = ""
+
+    def build(self, results: Any) -> dict[str, Any] | None:
+        """JSON-able data of the section from a run's results; None if not applicable."""
+        raise NotImplementedError(f"{type(self).__name__}.build")
+
+    def figures(self, data: Mapping[str, Any]) -> dict[str, Any]:
+        """Matplotlib figures by name, drawn from ``data`` alone."""
+        return {}
+
+    def markdown(self, data: Mapping[str, Any]) -> str:
+        return ""
+
+
+FAMILY_BASES: dict[str, type[Stage]] = {
+    "detector": Detector,
+    "tracker": Tracker,
+    "force_solver": ForceSolver,
+    "coarse_grainer": CoarseGrainer,
+    "rheology_model": RheologyModel,
+    "slip_predictor": SlipPredictor,
+    "reader": Reader,
+    "report_section": ReportSection,
+}
+
+RegisterCallback = Callable[..., None]
