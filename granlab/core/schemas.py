@@ -131,6 +131,17 @@ RHEOLOGY_MEASURED = TableSchema(
         _c("I_sem", "float", "", "standard error of I", finite=False),
         _c("theta_T", "float", "", "granular temperature rho_A dv2 / (D P)", finite=False),
         _c("theta_T_sem", "float", "", "standard error of theta_T", finite=False),
+        _c("tau", "float", "N/m", "shear stress on the bin (interpolated or assumed)",
+           finite=False, required=False),
+        _c("tau_sem", "float", "N/m", "standard error of tau", finite=False, required=False),
+        _c("pressure", "float", "N/m", "pressure on the bin (interpolated or assumed)",
+           finite=False, required=False),
+        _c("pressure_sem", "float", "N/m", "standard error of pressure", finite=False,
+           required=False),
+        _c("gamma_dot", "float", "1/s", "shear-rate magnitude (positive for the driven flow)",
+           finite=False, required=False),
+        _c("gamma_dot_sem", "float", "1/s", "standard error of gamma_dot", finite=False,
+           required=False),
     ),
 )
 

@@ -96,3 +96,163 @@ def render_disk_fringes(
     sxx, sxy, syy = flamant_stress(xm, ym, radius_px * pixel_size_m, beta, alpha, f)
     inten = fringe_intensity(principal_difference(sxx, sxy, syy), f_sigma_n_per_m, field)
     return np.where(inside, inten, 0.0), inside
+
+
+# ---------------------------------------------------------------------------
+# The full disk model: per-disk intensity scale and offset, optional Gaussian blur
+# of the optics, rim mask, dark/bright field, and its analytic Jacobian.
+#
+# Internally the kernels work in pixel units: positions in px (cell axes, y up) and
+# the reduced force ``ft = f / (f_sigma * pixel_size)`` (dimensionless), so that the
+# optical phase is ``phi = pi * dsigma / f_sigma = 2 ft g / rho_px`` with g the
+# Flamant angular factor. The numba functions below are the single implementation
+# used by the numpy API and by the batched inverse solver (granlab.plugins.forces).
+# ---------------------------------------------------------------------------
+
+import numba as nb  # noqa: E402
+
+_TWO_OVER_PI = 2.0 / np.pi
+
+
+@nb.njit(cache=True, fastmath=True)
+def grid_model(xs, ys, radius_px, beta, alpha, ft, rho_min, dark, want_jac):
+    """Reduced intensity sin^2/cos^2 of the phase on flat pixel arrays, and the
+    derivatives d(fringe)/d(ft_m), d(fringe)/d(alpha_m) (n, 2k) if ``want_jac``."""
+    k = beta.size
+    cb = np.cos(beta)
+    sb = np.sin(beta)
+    ang = beta + np.pi + alpha
+    cd = np.cos(ang)
+    sd = np.sin(ang)
+    n = xs.size
+    out = np.empty(n)
+    jac = np.zeros((n, 2 * k)) if want_jac else np.zeros((0, 2 * k))
+    ga = np.empty(k)
+    gb = np.empty(k)
+    pa = np.empty(k)
+    pb = np.empty(k)
+    for p in range(n):
+        x = xs[p]
+        y = ys[p]
+        a = 0.0
+        b = 0.0
+        for m in range(k):
+            rx = x - radius_px * cb[m]
+            ry = y - radius_px * sb[m]
+            rho = max(np.sqrt(rx * rx + ry * ry), rho_min)
+            ux = rx / rho
+            uy = ry / rho
+            e1 = ux * ux - uy * uy
+            e2 = 2.0 * ux * uy
+            g = -_TWO_OVER_PI * (ux * cd[m] + uy * sd[m]) / rho
+            gp = -_TWO_OVER_PI * (-ux * sd[m] + uy * cd[m]) / rho
+            a += ft[m] * g * e1
+            b += ft[m] * g * e2
+            ga[m] = g * e1
+            gb[m] = g * e2
+            pa[m] = ft[m] * gp * e1
+            pb[m] = ft[m] * gp * e2
+        ds = np.sqrt(a * a + b * b)
+        phi = np.pi * ds
+        s = np.sin(phi)
+        c = np.cos(phi)
+        out[p] = s * s if dark else c * c
+        if want_jac:
+            dphi = np.pi * (2.0 * s * c) / max(ds, 1e-12)
+            if not dark:
+                dphi = -dphi
+            for m in range(k):
+                jac[p, m] = dphi * (a * ga[m] + b * gb[m])
+                jac[p, k + m] = dphi * (a * pa[m] + b * pb[m])
+    return out, jac
+
+
+def _gauss_blur(img: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Separable Gaussian blur over the first two axes (zero outside the grid)."""
+    if sigma_px <= 0:
+        return img
+    from scipy.ndimage import gaussian_filter1d
+
+    out = gaussian_filter1d(img, sigma_px, axis=0, mode="constant", truncate=3.0)
+    return gaussian_filter1d(out, sigma_px, axis=1, mode="constant", truncate=3.0)
+
+
+def rim_mask(radius_px: float, rim_frac: float = 0.0, x0_frac: float = 0.0,
+             y0_frac: float = 0.0, margin_px: int = 1) -> np.ndarray:
+    """Mask (n, n) of the disk's bounding-box grid inside ``(1 - rim_frac) * radius_px``.
+
+    The rim band is left out of fits: its pixels mix disk and background and hold the
+    unresolved singularities at the contacts.
+    """
+    dx, dy, _ = disk_pixel_grid(radius_px, x0_frac, y0_frac, margin_px)
+    return dx**2 + dy**2 <= ((1.0 - rim_frac) * radius_px) ** 2
+
+
+def disk_model(
+    radius_px: float, pixel_size_m: float, beta: np.ndarray, alpha: np.ndarray,
+    f: np.ndarray, f_sigma_n_per_m: float, field: str = "dark",
+    x0_frac: float = 0.0, y0_frac: float = 0.0, scale: float = 1.0, offset: float = 0.0,
+    blur_px: float = 0.0, rim_frac: float = 0.0, jacobian: bool = False,
+):
+    """Image of one disk on its bounding-box grid, with the optics.
+
+    ``I = offset + scale * sin^2(pi (sigma1 - sigma2) / f_sigma)`` (``cos^2`` in bright
+    field) inside the disk, blurred by a Gaussian of standard deviation ``blur_px``
+    (px; 0 = none) and set to 0 outside the mask of radius ``(1 - rim_frac) R``.
+
+    Parameters
+    ----------
+    radius_px : disk radius, px.   pixel_size_m : m/px.
+    beta, alpha, f : (k,) rim angles (rad), force angles (rad), force magnitudes (N).
+    f_sigma_n_per_m : fringe constant, N/m.
+    jacobian : also return the analytic Jacobian.
+
+    Returns
+    -------
+    image : (n, n) float64;  mask : (n, n) bool;  and if ``jacobian``, ``jac`` of
+    shape (n, n, 2k + 2): d image / d f_m (1/N) for m < k, d image / d alpha_m (1/rad)
+    for k <= m < 2k, then d image / d scale and d image / d offset.
+    """
+    beta = np.atleast_1d(np.asarray(beta, float))
+    alpha = np.atleast_1d(np.asarray(alpha, float))
+    f = np.atleast_1d(np.asarray(f, float))
+    k = beta.size
+    dx, dy, inside = disk_pixel_grid(radius_px, x0_frac, y0_frac)
+    unit = f_sigma_n_per_m * pixel_size_m  # N per reduced force unit
+    xs = dx.ravel().astype(float)
+    ys = (-dy).ravel().astype(float)
+    fr, jr = grid_model(xs, ys, float(radius_px), beta, alpha, f / unit,
+                         float(radius_px) / 200.0, field == "dark", bool(jacobian))
+    shape = dx.shape
+    fringe = np.where(inside, fr.reshape(shape), 0.0)
+    img = _gauss_blur(scale * fringe + offset * inside, blur_px)
+    mask = rim_mask(radius_px, rim_frac, x0_frac, y0_frac)
+    image = np.where(mask, img, 0.0)
+    if not jacobian:
+        return image, mask
+    jac = np.zeros(shape + (2 * k + 2,))
+    cols = jr.reshape(shape + (2 * k,)) * inside[..., None]
+    jac[..., :k] = scale * cols[..., :k] / unit
+    jac[..., k:2 * k] = scale * cols[..., k:]
+    jac[..., 2 * k] = fringe
+    jac[..., 2 * k + 1] = inside
+    if blur_px > 0:
+        for c in range(jac.shape[-1]):
+            jac[..., c] = _gauss_blur(jac[..., c], blur_px)
+    return image, mask, jac * mask[..., None]
+
+
+def gsquared(image: np.ndarray) -> np.ndarray:
+    """Gradient squared G^2 per pixel, 4-direction stencil (PeGS), edges zero.
+
+    ``G2 = [(I[x+1]-I[x-1])^2 + (I[y+1]-I[y-1])^2 + ((I[x+1,y+1]-I[x-1,y-1])^2
+    + (I[x+1,y-1]-I[x-1,y+1])^2) / 2] / 4`` on an (H, W) image (intensity^2 per px^2).
+    """
+    im = np.asarray(image, float)
+    g = np.zeros_like(im)
+    gx = im[1:-1, 2:] - im[1:-1, :-2]
+    gy = im[2:, 1:-1] - im[:-2, 1:-1]
+    d1 = im[2:, 2:] - im[:-2, :-2]
+    d2 = im[:-2, 2:] - im[2:, :-2]
+    g[1:-1, 1:-1] = (gx**2 + gy**2 + 0.5 * (d1**2 + d2**2)) / 4.0
+    return g

@@ -1,0 +1,98 @@
+"""The Python API behind every CLI command, under the same names.
+
+``granlab.analyze``, ``granlab.plugins``, ``granlab.walls``, ``granlab.report``,
+``granlab.check`` do what ``granlab analyze|plugins|walls|report|check`` do, and
+return Python objects (a :class:`~granlab.core.results.Run`, lists of dicts, paths).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError, PluginError
+from .pipeline import analyze
+from .plugins import Registry, make_plugin_manager
+from .runstore import RunLock
+
+__all__ = ["analyze", "plugins", "walls", "report", "check", "demo_config", "default_registry"]
+
+
+def default_registry() -> Registry:
+    """The registry of the built-in and installed plugins.
+
+    A built-in plugin module that fails to import is a bug of this granlab and raises
+    :class:`PluginError`; a broken third-party plugin is named in a warning and skipped
+    (``GRANLAB_STRICT_PLUGINS=1``: an error).
+    """
+    try:
+        pm = make_plugin_manager()
+    except ImportError as exc:
+        raise PluginError(f"a built-in plugin module failed to import: {exc!r}",
+                          hint="reinstall granlab or report a bug") from exc
+    return Registry(pm)
+
+
+def plugins(registry: Registry | None = None) -> list[dict[str, Any]]:
+    """Every registration: name, family, version, source (built-in or distribution)."""
+    reg = registry or default_registry()
+    return [r.as_dict() for r in reg.registrations()]
+
+
+def walls() -> list[dict[str, Any]]:
+    """The wall catalogue with computed outline area, area between walls and phi."""
+    from .walls import catalogue_summary
+
+    return catalogue_summary()
+
+
+def _run_dir(run_dir: str | Path) -> Path:
+    p = Path(run_dir).resolve()
+    if not (p / "manifest.json").is_file():
+        raise ConfigError(f"{p} is not a granlab run directory (no manifest.json)", path=str(p))
+    return p
+
+
+def report(run_dir: str | Path, registry: Registry | None = None) -> Path:
+    """Re-render ``RUN_DIR/report/`` from the stored results (locks the run directory)."""
+    from .pipeline import need
+
+    p = _run_dir(run_dir)
+    build = need("granlab.core.report", "build_report", "report")
+    reg = registry or default_registry()
+    with RunLock(p):
+        return Path(build(p, reg))
+
+
+def check(run_dir: str | Path, thresholds: str | Path) -> Any:
+    """Compare a run's ``report.json`` with a thresholds file; ThresholdError on a miss."""
+    from .pipeline import need
+
+    p = _run_dir(run_dir)
+    if not Path(thresholds).is_file():
+        raise ConfigError(f"no thresholds file {thresholds}", path=str(thresholds))
+    check_run = need("granlab.core.check", "check_run", "check")
+    return check_run(p, Path(thresholds))
+
+
+def demo_data_dir() -> Path:
+    """Where ``--demo`` keeps generated data: ``$GRANLAB_DEMO_DIR`` or the user cache."""
+    env = os.environ.get("GRANLAB_DEMO_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "granlab" / "demo"
+
+
+def demo_config(registry: Registry | None = None, quick: bool = False,
+                work_dir: str | Path | None = None) -> Path:
+    """The demo pipeline config from the plugin that provides one (the digital twin)."""
+    reg = registry or default_registry()
+    work = Path(work_dir) if work_dir else demo_data_dir()
+    work.mkdir(parents=True, exist_ok=True)
+    path = reg.demo_config(work, quick)
+    if path is None:
+        raise PluginError("no installed plugin provides a demo (the demo_config hook)",
+                          hint="the digital twin plugin granlab.plugins.twin provides it")
+    return Path(path)

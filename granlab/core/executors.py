@@ -1,0 +1,261 @@
+"""Executors for per-frame work: serial, a local process pool, dask.distributed.
+
+Per-frame work travels in chunks of frames (:class:`ChunkTask`). A task carries the
+stage object, its context, the frame indices and this chunk's rows of the upstream
+tables — never images: the worker opens the frame source itself
+(:func:`granlab.core.frames.open_frames`) with a reader-only copy of the registry.
+Each chunk is computed by :func:`run_chunk` the same way on every executor, and the
+parent merges chunks in frame order, so every executor gives identical tables.
+
+On a failure an executor stops handing out new chunks, lets the chunks under way
+finish (their results are kept) and then raises the first error.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import pandas as pd
+
+from .errors import ConfigError, DataError, GranlabError, StageError
+from .stages import FAMILIES, FrameData, PerFrameStage, StageContext
+
+EXECUTORS = ("serial", "processes", "dask")
+
+
+@dataclass
+class ChunkTask:
+    """One chunk of frames of one per-frame stage."""
+
+    stage: PerFrameStage
+    ctx: StageContext
+    frames: list[int]
+    tables: dict[str, pd.DataFrame] = field(default_factory=dict)
+    registry: Any = None  # reader-only Registry (see portable_registry)
+    skip_bad_frames: bool = False
+    step: str = ""
+
+    @property
+    def start(self) -> int:
+        return self.frames[0]
+
+    @property
+    def stop(self) -> int:
+        return self.frames[-1] + 1
+
+
+@dataclass
+class ChunkResult:
+    start: int
+    stop: int
+    table: pd.DataFrame
+    bad_frames: list[dict]
+
+
+def portable_registry(registry: Any) -> Any:
+    """A picklable copy of ``registry`` holding only its readers (no plugin manager)."""
+    if registry is None:
+        return None
+    from .plugins import Registry
+
+    copy = object.__new__(Registry)
+    copy.pm = None
+    copy._by_family = {f: {} for f in FAMILIES}
+    copy._by_family["reader"] = dict(registry._by_family["reader"])
+    return copy
+
+
+def _frame_error(exc: DataError, frame: int, label: str) -> DataError:
+    fields = dict(exc.fields)
+    fields.setdefault("frame", frame)
+    fields.setdefault("path", label)
+    return type(exc)(exc.message, **fields)
+
+
+def run_chunk(task: ChunkTask) -> ChunkResult:
+    """Process the frames of one chunk (runs in a worker, or in the parent for serial)."""
+    stage, ctx = task.stage, task.ctx
+    source = None
+    if stage.needs_image:
+        from .frames import open_frames, prepare_image
+
+        source = open_frames(ctx.experiment, task.registry)
+    parts: list[pd.DataFrame] = []
+    bad: list[dict] = []
+    try:
+        for i in task.frames:
+            label = source.label(i) if source is not None else f"frame {i}"
+            try:
+                image = prepare_image(source.read(i), ctx.experiment) if source else None
+                tables = {name: df[df["frame"] == i].reset_index(drop=True)
+                          for name, df in task.tables.items()}
+                part = stage.process_frame(FrameData(i, image, tables, label), ctx)
+            except DataError as exc:
+                err = _frame_error(exc, i, label)
+                if not task.skip_bad_frames:
+                    raise err from exc
+                bad.append({"frame": i, "source": label, "error": str(err)})
+                continue
+            except GranlabError:
+                raise
+            except Exception as exc:
+                raise StageError(
+                    f"{stage.name} failed on frame {i}: {exc!r}", stage=task.step or stage.family,
+                    plugin=stage.name, frame=i, path=label,
+                ) from exc
+            if not isinstance(part, pd.DataFrame):
+                raise StageError(f"{stage.name}.process_frame returned "
+                                 f"{type(part).__name__}, not a DataFrame", plugin=stage.name,
+                                 stage=task.step or stage.family, frame=i)
+            parts.append(part)
+    finally:
+        if source is not None:
+            source.close()
+    return ChunkResult(task.start, task.stop, stage.merge(parts), bad)
+
+
+OnResult = Callable[[ChunkTask, ChunkResult], None]
+
+
+class Executor:
+    """Runs chunk tasks; ``on_result`` is called in the parent as each chunk finishes."""
+
+    name = "base"
+    workers = 1
+
+    def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def describe(self) -> dict[str, Any]:
+        return {"executor": self.name, "workers": self.workers}
+
+
+class SerialExecutor(Executor):
+    name = "serial"
+
+    def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
+        for task in tasks:
+            on_result(task, run_chunk(task))
+
+
+class ProcessExecutor(Executor):
+    """A local pool of worker processes (``spawn``: no state inherited by fork)."""
+
+    name = "processes"
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers or os.cpu_count() or 1
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def _get_pool(self) -> cf.ProcessPoolExecutor:
+        if self._pool is None:
+            ctx = multiprocessing.get_context("spawn")
+            self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=ctx)
+        return self._pool
+
+    def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
+        if not tasks:
+            return
+        pool = self._get_pool()
+        futures = {pool.submit(run_chunk, t): t for t in tasks}
+        error: BaseException | None = None
+        for fut in cf.as_completed(futures):
+            if fut.cancelled():
+                continue
+            exc = fut.exception()
+            if exc is not None:
+                if error is None:
+                    error = exc
+                    for other in futures:
+                        other.cancel()
+                continue
+            on_result(futures[fut], fut.result())
+        if error is not None:
+            raise error
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class DaskExecutor(Executor):
+    """dask.distributed: a ``LocalCluster`` of ``workers`` processes, or an existing
+    scheduler at ``scheduler`` (``tcp://host:8786``). Workers must see the same files."""
+
+    name = "dask"
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None,
+                 processes: bool = True) -> None:
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:
+            raise ConfigError("the dask executor needs dask.distributed: pip install "
+                              "'granlab[distributed]'", field="executor") from exc
+        self.scheduler = scheduler
+        self.workers = workers or os.cpu_count() or 1
+        self._cluster = None
+        if scheduler:
+            self.client = Client(scheduler)
+        else:
+            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                         processes=processes, dashboard_address=None)
+            self.client = Client(self._cluster)
+
+    def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
+        from distributed import as_completed
+
+        if not tasks:
+            return
+        futures = [self.client.submit(run_chunk, t, pure=False) for t in tasks]
+        by_key = {f.key: t for f, t in zip(futures, tasks)}
+        error: BaseException | None = None
+        for fut in as_completed(futures):
+            if fut.status == "cancelled":
+                continue
+            if fut.status == "error":
+                if error is None:
+                    error = fut.exception()
+                    self.client.cancel([f for f in futures if not f.done()])
+                continue
+            on_result(by_key[fut.key], fut.result())
+        if error is not None:
+            raise error
+
+    def close(self) -> None:
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+    def describe(self) -> dict[str, Any]:
+        return {"executor": self.name, "workers": self.workers, "scheduler": self.scheduler}
+
+
+def make_executor(kind: str = "serial", workers: int | None = None,
+                  scheduler: str | None = None, **kw: Any) -> Executor:
+    """An executor by name: ``serial``, ``processes`` or ``dask`` (``scheduler`` implies
+    dask)."""
+    if scheduler and kind == "serial":
+        kind = "dask"
+    if kind == "serial":
+        return SerialExecutor()
+    if kind == "processes":
+        return ProcessExecutor(workers)
+    if kind == "dask":
+        return DaskExecutor(workers, scheduler, **kw)
+    raise ConfigError(f"unknown executor {kind!r}; choose one of {', '.join(EXECUTORS)}",
+                      field="executor")

@@ -1,0 +1,199 @@
+"""Force-fluctuation profile F(Δr) from the fringe channel, and its near-wall excess.
+
+F(Δr) is the standard deviation of the fringe intensity over time and over the particle
+pixels of a ring of width 0.57 d (the paper; its printed formula misses the square),
+``F_norm = F / <I>`` with ``<I>`` the mean fringe intensity of all particle pixels over
+all frames. Streamed: each frame gives per-ring sums (count, Σ I, Σ I²), merged by
+addition, so the image stack is never held in memory. See docs/stages/fluctuations.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from .errors import ConfigError, DataError
+from .experiment import Experiment
+from .geometry import cell_to_px, ring_edges
+from .kernels import fluctuations as KF
+from .options import StageOptions, option
+from .schemas import validate_table
+from .stages import FrameData, PerFrameStage, StageContext
+
+_CH = {"red": 0, "green": 1, "blue": 2, "gray": -1}
+_SUMS = ("count", "sum", "sumsq", "sum_fstd", "sum_fstd2", "n_frames")
+
+
+class FluctuationOptions(StageOptions):
+    ring_width_d: float = option(0.57, "ring width (the paper: 0.57 d)", unit="d", gt=0)
+    particle_mask: Literal["threshold", "disks"] = option(
+        "threshold", "particle pixels: particle-channel threshold, or inside the detected "
+        "disks of the frame (needs trajectories)")
+    particle_threshold: float | None = option(
+        None, "particle-channel threshold in [0, 1]; None: Otsu per frame", unit="")
+    disk_margin_px: float = option(1.5, "disks mode: shrink each disk by this", unit="px")
+    fit_column: Literal["F_norm", "F"] = option("F_norm", "column the linear fit uses")
+    fit_start_d: float = option(1.0, "inner fit region starts at this Δr", unit="d", ge=0)
+    fit_stop_from_outer_d: float = option(
+        5.0, "inner fit region ends this far from the outer wall", unit="d", ge=0)
+    excess_from_outer_d: float = option(
+        5.0, "excess (MAE) region starts this far from the outer wall", unit="d", gt=0)
+    excess_stop_from_outer_d: float = option(
+        0.0, "excess region ends this far from the outer wall", unit="d", ge=0)
+
+
+def _edges(experiment: Experiment, opt: FluctuationOptions) -> np.ndarray:
+    geo = experiment.geometry
+    if geo.kind != "annulus":
+        raise ConfigError("fluctuation profiles need an annulus geometry",
+                          field="geometry.kind", path=str(experiment.yaml_path))
+    return ring_edges(geo.inner_radius_m, geo.outer_radius_m,
+                      opt.ring_width_d * experiment.mean_diameter_m)
+
+
+class FluctuationStage(PerFrameStage):
+    """Per-frame ring sums of the fringe channel → ``fluctuation_profile``."""
+
+    name = "fluctuations"
+    version = "1"
+    description = "F(Δr): std of fringe intensity over time and ring pixels"
+    needs_image = True
+    parallel = True
+    output_table = "fluctuation_profile"
+    Options = FluctuationOptions
+
+    def __init__(self, options: Any = None) -> None:
+        super().__init__(options)
+        if self.options.particle_mask == "disks":
+            self.input_tables = ("trajectories",)
+        self._maps: dict[Any, tuple[np.ndarray, int, int]] = {}
+
+    def _ring_map(self, shape, experiment: Experiment):
+        edges = _edges(experiment, self.options)
+        key = (shape, experiment.centre_px(), experiment.optics.pixel_size_m, len(edges),
+               float(edges[0]), float(edges[-1]))
+        if key not in self._maps:
+            self._maps[key] = KF.ring_map(shape, experiment.centre_px(),
+                                          experiment.optics.pixel_size_m, edges)
+        return self._maps[key], edges
+
+    def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
+        exp = ctx.experiment
+        img = frame.image
+        if img is None or img.ndim != 3 or img.shape[2] < 3:
+            raise DataError("the fluctuation stage needs an (H, W, 3) image",
+                            frame=frame.frame, path=frame.source or None)
+        (rmap, row0, col0), edges = self._ring_map(img.shape[:2], exp)
+        fc, pc = _CH[exp.optics.fringe_channel], _CH[exp.optics.particle_channel]
+        mask, thr = None, 0.0
+        if self.options.particle_mask == "disks":
+            mask = self._disk_mask(frame, exp, rmap.shape, row0, col0)
+        elif self.options.particle_threshold is not None:
+            thr = self.options.particle_threshold
+        else:
+            sub = img[row0:row0 + rmap.shape[0]:4, col0:col0 + rmap.shape[1]:4]
+            chan = sub.mean(axis=2) if pc < 0 else sub[:, :, pc]
+            thr = KF.otsu_threshold(chan[rmap[::4, ::4] >= 0])
+        count, s1, s2 = KF.ring_sums(img, fc, pc, rmap, row0, col0, len(edges) - 1, thr, mask)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fstd = np.sqrt(np.maximum(s2 - s1 * s1 / count, 0.0) / (count - 1))
+        fstd = np.where(count > 1, fstd, 0.0)
+        r = 0.5 * (edges[:-1] + edges[1:])
+        return pd.DataFrame({
+            "frame": frame.frame, "ring": np.arange(len(r)), "r": r,
+            "dr": r - exp.geometry.inner_radius_m, "count": count, "sum": s1, "sumsq": s2,
+            "sum_fstd": fstd, "sum_fstd2": fstd**2, "n_frames": 1})
+
+    def _disk_mask(self, frame: FrameData, exp: Experiment, shape, row0, col0) -> np.ndarray:
+        t = frame.tables.get("trajectories")
+        if t is None:
+            raise DataError("particle_mask: disks needs the frame's trajectories",
+                            frame=frame.frame, table="trajectories")
+        if {"x_px", "y_px", "radius_px"} <= set(t.columns):
+            x, y, rad = t["x_px"], t["y_px"], t["radius_px"]
+        else:
+            x, y = cell_to_px(t["x"], t["y"], exp.centre_px(), exp.optics.pixel_size_m)
+            rad = t["radius"] / exp.optics.pixel_size_m
+        return KF.disk_mask(shape, np.asarray(x) - col0, np.asarray(y) - row0,
+                            np.asarray(rad), self.options.disk_margin_px)
+
+    def merge(self, parts: Sequence[pd.DataFrame]) -> pd.DataFrame:
+        """Sum the ring sums of frames or chunks (associative: merged parts merge again)."""
+        parts = [p for p in parts if p is not None and len(p)]
+        if not parts:
+            return pd.DataFrame()
+        cat = pd.concat(parts, ignore_index=True)
+        g = cat.groupby("ring", sort=True)
+        out = g[list(_SUMS)].sum()
+        out.insert(0, "frame", g["frame"].min())
+        out["r"], out["dr"] = g["r"].first(), g["dr"].first()
+        return out.reset_index()
+
+    def conclude(self, table: pd.DataFrame, ctx: StageContext) -> pd.DataFrame:
+        if table is None or not len(table):
+            raise DataError("no fluctuation ring sums to conclude", stage="fluctuations")
+        m = self.merge([table])
+        n = m["count"].to_numpy(float)
+        s1, s2 = m["sum"].to_numpy(float), m["sumsq"].to_numpy(float)
+        nf = m["n_frames"].to_numpy(float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            var = np.maximum(s2 - s1 * s1 / n, 0.0) / (n - 1)
+            mean_all = s1.sum() / n.sum()
+            fbar = m["sum_fstd"].to_numpy(float) / nf
+            fsd = np.sqrt(np.maximum(m["sum_fstd2"].to_numpy(float) / nf - fbar**2, 0.0))
+        F = np.where(n > 1, np.sqrt(var), np.nan)
+        out = pd.DataFrame({
+            "dr": m["dr"].to_numpy(float), "F": F, "F_norm": F / mean_all,
+            "n_pixels": np.rint(n / np.maximum(nf, 1)).astype(np.int64),
+            "r": m["r"].to_numpy(float), "mean_intensity": s1 / np.maximum(n, 1),
+            "mean_particle_intensity": mean_all, "F_frame_mean": fbar, "F_frame_std": fsd,
+            "n_frames": nf.astype(np.int64)})
+        return validate_table(out, "fluctuation_profile", stage="fluctuations")
+
+
+def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
+                    options: FluctuationOptions | None = None) -> dict[str, Any]:
+    """Linear fit F′(Δr) over the inner region; MAE = <|F′ − F|> over the near-wall region.
+
+    Returns a JSON-able dict: ``slope`` (per m), ``intercept`` (at Δr = 0), ``slope_per_d``,
+    ``mae``, ``excess_mean`` (signed <F − F′>), ``inner_region_d``/``outer_region_d``
+    ([start, stop] in Δr/d), ``n_fit``, ``n_excess``, ``rmse_fit``, ``column``,
+    ``diameter_m``.
+
+    Raises
+    ------
+    ConfigError
+        when the inner region holds fewer than 2 rings or the excess region none.
+    """
+    opt = options or FluctuationOptions()
+    d = experiment.mean_diameter_m
+    gap_d = (experiment.geometry.outer_radius_m - experiment.geometry.inner_radius_m) / d
+    col = opt.fit_column
+    x = profile["dr"].to_numpy(float) / d
+    y = profile[col].to_numpy(float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    inner = (opt.fit_start_d, gap_d - opt.fit_stop_from_outer_d)
+    outer = (gap_d - opt.excess_from_outer_d, gap_d - opt.excess_stop_from_outer_d)
+    fit = ok & (x >= inner[0]) & (x <= inner[1])
+    exc = ok & (x >= outer[0]) & (x <= outer[1])
+    if fit.sum() < 2:
+        raise ConfigError(f"the inner fit region {inner} d holds {int(fit.sum())} rings",
+                          field="fluctuations.options.fit_start_d")
+    if not exc.any():
+        raise ConfigError(f"the excess region {outer} d holds no ring",
+                          field="fluctuations.options.excess_from_outer_d")
+    slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
+    pred = icpt + slope_d * x
+    return {
+        "slope": float(slope_d / d), "slope_per_d": float(slope_d), "intercept": float(icpt),
+        "mae": float(np.mean(np.abs(pred[exc] - y[exc]))),
+        "excess_mean": float(np.mean(y[exc] - pred[exc])),
+        "rmse_fit": float(np.sqrt(np.mean((pred[fit] - y[fit]) ** 2))),
+        "inner_region_d": [float(inner[0]), float(inner[1])],
+        "outer_region_d": [float(outer[0]), float(outer[1])],
+        "n_fit": int(fit.sum()), "n_excess": int(exc.sum()), "column": col,
+        "diameter_m": float(d),
+    }

@@ -1,0 +1,341 @@
+"""The ``analyze`` engine: steps in order, cached, resumable, recorded in the manifest.
+
+Steps: ``detection, tracking, kinematics, forces, stress, rheology, slip, report``.
+A step whose outputs an experiment provides under ``tables:`` is skipped for that
+experiment (the tables are read by a table reader and stored in the run). Every
+result is keyed by :func:`granlab.core.runstore.stage_key` (step, plugin name,
+version and options, keys of the inputs) and reused when the key matches.
+The implementations of the science steps live in other modules of the core and in
+plugins; they are imported when their step runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+
+from .config import PLUGIN_BLOCKS, PipelineConfig, load_config, parse_config
+from .errors import ConfigError, DataError, GranlabError, StageError
+from .executors import Executor, make_executor
+from .experiment import Experiment, load_experiment
+from .runstore import (
+    HashCache,
+    RunStore,
+    atomic_write_json,
+    atomic_write_text,
+    hash_experiment,
+    hash_obj,
+    read_table_meta,
+)
+from .stagerun import count_frames, has_frames, read_provided_table, run_per_frame
+from .stages import StageContext
+
+STEPS = ("detection", "tracking", "kinematics", "forces", "stress", "rheology", "slip", "report")
+DEPENDENCIES = ("numpy", "scipy", "pandas", "pyarrow", "pydantic", "pluggy",
+                "opencv-python-headless", "trackpy", "numba", "matplotlib", "click", "pyyaml",
+                "dask", "distributed")
+
+
+def need(module: str, attr: str, step: str) -> Any:
+    """``module.attr``, or a StageError naming the step when it is not available."""
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and module.startswith(exc.name):
+            raise StageError(f"step {step!r} needs {module}.{attr}, which is not installed "
+                             f"in this granlab ({exc})", stage=step) from exc
+        raise
+    try:
+        return getattr(mod, attr)
+    except AttributeError:
+        raise StageError(f"step {step!r} needs {module}.{attr}, which {module} does not "
+                         "provide", stage=step) from None
+
+
+@dataclass
+class ExpState:
+    """What the engine knows about one experiment during a run."""
+
+    name: str
+    experiment: Experiment
+    key: str
+    files: dict[str, str]
+    keys: dict[str, str] = field(default_factory=dict)  # table -> key of the stored table
+    provided: set[str] = field(default_factory=set)
+    frames: bool = False
+
+    def ctx(self, store: RunStore, step: str) -> StageContext:
+        return StageContext(self.experiment, store.dir, extra={"step": step,
+                                                               "experiment_name": self.name})
+
+
+class Engine:
+    """One ``analyze`` run over a locked run directory."""
+
+    def __init__(self, cfg: PipelineConfig, registry: Any, store: RunStore, executor: Executor,
+                 progress: bool, until: str) -> None:
+        self.cfg, self.registry, self.store = cfg, registry, store
+        self.executor, self.progress, self.until = executor, progress, until
+        self.exps: dict[str, ExpState] = {}
+        self.manifest: dict[str, Any] = {}
+        self._tables: dict[tuple[str, str], pd.DataFrame] = {}
+        self.previous = _read_json(store.path("manifest.json"))
+
+    # -- bookkeeping -----------------------------------------------------------
+    def write_manifest(self) -> None:
+        self.manifest["updated"] = _now()
+        atomic_write_json(self.store.path("manifest.json"), self.manifest)
+
+    def init_manifest(self) -> None:
+        self.manifest = {
+            "granlab_version": _granlab_version(), "python": sys.version.split()[0],
+            "platform": platform.platform(), "dependencies": _dep_versions(),
+            "created": _now(), "status": "running", "until": self.until,
+            "executor": self.executor.describe(), "config": "config.yaml",
+            "plugins": [r.as_dict() for r in self.registry.registrations()],
+            "stages": {k: {"plugin": c.plugin, "options": c.options_dict()}
+                       for k, c in self.cfg.stages.items()},
+            "models": [m.name for m in self.cfg.models],
+            "inputs": {}, "steps": {}, "bad_frames": {},
+        }
+        for k, c in self.cfg.stages.items():
+            fam = PLUGIN_BLOCKS.get(k, (None,))[0]
+            if fam and c.plugin in self.registry.names(fam):
+                self.manifest["stages"][k]["version"] = self.registry.get(fam, c.plugin).version
+
+    def table(self, exp: str, name: str) -> pd.DataFrame | None:
+        if (exp, name) in self._tables:
+            return self._tables[(exp, name)]
+        st = self.exps[exp]
+        if name not in st.keys:
+            return None
+        df = self.store.cached_table(exp, name, st.keys[name])
+        if df is not None:
+            self._tables[(exp, name)] = df
+        return df
+
+    def save(self, exp: str, name: str, df: pd.DataFrame, key: str, step: str,
+             token: dict[str, Any] | None) -> None:
+        st = self.exps[exp]
+        meta = {"stage": step, **(token or {}),
+                "geometry": st.experiment.geometry.model_dump(mode="json")}
+        self.store.save_table(exp, name, df, key, meta)
+        st.keys[name] = key
+        self._tables[(exp, name)] = df
+
+    def cached(self, exp: str, name: str, key: str) -> bool:
+        """True (and the table remembered) if the stored ``name`` has ``key``."""
+        df = self.store.cached_table(exp, name, key)
+        if df is None:
+            return False
+        st = self.exps[exp]
+        meta = read_table_meta(self.store.table_path(exp, name)) or {}
+        if st.experiment.geometry.centre_px == "fit" and meta.get("geometry"):
+            centre = meta["geometry"].get("centre_px")
+            if isinstance(centre, list):
+                st.experiment = st.experiment.with_centre(tuple(centre))
+        st.keys[name] = key
+        self._tables[(exp, name)] = df
+        return True
+
+    def create(self, block: str) -> Any:
+        family, _ = PLUGIN_BLOCKS[block]
+        choice = self.cfg.stages[block]
+        return self.registry.create(family, choice.plugin, choice.options_dict(),
+                                    where=f"stages.{block}.options")
+
+    def core_options(self, block: str, module: str, clsname: str, step: str) -> Any:
+        model = need(module, clsname, step)
+        from .options import validate_options
+
+        return validate_options(model, self.cfg.stages[block].options_dict(),
+                                f"stages.{block}.options")
+
+    # -- setup -----------------------------------------------------------------
+    def setup(self) -> None:
+        hashes = HashCache(self.store)
+        for ref in self.cfg.experiments:
+            exp = load_experiment(ref.path)
+            files = hash_experiment(exp, hashes)
+            key = hash_obj({"experiment": exp.model_dump(mode="json"), "files": files})
+            st = ExpState(ref.name, exp, key, files, frames=has_frames(exp))
+            self.exps[ref.name] = st
+            self.manifest["inputs"][ref.name] = {"path": str(ref.path), "key": key,
+                                                 "files": files}
+            for table in exp.tables:
+                tkey = hash_obj({"provided": table, "experiment": key})
+                if not self.cached(ref.name, table, tkey):
+                    df, reader = read_provided_table(self.registry, exp, table)
+                    self.save(ref.name, table, df, tkey, "inputs", {"plugin": reader})
+                st.provided.add(table)
+        hashes.save()
+
+    # -- running -----------------------------------------------------------------
+    def run(self) -> None:
+        self.init_manifest()
+        self.write_manifest()
+        try:
+            self.setup()
+            for step in STEPS[: STEPS.index(self.until) + 1]:
+                self.run_step(step)
+            for step in STEPS[STEPS.index(self.until) + 1:]:
+                self.manifest["steps"][step] = {"status": "not run (until)"}
+            self.manifest["status"] = "done"
+        except BaseException as exc:
+            self.manifest["status"] = "failed"
+            self.manifest["error"] = str(exc) if isinstance(exc, GranlabError) else repr(exc)
+            raise
+        finally:
+            for st in self.exps.values():
+                self.save_experiment(st)
+            self.write_manifest()
+
+    def run_step(self, step: str) -> None:
+        from . import steps
+
+        rec: dict[str, Any] = {"status": "running", "experiments": {}}
+        self.manifest["steps"][step] = rec
+        self.write_manifest()
+        t0 = time.perf_counter()
+        try:
+            getattr(steps, f"step_{step}")(self, rec)
+        except BaseException:
+            rec["status"] = "failed"
+            rec["seconds"] = round(time.perf_counter() - t0, 3)
+            raise
+        rec["seconds"] = round(time.perf_counter() - t0, 3)
+        statuses = [e.get("status", "") for e in rec["experiments"].values()]
+        if rec["status"] == "running":
+            rec["status"] = _summary(statuses)
+        self.write_manifest()
+
+    def per_frame(self, st: ExpState, step: str, stage: Any, table: str, frames: list[int],
+                  tables: dict[str, pd.DataFrame], key: str) -> pd.DataFrame:
+        ctx = st.ctx(self.store, step)
+        out = run_per_frame(
+            stage, ctx, step=step, table=table, frames=frames, tables=tables, key=key,
+            store=self.store, executor=self.executor, registry=self.registry,
+            chunk_size=self.cfg.chunk_size, skip_bad_frames=self.cfg.skip_bad_frames,
+            progress=self.progress, label=f"{step} {st.name}",
+        )
+        st.experiment = ctx.experiment  # a stage may resolve e.g. the centre in prepare()
+        if out.bad_frames:
+            self.manifest["bad_frames"].setdefault(st.name, {})[step] = out.bad_frames
+        self.save(st.name, table, out.table, key, step, stage.cache_token())
+        self.store.drop_chunks(key)
+        return out.table
+
+    def frame_count(self, st: ExpState) -> int:
+        n = count_frames(st.experiment, self.registry)
+        if n <= 0:
+            raise DataError("the experiment has no frames", path=str(st.experiment.yaml_path))
+        return n
+
+    def save_experiment(self, st: ExpState) -> None:
+        data = st.experiment.model_dump(mode="json", exclude_none=True)
+        atomic_write_text(self.store.path("experiments", st.name, "experiment.yaml"),
+                          yaml.safe_dump(data, sort_keys=False))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _summary(statuses: list[str]) -> str:
+    if not statuses:
+        return "done"
+    if all(s.startswith("skipped") for s in statuses):
+        return "skipped"
+    if all(s == "cached" or s.startswith("skipped") for s in statuses):
+        return "cached"
+    return "done"
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def _granlab_version() -> str:
+    from granlab import __version__
+
+    return __version__
+
+
+def _dep_versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {}
+    for name in DEPENDENCIES:
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            continue
+    return out
+
+
+def resolve_config(config: Any, registry: Any) -> PipelineConfig:
+    if isinstance(config, PipelineConfig):
+        return config
+    if isinstance(config, dict):
+        return parse_config(config, registry)
+    return load_config(config, registry)
+
+
+def analyze(
+    config: str | Path | dict | PipelineConfig, out: str | Path | None = None, *,
+    until: str = "report", executor: str | Executor = "serial", workers: int | None = None,
+    scheduler: str | None = None, registry: Any = None, plugin_manager: Any = None,
+    progress: bool | None = None, skip_bad_frames: bool | None = None,
+    chunk_size: int | None = None,
+) -> Any:
+    """Run the pipeline of ``config`` into the run directory ``out``; returns a
+    :class:`granlab.core.results.Run`.
+
+    ``until`` names the last step to run. ``executor`` is ``serial``, ``processes`` or
+    ``dask`` (or an :class:`~granlab.core.executors.Executor`); ``scheduler`` joins an
+    existing dask cluster. A run directory in use raises :class:`RunLockedError`.
+    """
+    from .plugins import Registry
+    from .results import Run
+
+    if until not in STEPS:
+        raise ConfigError(f"unknown step {until!r} for until; steps: {', '.join(STEPS)}",
+                          field="until")
+    if registry is None:
+        registry = Registry(plugin_manager)
+    cfg = resolve_config(config, registry)
+    if skip_bad_frames is not None:
+        cfg.skip_bad_frames = bool(skip_bad_frames)
+    if chunk_size is not None:
+        if chunk_size < 1:
+            raise ConfigError("chunk_size must be >= 1", field="run.chunk_size")
+        cfg.chunk_size = int(chunk_size)
+    if out is None:
+        stem = cfg.source.stem if cfg.source else "run"
+        out = Path.cwd() / "runs" / stem
+    store = RunStore(out)
+    if progress is None:
+        progress = bool(getattr(sys.stderr, "isatty", lambda: False)())
+    with store.lock():
+        atomic_write_text(store.path("config.yaml"), yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+        own = not isinstance(executor, Executor)
+        ex = make_executor(executor, workers, scheduler) if own else executor
+        try:
+            Engine(cfg, registry, store, ex, progress, until).run()
+        finally:
+            if own:
+                ex.close()
+    return Run(store.dir)

@@ -1,0 +1,159 @@
+"""The report: ``report.json`` first, then ``report.md`` and a self-contained ``report.html``.
+
+Every registered :class:`~granlab.core.stages.ReportSection` contributes one section:
+``build(run)`` returns its JSON data (numbers and figure data), ``figures(data)`` draws
+matplotlib figures from that data alone and ``markdown(data)`` writes its text. The
+JSON is written first; figures and text are then rendered from the JSON as read back,
+so what the pages show is what ``report.json`` holds.
+
+Layout of ``report.json``::
+
+    {"report_version": 1, "run": {"name": ..., "experiments": [...]},
+     "order": [section names in page order],
+     "sections": {name: {"title", "order", "plugin", "version", "data"}},
+     "summary": {name: data["summary"] for the sections that have one},
+     "errors": {name: message of a section that failed}}
+
+Deterministic: same run directory content → same bytes (sorted keys, fixed matplotlib
+settings, PNG without metadata, no clock read; timestamps only from the manifest).
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+from .errors import StageError
+from .report_html import markdown_to_html, page_html
+from .runstore import atomic_write_bytes
+from .runview import open_run
+from .slip import to_jsonable
+
+REPORT_VERSION = 1
+RC = {
+    "svg.hashsalt": "granlab", "path.simplify": True, "figure.dpi": 100,
+    "savefig.dpi": 100, "font.size": 9, "axes.titlesize": 9, "legend.fontsize": 7,
+    "figure.max_open_warning": 0,
+}
+
+
+def _sections(registry: Any) -> list[Any]:
+    regs = registry.registrations("report_section")
+    objs = [(getattr(r.cls, "order", 100), r.name, r.cls()) for r in regs]
+    return [o for _, _, o in sorted(objs, key=lambda t: (t[0], t[1]))]
+
+
+def collect(run: Any, registry: Any) -> dict[str, Any]:
+    """The report's JSON document (plain types, NaN as None)."""
+    doc: dict[str, Any] = {
+        "report_version": REPORT_VERSION,
+        "run": {"name": Path(run.dir).name, "experiments": list(run.experiments)},
+        "order": [], "sections": {}, "summary": {}, "errors": {},
+    }
+    for sec in _sections(registry):
+        try:
+            data = sec.build(run)
+        except Exception as exc:  # noqa: BLE001 - one broken section must not lose the rest
+            doc["errors"][sec.name] = f"{type(exc).__name__}: {exc}"
+            warnings.warn(f"report section {sec.name!r} failed: {exc!r}", RuntimeWarning,
+                          stacklevel=2)
+            continue
+        if data is None:
+            continue
+        data = to_jsonable(data)
+        doc["order"].append(sec.name)
+        doc["sections"][sec.name] = {
+            "title": sec.title or sec.name, "order": int(getattr(sec, "order", 100)),
+            "plugin": type(sec).__module__, "version": str(sec.version), "data": data,
+        }
+        if isinstance(data, dict) and isinstance(data.get("summary"), dict):
+            doc["summary"][sec.name] = data["summary"]
+    return doc
+
+
+def _png(fig: Any) -> bytes:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    return buf.getvalue()
+
+
+def render_figures(doc: dict[str, Any], registry: Any) -> dict[str, dict[str, bytes]]:
+    """PNG bytes of every section's figures, by section and figure name."""
+    import matplotlib
+
+    by_name = {s.name: s for s in _sections(registry)}
+    out: dict[str, dict[str, bytes]] = {}
+    with matplotlib.rc_context(RC):
+        for name in doc["order"]:
+            sec = by_name.get(name)
+            if sec is None:
+                continue
+            try:
+                figs = sec.figures(doc["sections"][name]["data"]) or {}
+            except Exception as exc:  # noqa: BLE001
+                doc["errors"][f"{name}.figures"] = f"{type(exc).__name__}: {exc}"
+                continue
+            out[name] = {k: _png(figs[k]) for k in sorted(figs)}
+    return out
+
+
+def render_markdown(doc: dict[str, Any], registry: Any, figures: dict[str, dict[str, bytes]],
+                    inline: bool = False) -> tuple[str, list[tuple[str, str]]]:
+    """Markdown of the whole report and its (section title, markdown) parts."""
+    by_name = {s.name: s for s in _sections(registry)}
+    run = doc["run"]
+    head = [f"# granlab report: {run['name']}", "",
+            f"Experiments: {', '.join(run['experiments'])}.", ""]
+    parts: list[tuple[str, str]] = []
+    for name in doc["order"]:
+        entry = doc["sections"][name]
+        sec = by_name.get(name)
+        text = sec.markdown(entry["data"]) if sec is not None else ""
+        lines = [text.strip(), ""] if text.strip() else []
+        for fig in figures.get(name, {}):
+            src = (f"data:image/png;base64,{base64.b64encode(figures[name][fig]).decode()}"
+                   if inline else f"figures/{name}-{fig}.png")
+            lines += [f"![{name} {fig}]({src})", ""]
+        parts.append((entry["title"], "\n".join(lines)))
+    if doc["errors"]:
+        errs = "\n".join(f"- `{k}`: {v}" for k, v in sorted(doc["errors"].items()))
+        parts.append(("Errors", errs + "\n"))
+    body = "\n".join(head + [f"## {t}\n\n{m}" for t, m in parts])
+    return body.rstrip() + "\n", parts
+
+
+def build_report(run_dir: str | Path, registry: Any = None) -> Path:
+    """Write ``RUN_DIR/report/{report.json, report.md, report.html, figures/*.png}``.
+
+    Returns the path of ``report.json``'s folder (``RUN_DIR/report``).
+    """
+    if registry is None:
+        from .plugins import Registry
+
+        registry = Registry()
+    run = open_run(run_dir)
+    if not registry.names("report_section"):
+        raise StageError("no report sections are registered", stage="report")
+    doc = json.loads(json.dumps(collect(run, registry), allow_nan=False))  # as read back
+    out = Path(run.dir) / "report"
+    figures = render_figures(doc, registry)
+    text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n"
+    atomic_write_bytes(out / "report.json", text.encode())
+    for sec, figs in figures.items():
+        for fig, png in figs.items():
+            atomic_write_bytes(out / "figures" / f"{sec}-{fig}.png", png)
+    md, _ = render_markdown(doc, registry, figures)
+    atomic_write_bytes(out / "report.md", md.encode())
+    _, parts = render_markdown(doc, registry, figures, inline=True)
+    title = f"granlab report: {doc['run']['name']}"
+    html = page_html(title, [(t, markdown_to_html(m)) for t, m in parts],
+                     intro=f"Experiments: {', '.join(doc['run']['experiments'])}.")
+    atomic_write_bytes(out / "report.html", html.encode())
+    return out

@@ -1,0 +1,249 @@
+"""The slip step: fit a slip predictor across walls, validate it leave-one-wall-out.
+
+For every experiment of a run the table ``experiment, mae, v_slip, v_slip_sem`` is built
+from ``results.json`` (``fluctuations.mae``, ``kinematics.v_slip_m_s``). The predictor is
+fitted on all walls; then, for each wall, it is fitted on the others and predicts that
+wall's slip (leave-one-out, LOO). The chosen rheology model (fitted parameters of the
+run, default ``nonlocal-kk``) is run with the predicted slip and the wall's own stress
+fields, and the predicted v(Δr) is compared with the measured one; the same with the
+measured slip is the reference. Results: ``RUN_DIR/slip/slip.json`` and
+``slip/slip.parquet`` (one row per wall), ``slip/loo_profiles.parquet`` (the profiles).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from pydantic import BaseModel
+
+from .errors import DataError
+from .options import StageOptions, option, validate_options
+from .runstore import atomic_write_bytes, write_table
+from .slip_loo import loo_profiles, profile_errors
+
+SLIP_FACTOR = 1.5  # target: LOO slip within this factor of the measured one
+RMSE_FACTOR = 2.0  # target: LOO RMSE(log v) within this factor of the measured-slip one
+
+
+class SlipOptions(StageOptions):
+    """Options of the slip step (``stages.slip_predictor`` of the pipeline config)."""
+
+    plugin: str = option("fluctuation-log", "slip predictor plugin")
+    options: dict[str, Any] = option({}, "options of the slip predictor plugin")
+    model: str = option("nonlocal-kk", "rheology model run with the predicted slip "
+                        "(falls back to the first fitted model if the run lacks it)")
+    loo: bool = option(True, "leave-one-wall-out validation")
+    refit_model: bool = option(
+        False, "in LOO, refit the model parameters without the left-out wall (slow); "
+        "default: the parameters fitted on all walls")
+    outer_bins: int = option(3, "bins nearest the outer wall averaged for the outer-wall "
+                             "speed error (the v_slip definition)", ge=1)
+    curve_points: int = option(64, "points of the fitted relation stored for the report",
+                               ge=2)
+
+
+def _config_models(config: Mapping[str, Any] | None) -> list[str]:
+    out = []
+    for m in (config or {}).get("models") or []:
+        out.append(m["name"] if isinstance(m, Mapping) else str(m))
+    return out
+
+
+def coerce_options(options: Any, config: Mapping[str, Any] | None = None) -> SlipOptions:
+    """SlipOptions from what the pipeline hands over.
+
+    Accepted: a :class:`SlipOptions`; the predictor plugin's own validated options
+    (``stages.slip_predictor.options``); an object or mapping with ``plugin`` and
+    ``options`` (the stage block); a flat mapping of SlipOptions fields; or None (the
+    run config's ``stages.slip_predictor`` block). The model defaults to
+    ``nonlocal-kk`` when the config lists it (or lists no model), else the first listed.
+    """
+    if isinstance(options, SlipOptions):
+        return options
+    block = dict(((config or {}).get("stages") or {}).get("slip_predictor") or {})
+    data: dict[str, Any] = {}
+    if options is None:
+        data = block
+    elif isinstance(options, BaseModel):  # the predictor plugin's options
+        data = {"plugin": block.get("plugin", "fluctuation-log"),
+                "options": options.model_dump(mode="json")}
+    elif hasattr(options, "plugin") and hasattr(options, "options"):  # a StageChoice
+        opts = options.options
+        data = {"plugin": options.plugin or "fluctuation-log",
+                "options": opts.model_dump(mode="json") if isinstance(opts, BaseModel)
+                else dict(opts or {})}
+    else:
+        data = dict(options)
+    models = _config_models(config)
+    if "models" in data:  # the pipeline passes the configured model names along
+        models = [str(m) for m in data.pop("models") or []] or models
+    if "model" not in data and models and "nonlocal-kk" not in models:
+        data["model"] = models[0]
+    return validate_options(SlipOptions, data, "stages.slip_predictor")  # type: ignore
+
+
+# -- the per-experiment table ---------------------------------------------------
+def slip_table(run: Any) -> pd.DataFrame:
+    """``experiment, mae, v_slip, v_slip_sem`` for every experiment with both numbers."""
+    rows = []
+    for exp in run.experiments:
+        res = run.results(exp) or {}
+        mae = (res.get("fluctuations") or {}).get("mae")
+        kin = res.get("kinematics") or {}
+        v = kin.get("v_slip_m_s")
+        if mae is None or v is None:
+            continue
+        rows.append({"experiment": str(exp), "mae": float(mae), "v_slip": float(v),
+                     "v_slip_sem": float(kin.get("v_slip_sem_m_s", float("nan")))})
+    return pd.DataFrame(rows, columns=["experiment", "mae", "v_slip", "v_slip_sem"])
+
+
+def _create_predictor(registry: Any, opts: SlipOptions):
+    return registry.create("slip_predictor", opts.plugin, opts.options,
+                           where="stages.slip_predictor.options")
+
+
+def _loo_slip(predictor, table: pd.DataFrame) -> pd.DataFrame:
+    parts = []
+    for i in range(len(table)):
+        train = table.drop(index=table.index[i])
+        fitted = predictor.fit(train.reset_index(drop=True))
+        pred = predictor.predict(fitted, table.iloc[[i]].reset_index(drop=True))
+        pred = pred.assign(loo_form=fitted.get("form", ""))
+        parts.append(pred)
+    out = pd.concat(parts, ignore_index=True)
+    return out.rename(columns={"v_slip_pred": "v_slip_loo", "v_slip_lo": "v_slip_loo_lo",
+                               "v_slip_hi": "v_slip_loo_hi", "clipped": "loo_clipped"})
+
+
+def _curve(predictor, fitted, table: pd.DataFrame, n: int) -> dict[str, list] | None:
+    lo, hi = float(table["mae"].min()), float(table["mae"].max())
+    if not (lo > 0 and hi > lo):
+        return None
+    grid = np.geomspace(lo / 1.5, hi * 1.5, n)
+    try:
+        p = predictor.predict(fitted, pd.DataFrame({"experiment": ["curve"] * n, "mae": grid}))
+    except (KeyError, DataError):  # a predictor that needs more than MAE
+        return None
+    return {"mae": grid.tolist(), "v_slip_pred": p["v_slip_pred"].tolist(),
+            "v_slip_lo": p["v_slip_lo"].tolist(), "v_slip_hi": p["v_slip_hi"].tolist()}
+
+
+def summarize(per_wall: pd.DataFrame) -> dict[str, Any]:
+    """Summary numbers of the LOO validation (the targets of issue 8)."""
+    out: dict[str, Any] = {"n_walls": int(len(per_wall)), "slip_factor_target": SLIP_FACTOR,
+                           "rmse_factor_target": RMSE_FACTOR}
+    if "v_slip_loo" in per_wall:
+        f = per_wall["slip_factor"].to_numpy(float)
+        out.update(
+            n_slip_within_factor=int(np.sum(f <= SLIP_FACTOR)),
+            slip_factor_median=float(np.nanmedian(f)), slip_factor_max=float(np.nanmax(f)),
+        )
+    if "rmse_log_v_loo" in per_wall:
+        ratio = per_wall["rmse_ratio"].to_numpy(float)
+        out.update(
+            n_rmse_within_factor=int(np.sum(ratio <= RMSE_FACTOR)),
+            rmse_ratio_max=float(np.nanmax(ratio)),
+            rmse_ratio_median=float(np.nanmedian(ratio)),
+            rmse_log_v_loo_mean=float(np.nanmean(per_wall["rmse_log_v_loo"])),
+            rmse_log_v_ref_mean=float(np.nanmean(per_wall["rmse_log_v_ref"])),
+            rmse_ratio_of_means=float(np.nanmean(per_wall["rmse_log_v_loo"])
+                                      / np.nanmean(per_wall["rmse_log_v_ref"])),
+            v_outer_factor_loo_max=float(np.nanmax(per_wall["v_outer_factor_loo"])),
+            v_outer_factor_ref_max=float(np.nanmax(per_wall["v_outer_factor_ref"])),
+        )
+    return out
+
+
+def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
+    """Fit the slip predictor of a run, validate it, write ``RUN_DIR/slip/``.
+
+    Parameters
+    ----------
+    run : granlab.core.results.Run (or any object with its interface)
+    registry : granlab.core.plugins.Registry
+    options : SlipOptions, mapping or None (then the run config's block)
+
+    Returns
+    -------
+    dict
+        What ``slip/slip.json`` holds: ``status`` ("ok" or "skipped" with ``reason``),
+        ``predictor``, ``fit``, ``walls`` (one record per wall), ``summary``, ``curve``.
+    """
+    opts = coerce_options(options, getattr(run, "config", None))
+    predictor = _create_predictor(registry, opts)
+    table = slip_table(run)
+    result: dict[str, Any] = {
+        "status": "ok", "options": opts.model_dump(mode="json"),
+        "predictor": {"name": opts.plugin, "version": getattr(predictor, "version", "0"),
+                      "options": predictor.options.model_dump(mode="json")},
+    }
+    if len(table) < 3:
+        result.update(status="skipped", reason=f"{len(table)} experiment(s) with MAE and "
+                      "v_slip; a slip relation needs at least 3 walls")
+        write_slip(run.dir, result, table, None)
+        return result
+    fitted = predictor.fit(table)
+    per_wall = table.merge(predictor.predict(fitted, table).drop(columns=["form"],
+                                                                 errors="ignore"),
+                           on="experiment", how="left")
+    profiles = None
+    if opts.loo and len(table) >= 4:
+        per_wall = per_wall.merge(_loo_slip(predictor, table), on="experiment", how="left")
+        per_wall["slip_ratio"] = per_wall["v_slip_loo"] / per_wall["v_slip"]
+        per_wall["slip_factor"] = np.exp(np.abs(np.log(per_wall["slip_ratio"])))
+        model_part = loo_profiles(run, registry, per_wall, opts)
+        if model_part is not None:
+            model_name, profiles, notes = model_part
+            result["model"] = {"name": model_name, **notes}
+            errs = profile_errors(profiles, opts.outer_bins)
+            per_wall = per_wall.merge(errs, on="experiment", how="left")
+    elif opts.loo:
+        result["loo_skipped"] = "leave-one-out needs at least 4 walls"
+    result.update(fit=fitted, curve=_curve(predictor, fitted, table, opts.curve_points),
+                  walls=per_wall.to_dict(orient="records"), summary=summarize(per_wall))
+    result = to_jsonable(result)
+    write_slip(run.dir, result, per_wall, profiles)
+    return result
+
+
+# -- output -----------------------------------------------------------------------
+def to_jsonable(obj: Any) -> Any:
+    """Plain JSON types; NaN and infinities become None; numpy scalars unwrapped."""
+    if isinstance(obj, Mapping):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [to_jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if obj is None or isinstance(obj, str):
+        return obj
+    if obj is pd.NA or obj is pd.NaT:
+        return None
+    return str(obj)
+
+
+def write_slip(run_dir: Any, result: dict, per_wall: pd.DataFrame,
+               profiles: pd.DataFrame | None) -> Path:
+    """Write ``slip.json``, ``slip.parquet`` (and ``loo_profiles.parquet``) atomically."""
+    out = Path(run_dir) / "slip"
+    text = json.dumps(to_jsonable(result), indent=2, sort_keys=True, allow_nan=False)
+    atomic_write_bytes(out / "slip.json", (text + "\n").encode())
+    meta = {"stage": "slip", "plugin": (result.get("predictor") or {}).get("name")}
+    write_table(out / "slip.parquet", per_wall, {**meta, "table": "slip"})
+    if profiles is not None:
+        write_table(out / "loo_profiles.parquet", profiles, {**meta, "table": "loo_profiles"})
+    return out / "slip.json"

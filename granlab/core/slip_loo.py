@@ -1,0 +1,184 @@
+"""Leave-one-wall-out speed profiles: run a fitted rheology model with a predicted slip.
+
+Used by :func:`granlab.core.slip.run_slip`. For each wall the model (its parameters as
+fitted on the run, or refitted without that wall) is run twice with the wall's own
+stress fields: with the slip predicted by the others (``v_loo``) and with the measured
+slip (``v_ref``, the reference). Errors: RMSE of ln v against the measured v(Δr) over
+the bins where both are positive, and the factor between predicted and measured speed
+at the outer wall (mean of the ``outer_bins`` outermost bins, the v_slip definition).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .stages import ExperimentProfiles
+
+PROFILE_COLUMNS = ["experiment", "dr", "r", "v_measured", "v_sem", "v_loo", "v_ref"]
+
+
+def fitted_params(fit: Mapping[str, Any]) -> dict[str, float]:
+    """Best-fit parameter values from a model's ``fit.json`` dict.
+
+    Accepts ``params`` as ``{name: value}``, ``{name: {"value": v, ...}}`` or a list of
+    ``{"name": n, "value": v}`` records (keys ``value``, ``estimate`` or ``best``).
+    """
+    raw = fit.get("params", fit.get("parameters", {}))
+    if isinstance(raw, list):
+        raw = {d["name"]: d for d in raw}
+    out = {}
+    for name, val in raw.items():
+        if isinstance(val, Mapping):
+            for key in ("value", "estimate", "best"):
+                if key in val:
+                    val = val[key]
+                    break
+            else:
+                continue
+        out[str(name)] = float(val)
+    return out
+
+
+def experiment_data(run: Any, exp: str, v_slip_m_s: float) -> ExperimentProfiles | None:
+    """The model input of one experiment with the given slip; None without profiles."""
+    vel = run.table(exp, "velocity_profile")
+    meas = run.table(exp, "rheology_measured")
+    if vel is None or meas is None:
+        return None
+    stress = run.table(exp, "stress_profile")
+    experiment = run.experiment(exp)
+    try:
+        from .rheology import experiment_profiles
+    except ImportError:
+        experiment_profiles = None
+    if experiment_profiles is not None:
+        return experiment_profiles(exp, experiment, vel, stress, meas, float(v_slip_m_s))
+    return ExperimentProfiles(
+        name=exp, velocity=vel, measured=meas, stress=stress,
+        inner_radius_m=float(experiment.geometry.inner_radius_m),
+        outer_radius_m=float(experiment.geometry.outer_radius_m),
+        diameter_m=float(experiment.mean_diameter_m),
+        areal_density_kg_m2=float(experiment.particles.areal_density_kg_m2),
+        v_slip_m_s=float(v_slip_m_s),
+        inner_wall_speed_m_s=float(experiment.drive.inner_wall_speed_m_s),
+    )
+
+
+def predict_profile(model: Any, params: Mapping[str, float], data: ExperimentProfiles
+                    ) -> pd.DataFrame:
+    """The model's prediction for one experiment (``fitting.predict_with`` if present)."""
+    try:
+        from .fitting import predict_with
+    except ImportError:
+        return model.predict(params, data)
+    return predict_with(model, params, data)
+
+
+def _on_radii(pred: pd.DataFrame, r: np.ndarray) -> np.ndarray:
+    """Predicted v_theta interpolated (in ln v) onto radii ``r``; NaN outside."""
+    p = pred.sort_values("r")
+    pr, pv = p["r"].to_numpy(float), p["v_theta"].to_numpy(float)
+    ok = np.isfinite(pv) & (pv > 0)
+    if ok.sum() < 2:
+        return np.full(r.shape, np.nan)
+    out = np.exp(np.interp(r, pr[ok], np.log(pv[ok])))
+    out[(r < pr[ok][0] - 1e-12) | (r > pr[ok][-1] + 1e-12)] = np.nan
+    return out
+
+
+def _choose_model(models: Mapping[str, Any], wanted: str) -> str | None:
+    if wanted in models:
+        return wanted
+    return sorted(models)[0] if models else None
+
+
+def _model_options(run: Any, name: str, fit: Mapping[str, Any]) -> dict[str, Any]:
+    for m in (getattr(run, "config", None) or {}).get("models") or []:
+        if isinstance(m, Mapping) and m.get("name") == name:
+            return dict(m.get("options") or {})
+    return dict(fit.get("options") or {})
+
+
+def _refit(run: Any, registry: Any, model: Any, others: list[ExperimentProfiles]
+           ) -> dict[str, float]:
+    from .fitting import FitOptions, fit_models
+
+    block = ((run.config or {}).get("stages") or {}).get("fit") or {}
+    fo = FitOptions(**(block.get("options") or {}))
+    res = fit_models([model], others, fo)
+    return fitted_params(next(iter(res.values())).to_json())
+
+
+def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any
+                 ) -> tuple[str, pd.DataFrame, dict[str, Any]] | None:
+    """(model name, profiles table, notes) or None when the run has no fitted model."""
+    models = run.models() or {}
+    name = _choose_model(models, opts.model)
+    if name is None:
+        return None
+    fit = models[name].get("fit") or {}
+    params = fitted_params(fit)
+    model = registry.create("rheology_model", name, _model_options(run, name, fit),
+                            where=f"models.{name}.options")
+    notes: dict[str, Any] = {"params": params, "refit": bool(opts.refit_model),
+                             "requested": opts.model, "skipped_walls": {}}
+    rows = []
+    meas_slip = dict(zip(per_wall["experiment"], per_wall["v_slip"]))
+    loo_slip = dict(zip(per_wall["experiment"], per_wall["v_slip_loo"]))
+    for exp in per_wall["experiment"]:
+        d_loo = experiment_data(run, exp, loo_slip[exp])
+        d_ref = experiment_data(run, exp, meas_slip[exp])
+        if d_loo is None or d_ref is None:
+            notes["skipped_walls"][exp] = "no velocity_profile or rheology_measured table"
+            continue
+        p = params
+        if opts.refit_model:
+            others = [experiment_data(run, e, meas_slip[e]) for e in per_wall["experiment"]
+                      if e != exp]
+            p = _refit(run, registry, model, [o for o in others if o is not None])
+        vel = d_ref.velocity.sort_values("r")
+        r = vel["r"].to_numpy(float)
+        rows.append(pd.DataFrame({
+            "experiment": exp, "dr": vel["dr"].to_numpy(float), "r": r,
+            "v_measured": vel["v_theta"].to_numpy(float),
+            "v_sem": vel["v_sem"].to_numpy(float) if "v_sem" in vel else np.nan,
+            "v_loo": _on_radii(predict_profile(model, p, d_loo), r),
+            "v_ref": _on_radii(predict_profile(model, p, d_ref), r),
+        }))
+    table = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(
+        columns=PROFILE_COLUMNS)
+    return name, table, notes
+
+
+def _rmse_ln(pred: np.ndarray, meas: np.ndarray) -> float:
+    ok = np.isfinite(pred) & np.isfinite(meas) & (pred > 0) & (meas > 0)
+    if not ok.any():
+        return float("nan")
+    return float(np.sqrt(np.mean((np.log(pred[ok]) - np.log(meas[ok])) ** 2)))
+
+
+def profile_errors(profiles: pd.DataFrame, outer_bins: int = 3) -> pd.DataFrame:
+    """Per experiment: RMSE of ln v (LOO and reference), their ratio, outer-wall factors."""
+    rows = []
+    for exp, g in profiles.groupby("experiment", sort=False):
+        g = g.sort_values("r")
+        meas = g["v_measured"].to_numpy(float)
+        row: dict[str, Any] = {"experiment": exp, "n_bins": int(np.isfinite(meas).sum())}
+        for kind in ("loo", "ref"):
+            pred = g[f"v_{kind}"].to_numpy(float)
+            row[f"rmse_log_v_{kind}"] = _rmse_ln(pred, meas)
+            tail = slice(max(0, len(g) - outer_bins), len(g))
+            vm, vp = np.nanmean(meas[tail]), np.nanmean(pred[tail])
+            ratio = vp / vm if vm > 0 and vp > 0 else float("nan")
+            row[f"v_outer_pred_{kind}"] = float(vp)
+            row[f"v_outer_factor_{kind}"] = float(np.exp(abs(np.log(ratio))))
+            row[f"v_outer_rel_err_{kind}"] = float(ratio - 1.0)
+        row["v_outer_measured"] = float(np.nanmean(meas[tail]))
+        ref = row["rmse_log_v_ref"]
+        row["rmse_ratio"] = row["rmse_log_v_loo"] / ref if ref > 0 else float("nan")
+        rows.append(row)
+    return pd.DataFrame(rows)

@@ -1,0 +1,1 @@
+"""Photoelastic force solvers (``photoelastic``, ``gsquared``) and their tools."""

@@ -1,0 +1,543 @@
+"""Batched photoelastic inverse solver (numba): Levenberg–Marquardt per disk.
+
+Each disk's residual vector is the masked image minus the model of
+:func:`granlab.core.kernels.photoelastic.grid_model` (offset + scale * fringe), plus
+three weighted rows of force and torque balance; the Jacobian is analytic. Disks
+are solved in one compiled call over a packed batch (``prange`` over disks).
+
+Units inside: pixels and the reduced force ``ft = f / (f_sigma * pixel_size)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from granlab.core.kernels.photoelastic import grid_model
+
+_NO_CONTACT = -1
+
+
+@dataclass
+class DiskBatch:
+    """Disks packed for the compiled solver.
+
+    Attributes
+    ----------
+    offsets : (n + 1,) int64, pixel ranges of each disk in ``xs``, ``ys``, ``data``.
+    xs, ys : (P,) float64, pixel positions relative to the disk centre, px, cell axes
+        (y up).
+    data : (P,) float64, measured fringe intensity of the pixels.
+    radius_px : (n,) float64.
+    ncontact : (n,) int64, contacts of each disk (<= kmax).
+    beta : (n, kmax) float64, rim angles, rad.
+    ft0 : (n, kmax) float64, initial reduced forces (<= 0: unknown, the solver scans).
+    alpha0 : (n, kmax) float64, initial angles, rad.
+    """
+
+    offsets: np.ndarray
+    xs: np.ndarray
+    ys: np.ndarray
+    data: np.ndarray
+    radius_px: np.ndarray
+    ncontact: np.ndarray
+    beta: np.ndarray
+    ft0: np.ndarray
+    alpha0: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.radius_px.size)
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Numerical settings of :func:`solve_batch` (see the stage options for meaning)."""
+
+    dark: bool = True
+    fit_intensity: bool = True
+    balance_weight: float = 3.0
+    max_iter: int = 40
+    alpha_max: float = 1.2
+    restart_residual: float = 0.25
+    n_restarts: int = 4
+    scan_points: int = 20
+    scan_lo: float = 0.05
+    scan_hi: float = 8.0
+    scan_stride: int = 3
+    tol: float = 1e-7
+
+
+@nb.njit(cache=True)
+def _intensity_fit(fr, data, fit_intensity, a0, b0):
+    """Least-squares scale, offset of ``data ~ offset + scale * fr``, the scale kept
+    within [0.8, 1.25] of the data's own estimate ``a0`` (``a0, b0`` if not fitted)."""
+    if not fit_intensity:
+        return a0, b0
+    n = fr.size
+    sx = fr.sum()
+    sy = data.sum()
+    sxx = (fr * fr).sum()
+    sxy = (fr * data).sum()
+    den = n * sxx - sx * sx
+    if den <= 1e-12 * n * n:
+        return a0, (sy - a0 * sx) / n
+    a = (n * sxy - sx * sy) / den
+    a = min(max(a, 0.8 * a0), 1.25 * a0)
+    b = (sy - a * sx) / n
+    return a, b
+
+
+@nb.njit(cache=True)
+def _balanced_guess(beta, w, k):
+    """Radial forces (alpha = 0) closest to weights ``w`` that balance the disk."""
+    nx = -np.cos(beta[:k])
+    ny = -np.sin(beta[:k])
+    a11 = (nx * nx).sum()
+    a12 = (nx * ny).sum()
+    a22 = (ny * ny).sum()
+    bx = (nx * w[:k]).sum()
+    by = (ny * w[:k]).sum()
+    det = a11 * a22 - a12 * a12
+    out = w[:k].copy()
+    if det > 1e-9 * (a11 + a22) ** 2:
+        lx = (a22 * bx - a12 * by) / det
+        ly = (a11 * by - a12 * bx) / det
+        out = w[:k] - lx * nx - ly * ny
+    mean = w[:k].mean()
+    for m in range(k):
+        if out[m] < 0.05 * mean:
+            out[m] = 0.05 * mean
+    return out
+
+
+@nb.njit(cache=True)
+def _cost(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, a0, b0):
+    """(cost, scale, offset, pixel sum of squares) at (ft, alpha)."""
+    k = beta.size
+    fr, _ = grid_model(xs, ys, radius, beta, alpha, ft, radius / 200.0, dark, False)
+    a, b = _intensity_fit(fr, data, fit_int, a0, b0)
+    r = b + a * fr - data
+    ss = (r * r).sum()
+    ang = beta + np.pi + alpha
+    bx = 0.0
+    by = 0.0
+    bt = 0.0
+    for m in range(k):
+        bx += ft[m] * np.cos(ang[m])
+        by += ft[m] * np.sin(ang[m])
+        bt += ft[m] * np.sin(alpha[m])
+    return ss + wb * wb * (bx * bx + by * by + bt * bt), a, b, ss
+
+
+@nb.njit(cache=True)
+def _lm(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_iter, amax, tol, a0, b0):
+    """Levenberg–Marquardt from (ft, alpha); returns (ft, alpha, scale, offset, cost,
+    pixel ss, iterations, converged)."""
+    k = beta.size
+    npar = 2 * k + 2
+    ft = ft.copy()
+    alpha = alpha.copy()
+    cost, a, b, ss = _cost(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, a0, b0)
+    lam = 1e-3
+    n = xs.size
+    jt = np.empty((npar, n + 3))
+    res = np.empty(n + 3)
+    it = 0
+    conv = False
+    while it < max_iter:
+        it += 1
+        fr, jac = grid_model(xs, ys, radius, beta, alpha, ft, radius / 200.0, dark, True)
+        for p in range(n):
+            res[p] = b + a * fr[p] - data[p]
+            for c in range(2 * k):
+                jt[c, p] = a * jac[p, c]
+            jt[2 * k, p] = fr[p]
+            jt[2 * k + 1, p] = 1.0
+        ang = beta + np.pi + alpha
+        res[n] = 0.0
+        res[n + 1] = 0.0
+        res[n + 2] = 0.0
+        for c in range(npar):
+            jt[c, n] = 0.0
+            jt[c, n + 1] = 0.0
+            jt[c, n + 2] = 0.0
+        for m in range(k):
+            cd = np.cos(ang[m])
+            sd = np.sin(ang[m])
+            res[n] += wb * ft[m] * cd
+            res[n + 1] += wb * ft[m] * sd
+            res[n + 2] += wb * ft[m] * np.sin(alpha[m])
+            jt[m, n] = wb * cd
+            jt[m, n + 1] = wb * sd
+            jt[m, n + 2] = wb * np.sin(alpha[m])
+            jt[k + m, n] = -wb * ft[m] * sd
+            jt[k + m, n + 1] = wb * ft[m] * cd
+            jt[k + m, n + 2] = wb * ft[m] * np.cos(alpha[m])
+        if not fit_int:
+            for p in range(n + 3):
+                jt[2 * k, p] = 0.0
+                jt[2 * k + 1, p] = 0.0
+        h = jt @ jt.T
+        g = jt @ res
+        improved = False
+        for _ in range(8):
+            hd = h.copy()
+            for c in range(npar):
+                hd[c, c] += lam * (h[c, c] + 1e-9)
+            step = np.linalg.solve(hd, -g)
+            nft = ft + step[:k]
+            nal = alpha + step[k:2 * k]
+            for m in range(k):
+                if nft[m] < 0.0:
+                    nft[m] = 0.0
+                if nal[m] > amax:
+                    nal[m] = amax
+                elif nal[m] < -amax:
+                    nal[m] = -amax
+            ncost, na, nb_, nss = _cost(xs, ys, data, radius, beta, nft, nal, wb, dark, fit_int,
+                                         a0, b0)
+            if ncost < cost:
+                rel = (cost - ncost) / max(cost, 1e-300)
+                ft = nft
+                alpha = nal
+                cost = ncost
+                a = na
+                b = nb_
+                ss = nss
+                lam = max(lam / 5.0, 1e-7)
+                improved = True
+                if rel < tol:
+                    conv = True
+                break
+            lam *= 8.0
+        if not improved:
+            conv = True
+            break
+        if conv:
+            break
+    return ft, alpha, a, b, cost, ss, it, conv
+
+
+@nb.njit(cache=True)
+def _intensity_guess(data):
+    """Scale and offset from the data: offset ~ 2nd percentile, scale ~ 98th - 2nd."""
+    srt = np.sort(data)
+    n = srt.size
+    lo = srt[int(0.02 * (n - 1))]
+    hi = srt[int(0.98 * (n - 1))]
+    return max(hi - lo, 1e-3), lo
+
+
+@nb.njit(cache=True)
+def _fixed_cost(xs, ys, data, radius, beta, ft, alpha, a, b, dark):
+    fr, _ = grid_model(xs, ys, radius, beta, alpha, ft, radius / 200.0, dark, False)
+    r = b + a * fr - data
+    return (r * r).sum()
+
+
+@nb.njit(cache=True)
+def _contrib(xs, ys, radius, beta_m, alpha_m, ga, gb):
+    """Stress components (A = sxx - syy, B = 2 sxy) of a unit reduced force at
+    (beta_m, alpha_m) on pixels (xs, ys), written into ``ga``, ``gb``."""
+    cb = np.cos(beta_m)
+    sb = np.sin(beta_m)
+    cd = np.cos(beta_m + np.pi + alpha_m)
+    sd = np.sin(beta_m + np.pi + alpha_m)
+    rho_min = radius / 200.0
+    for p in range(xs.size):
+        rx = xs[p] - radius * cb
+        ry = ys[p] - radius * sb
+        rho = max(np.sqrt(rx * rx + ry * ry), rho_min)
+        ux = rx / rho
+        uy = ry / rho
+        g = -(2.0 / np.pi) * (ux * cd + uy * sd) / rho
+        ga[p] = g * (ux * ux - uy * uy)
+        gb[p] = g * 2.0 * ux * uy
+
+
+@nb.njit(cache=True)
+def _local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq, amax,
+                 stride):
+    """Per-contact 2-D scans of (f, alpha) on the resolved pixels near each contact,
+    the other contacts held fixed (coarse sweep, then a fine one)."""
+    k = beta.size
+    n = xs.size
+    ft = ft.copy()
+    alpha = alpha.copy()
+    ga_all = np.empty((k, n))
+    gb_all = np.empty((k, n))
+    for m in range(k):
+        _contrib(xs, ys, radius, beta[m], alpha[m], ga_all[m], gb_all[m])
+    cbx = radius * np.cos(beta)
+    cby = radius * np.sin(beta)
+    for sweep in range(2):
+        span = 2.5 if sweep == 0 else 1.2
+        n_f = 21 if sweep == 0 else 9
+        n_a = 9 if sweep == 0 else 5
+        a_half = 0.6 if sweep == 0 else 0.1
+        for m in range(k):
+            f_c = max(ft[m], 0.02 * radius)
+            fmax = f_c * span
+            keep = np.zeros(n, dtype=np.bool_)
+            cnt = 0
+            for p in range(0, n, stride):
+                dx = xs[p] - cbx[m]
+                dy = ys[p] - cby[m]
+                r2 = dx * dx + dy * dy
+                if r2 > (near_r * radius) ** 2 or r2 < 2.0 * fmax / (np.pi * nyq):
+                    continue
+                ok = True
+                for j in range(k):
+                    if j != m:
+                        ex = xs[p] - cbx[j]
+                        ey = ys[p] - cby[j]
+                        if ex * ex + ey * ey < 2.0 * ft[j] / (np.pi * nyq):
+                            ok = False
+                            break
+                if ok:
+                    keep[p] = True
+                    cnt += 1
+            if cnt < 6:
+                continue
+            sel = np.flatnonzero(keep)
+            lx = xs[sel]
+            ly = ys[sel]
+            ld = data[sel]
+            ao = np.zeros(cnt)
+            bo = np.zeros(cnt)
+            for j in range(k):
+                if j != m:
+                    ao += ft[j] * ga_all[j][sel]
+                    bo += ft[j] * gb_all[j][sel]
+            ga = np.empty(cnt)
+            gb = np.empty(cnt)
+            best = 1e300
+            best_f = ft[m]
+            best_a = alpha[m]
+            a_c = 0.0 if sweep == 0 else alpha[m]
+            for ia in range(n_a):
+                al = a_c + a_half * (2.0 * ia / (n_a - 1) - 1.0)
+                if al > amax or al < -amax:
+                    continue
+                _contrib(lx, ly, radius, beta[m], al, ga, gb)
+                for q in range(n_f):
+                    t = f_c * span ** (2.0 * q / (n_f - 1) - 1.0)
+                    c = 0.0
+                    for p in range(cnt):
+                        aa = ao[p] + t * ga[p]
+                        bb = bo[p] + t * gb[p]
+                        sn = np.sin(np.pi * np.sqrt(aa * aa + bb * bb))
+                        v = sn * sn if dark else 1.0 - sn * sn
+                        r = b + a * v - ld[p]
+                        c += r * r
+                    if c < best:
+                        best = c
+                        best_f = t
+                        best_a = al
+            ft[m] = best_f
+            alpha[m] = best_a
+            _contrib(xs, ys, radius, beta[m], alpha[m], ga_all[m], gb_all[m])
+    return ft, alpha
+
+
+@nb.njit(cache=True)
+def _resolved(xs, ys, radius, beta, ft, fringes_per_px):
+    """Indices of the pixels where every contact's fringes are resolved: the fringe
+    density 2 ft / (pi rho^2) of a point load stays below ``fringes_per_px``."""
+    k = beta.size
+    keep = np.ones(xs.size, dtype=np.bool_)
+    for m in range(k):
+        r2 = 2.0 * max(ft[m], 0.0) / (np.pi * fringes_per_px)
+        cx = radius * np.cos(beta[m])
+        cy = radius * np.sin(beta[m])
+        for p in range(xs.size):
+            dx = xs[p] - cx
+            dy = ys[p] - cy
+            if dx * dx + dy * dy < r2:
+                keep[p] = False
+    return np.flatnonzero(keep)
+
+
+@nb.njit(cache=True)
+def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_iter,
+                amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride):
+    k = beta.size
+    var = 1.0
+    nyquist = 0.5
+    diam = 2.0 * radius
+    a0, b0 = _intensity_guess(data)
+    have_guess = ft0.sum() > 0.0
+    w = ft0.copy() if have_guess else np.ones(k)
+    base = _balanced_guess(beta, w, k)
+    base = base / base.sum()
+    sx = xs[::stride].copy()
+    sy = ys[::stride].copy()
+    sd = data[::stride].copy()
+    zero = np.zeros(k)
+    if have_guess:
+        lo = 0.6 * ft0.sum()
+        hi = 1.6 * ft0.sum()
+        npts = max(scan_n // 3, 5)
+    else:
+        lo = scan_lo * diam * k / 2.0
+        hi = scan_hi * diam * k / 2.0
+        npts = scan_n
+    costs = np.empty(npts)
+    totals = np.empty(npts)
+    a_init0 = alpha0.copy() if have_guess else zero.copy()
+    for q in range(npts):
+        t = lo * (hi / lo) ** (q / max(npts - 1, 1))
+        totals[q] = t
+        costs[q] = _fixed_cost(sx, sy, sd, radius, beta, base * t, a_init0, a0, b0, dark)
+    order = np.argsort(costs)
+    best_ft = base * totals[order[0]]
+    best_al = a_init0.copy()
+    best_cost = 1e300
+    best_ss = 1e300
+    best_a = a0
+    best_b = b0
+    total_it = 0
+    best_conv = False
+    n_lm = 0
+    for s in range(1 + n_restarts):
+        if s == 0:
+            f_init = base * totals[order[0]]
+            a_init = a_init0.copy()
+        else:
+            if np.sqrt(best_ss) < restart_res:
+                break
+            a_init = np.empty(k)
+            for m in range(k):
+                a_init[m] = 0.2 * (((m + s) % 3) - 1.0)
+            f_init = base * totals[order[min(s, npts - 1)]] if s % 2 == 1 else best_ft.copy()
+        f_init, a_init = _local_scans(xs, ys, data, radius, beta, f_init, a_init, a0, b0,
+                                      dark, 0.6, nyquist, amax, stride)
+        for _rep in range(2):
+            sel = _resolved(xs, ys, radius, beta, f_init, nyquist)
+            lx = xs[sel]
+            ly = ys[sel]
+            ld = data[sel]
+            ft, al, a, b, cost, ss, it, conv = _lm(lx, ly, ld, radius, beta, f_init, a_init,
+                                                   wb, dark, False, max_iter, amax, tol, a0, b0)
+            total_it += it
+            if fit_int:
+                ft, al, a, b, cost, ss, it2, conv = _lm(lx, ly, ld, radius, beta, ft, al, wb,
+                                                        dark, True, max_iter, amax, tol, a0, b0)
+                total_it += it2
+            f_init = ft
+            a_init = al
+        var = max(((ld - ld.mean()) ** 2).sum(), 1e-12)
+        cost = cost / var
+        n_lm += 1
+        if cost < best_cost:
+            best_cost = cost
+            best_ft = ft
+            best_al = al
+            best_a = a
+            best_b = b
+            best_ss = ss / var
+            best_conv = conv
+    return best_ft, best_al, best_a, best_b, np.sqrt(best_ss), best_conv, total_it, n_lm
+
+
+@nb.njit(cache=True, parallel=True)
+def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wbal, dark,
+                 fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo,
+                 scan_hi, stride):
+    n = radius.size
+    kmax = beta.shape[1]
+    ft_out = np.zeros((n, kmax))
+    al_out = np.zeros((n, kmax))
+    scale = np.ones(n)
+    offset = np.zeros(n)
+    resid = np.full(n, np.nan)
+    conv = np.zeros(n, dtype=np.bool_)
+    iters = np.zeros(n, dtype=np.int64)
+    starts = np.zeros(n, dtype=np.int64)
+    for i in nb.prange(n):
+        k = ncontact[i]
+        lo = offsets[i]
+        hi = offsets[i + 1]
+        if k == 0 or hi - lo < 8:
+            continue
+        wb = wbal * np.sqrt(hi - lo) / (2.0 * radius[i])
+        res = _solve_disk(xs[lo:hi], ys[lo:hi], data[lo:hi], radius[i], beta[i, :k].copy(),
+                          ft0[i, :k].copy(), alpha0[i, :k].copy(), wb, dark, fit_int, max_iter,
+                          amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride)
+        ft_out[i, :k] = res[0]
+        al_out[i, :k] = res[1]
+        scale[i] = res[2]
+        offset[i] = res[3]
+        resid[i] = res[4]
+        conv[i] = res[5]
+        iters[i] = res[6]
+        starts[i] = res[7]
+    return ft_out, al_out, scale, offset, resid, conv, iters, starts
+
+
+def solve_batch(batch: DiskBatch, settings: SolverSettings = SolverSettings()) -> dict:
+    """Solve every disk of ``batch``; returns arrays keyed ``ft`` (n, kmax) reduced
+    forces, ``alpha`` (n, kmax) rad, ``scale``, ``offset``, ``residual`` (relative:
+    sqrt(unexplained / total variance) of the masked pixels), ``lm_converged``,
+    ``iterations``, ``starts``."""
+    s = settings
+    out = _solve_batch(
+        batch.offsets.astype(np.int64), batch.xs.astype(np.float64),
+        batch.ys.astype(np.float64), batch.data.astype(np.float64),
+        batch.radius_px.astype(np.float64), batch.ncontact.astype(np.int64),
+        batch.beta.astype(np.float64), batch.ft0.astype(np.float64),
+        batch.alpha0.astype(np.float64), float(s.balance_weight), bool(s.dark),
+        bool(s.fit_intensity), int(s.max_iter), float(s.alpha_max), float(s.tol),
+        float(s.restart_residual), int(s.n_restarts), int(s.scan_points), float(s.scan_lo),
+        float(s.scan_hi), int(s.scan_stride),
+    )
+    keys = ("ft", "alpha", "scale", "offset", "residual", "lm_converged", "iterations",
+            "starts")
+    return dict(zip(keys, out))
+
+
+def pack_batch(
+    crops: list[np.ndarray], radius_px: np.ndarray, frac_xy: np.ndarray,
+    betas: list[np.ndarray], rim_frac: float = 0.1,
+    ft0: list[np.ndarray] | None = None, alpha0: list[np.ndarray] | None = None,
+) -> DiskBatch:
+    """Pack bounding-box crops (as :func:`disk_pixel_grid` lays them out, margin 1 px)
+    into a :class:`DiskBatch`, keeping the pixels inside ``(1 - rim_frac) R``.
+
+    ``frac_xy`` (n, 2): sub-pixel offset of each centre from its grid's middle pixel.
+    """
+    from granlab.core.kernels.photoelastic import disk_pixel_grid
+
+    n = len(crops)
+    kmax = max([len(b) for b in betas] + [1])
+    xs, ys, data, offsets = [], [], [], [0]
+    for c, r, (fx, fy) in zip(crops, radius_px, frac_xy):
+        dx, dy, _ = disk_pixel_grid(float(r), float(fx), float(fy))
+        if dx.shape != c.shape:
+            raise ValueError(f"crop shape {c.shape} does not match the disk grid {dx.shape}")
+        m = dx**2 + dy**2 <= ((1.0 - rim_frac) * r) ** 2
+        xs.append(dx[m])
+        ys.append(-dy[m])
+        data.append(c[m])
+        offsets.append(offsets[-1] + int(m.sum()))
+    beta = np.zeros((n, kmax))
+    f0 = np.zeros((n, kmax))
+    a0 = np.zeros((n, kmax))
+    nc = np.zeros(n, dtype=np.int64)
+    for i, b in enumerate(betas):
+        k = len(b)
+        nc[i] = k
+        beta[i, :k] = b
+        if ft0 is not None and ft0[i] is not None:
+            f0[i, :k] = ft0[i]
+        if alpha0 is not None and alpha0[i] is not None:
+            a0[i, :k] = alpha0[i]
+
+    def cat(v):
+        return np.concatenate(v) if v else np.zeros(0)
+
+    return DiskBatch(np.asarray(offsets, np.int64), cat(xs), cat(ys), cat(data),
+                     np.asarray(radius_px, float), nc, beta, f0, a0)

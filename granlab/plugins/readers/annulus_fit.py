@@ -1,0 +1,108 @@
+"""Fit the centre and wall radii of an annulus from disk positions (``centre_px: fit``).
+
+Two sources, in order of preference:
+
+- wall rows: disks flagged as touching the inner wall (``edge == -1``) and the outer
+  wall (``edge == +1``), as PeGS2's annulus variant writes them;
+- the particle cloud: per angular sector the innermost and the outermost disk.
+
+Both sets are fitted jointly as two concentric circles (linear least squares,
+``x² + y² = 2 a x + 2 b y + c_k``), with two rounds of 3·MAD outlier rejection.
+The wall radii are the fitted circles of disk centres moved by the mean disk radius
+of each set: ``R_i = ρ_inner − <r>``, ``R_o = ρ_outer + <r>``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from granlab.core.errors import DataError
+
+
+def concentric_fit(x: np.ndarray, y: np.ndarray, group: np.ndarray
+                   ) -> tuple[float, float, np.ndarray]:
+    """Least-squares concentric circles: (x_c, y_c, radius per group 0..G-1)."""
+    group = np.asarray(group, int)
+    ng = int(group.max()) + 1
+    a = np.zeros((len(x), 2 + ng))
+    a[:, 0], a[:, 1] = x, y
+    a[np.arange(len(x)), 2 + group] = 1.0
+    sol, *_ = np.linalg.lstsq(a, x * x + y * y, rcond=None)
+    xc, yc = sol[0] / 2, sol[1] / 2
+    radii = np.sqrt(np.maximum(sol[2:] + xc * xc + yc * yc, 0.0))
+    return float(xc), float(yc), radii
+
+
+def _robust_concentric(x, y, group, rounds: int = 2):
+    keep = np.ones(len(x), bool)
+    xc, yc, radii = concentric_fit(x, y, group)
+    for _ in range(rounds):
+        res = np.hypot(x - xc, y - yc) - radii[group]
+        mad = np.median(np.abs(res[keep] - np.median(res[keep]))) + 1e-9
+        new = np.abs(res) < 3 * 1.4826 * mad + 0.5
+        for g in range(len(radii)):  # never drop a whole group
+            if (new & (group == g)).sum() < 3:
+                new |= group == g
+        if new.sum() == keep.sum() and np.all(new == keep):
+            break
+        keep = new
+        xc, yc, radii = concentric_fit(x[keep], y[keep], group[keep])
+    return xc, yc, radii, keep
+
+
+def fit_annulus(x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
+                edge: np.ndarray | None = None, sectors: int = 72) -> dict:
+    """Centre and wall radii (px) of an annulus from disk centres.
+
+    Parameters
+    ----------
+    x_px, y_px, radius_px
+        (N,) disk centres and radii, pixels (several frames may be pooled).
+    edge
+        (N,) optional wall flags: -1 inner-wall row, +1 outer-wall row, 0 bulk.
+    sectors
+        angular sectors for the particle-cloud method.
+
+    Returns
+    -------
+    dict
+        ``centre_px`` [x, y], ``inner_radius_px``, ``outer_radius_px`` (wall
+        surfaces), ``method`` ("wall-rows" or "particle-cloud"), ``n_points``,
+        ``rms_px`` (residual of the fitted centres).
+    """
+    x = np.asarray(x_px, float)
+    y = np.asarray(y_px, float)
+    rad = np.asarray(radius_px, float)
+    if len(x) < 6:
+        raise DataError("too few disks to fit the annulus centre", field="geometry.centre_px")
+    if edge is not None:
+        e = np.asarray(edge)
+        inner, outer = e == -1, e == 1
+        if inner.sum() >= 3 and outer.sum() >= 3:
+            sel = inner | outer
+            grp = np.where(inner[sel], 0, 1)
+            xc, yc, radii, keep = _robust_concentric(x[sel], y[sel], grp)
+            return _result(xc, yc, radii, rad[sel], grp, keep, x[sel], y[sel], "wall-rows")
+    xc, yc = float(np.mean(x)), float(np.mean(y))
+    for _ in range(4):
+        th = np.arctan2(y - yc, x - xc)
+        rr = np.hypot(x - xc, y - yc)
+        sec = np.floor((th + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+        idx_in, idx_out = [], []
+        for s in np.unique(sec):
+            members = np.flatnonzero(sec == s)
+            idx_in.append(members[np.argmin(rr[members])])
+            idx_out.append(members[np.argmax(rr[members])])
+        idx = np.concatenate([idx_in, idx_out])
+        grp = np.r_[np.zeros(len(idx_in), int), np.ones(len(idx_out), int)]
+        xc, yc, radii, keep = _robust_concentric(x[idx], y[idx], grp)
+    return _result(xc, yc, radii, rad[idx], grp, keep, x[idx], y[idx], "particle-cloud")
+
+
+def _result(xc, yc, radii, rad, grp, keep, x, y, method) -> dict:
+    r_in = float(radii[0] - np.mean(rad[keep & (grp == 0)]))
+    r_out = float(radii[1] + np.mean(rad[keep & (grp == 1)]))
+    res = np.hypot(x - xc, y - yc) - radii[grp]
+    return {"centre_px": [float(xc), float(yc)], "inner_radius_px": r_in,
+            "outer_radius_px": r_out, "method": method, "n_points": int(keep.sum()),
+            "rms_px": float(np.sqrt(np.mean(res[keep] ** 2)))}

@@ -1,0 +1,205 @@
+"""Report sections of the model fits: paper Fig. 5 and the model comparison.
+
+``models``: v(Δr) and μ(I) of every wall with every model's prediction, the parameter
+table with confidence intervals, fit statistics and the models × experiments matrix
+(RMSE of ln v, χ²_red, AIC, ΔAIC, Akaike weights).
+``collapse``: μ θ^p against I (Kim & Kamrin), p from the ``kim-kamrin`` fit or 1/8.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from granlab.core.stages import ReportSection
+
+from .common import LINESTYLES, arr, color, column, diameter, figure, md_table, positive
+from .fits import comparison_matrix, model_stats, param_rows, predictions_by_experiment
+
+
+class ModelsSection(ReportSection):
+    """Every model against the measured speed and μ(I); parameters and comparison."""
+
+    name = "models"
+    version = "1"
+    order = 30
+    title = "Models"
+    description = "v(Δr), μ(I) with every model; parameters with intervals; comparison matrix"
+
+    def build(self, results: Any) -> dict[str, Any] | None:
+        models = results.models() or {}
+        if not models:
+            return None
+        measured, d_of = [], {}
+        for name in results.experiments:
+            vel = results.table(name, "velocity_profile")
+            meas = results.table(name, "rheology_measured")
+            if vel is None:
+                continue
+            d_of[name] = diameter(results, name)
+            measured.append({
+                "name": name, "dr_d": column(vel.assign(x=vel["dr"] / d_of[name]), "x"),
+                "r_m": column(vel, "r"),
+                "v_m_s": column(vel, "v_theta"), "v_sem_m_s": column(vel, "v_sem"),
+                "I": column(meas, "I"), "mu": column(meas, "mu"), "mu_sem": column(meas, "mu_sem"),
+                "I_sem": column(meas, "I_sem"),
+            })
+        fits, preds = {}, {}
+        for m, entry in sorted(models.items()):
+            fit = entry.get("fit") or {}
+            preds[m] = predictions_by_experiment(entry.get("predictions"), d_of)
+            fits[m] = {"params": param_rows(fit), **model_stats(fit, preds[m], measured)}
+        matrix = comparison_matrix(fits, [e["name"] for e in measured])
+        best = min((m for m in fits if fits[m].get("aic") is not None),
+                   key=lambda m: fits[m]["aic"], default=None)
+        summary = {"best_model_aic": best, "models": {
+            m: {k: f.get(k) for k in ("chi2_red", "rmse_log_v", "aic", "bic", "delta_aic",
+                                      "weight")} | {p["name"]: p["value"] for p in f["params"]}
+            for m, f in fits.items()}}
+        return {"measured": measured, "fits": fits, "predictions": preds, "matrix": matrix,
+                "summary": summary}
+
+    def figures(self, data: Mapping[str, Any]) -> dict[str, Any]:
+        exps = data["measured"]
+        models = sorted(data["fits"])
+        fig_v, axes = figure(len(exps), ncols=3, panel_size=(3.4, 2.7))
+        for ax, e in zip(axes, exps):
+            x, v, s = positive(arr(e["dr_d"]), arr(e["v_m_s"]), arr(e["v_sem_m_s"]))
+            ax.errorbar(x, v, yerr=np.nan_to_num(s), fmt="o", ms=2.5, color="k", lw=0.7,
+                        capsize=1, label="measured")
+            for j, m in enumerate(models):
+                p = data["predictions"].get(m, {}).get(e["name"])
+                if p and p.get("v_m_s"):
+                    px, pv = positive(arr(p["dr_d"]), arr(p["v_m_s"]))
+                    ax.plot(px, pv, ls=LINESTYLES[j % 6], color=color(j + 1), lw=1.2, label=m)
+            ax.set_yscale("log")
+            ax.set_title(e["name"])
+            ax.set_xlabel("Δr / d")
+            ax.set_ylabel("v (m/s)")
+        if axes:
+            axes[0].legend()
+        fig_mu, (ax,) = figure(1, panel_size=(5.5, 4.0))
+        for i, e in enumerate(exps):
+            i_num, mu = positive(arr(e["I"]), arr(e["mu"]))[:2] if e["I"] else ([], [])
+            if len(i_num):
+                ax.plot(i_num, mu, "o", ms=3, color=color(i), label=e["name"], alpha=0.8)
+        for j, m in enumerate(models):
+            xs, ys = [], []
+            for p in data["predictions"].get(m, {}).values():
+                if p.get("I") and p.get("mu"):
+                    xs.append(arr(p["I"]))
+                    ys.append(arr(p["mu"]))
+            if xs:
+                x, y = np.concatenate(xs), np.concatenate(ys)
+                ok = np.isfinite(x) & np.isfinite(y) & (x > 0)
+                order = np.argsort(x[ok])
+                ax.plot(x[ok][order], y[ok][order], ls=LINESTYLES[j % 6], color="k", lw=1,
+                        label=m)
+        ax.set_xscale("log")
+        ax.set_xlabel("I")
+        ax.set_ylabel("μ = τ/P")
+        ax.set_title("μ(I), measured and predicted")
+        ax.legend(ncols=2)
+        return {"speed": fig_v, "mu_I": fig_mu}
+
+    def markdown(self, data: Mapping[str, Any]) -> str:
+        fits = data["fits"]
+        prow = [(m, p["name"], p["value"], p.get("lo"), p.get("hi"), p.get("unit", ""))
+                for m, f in fits.items() for p in f["params"]]
+        srow = [(m, f.get("N"), f.get("k"), f.get("chi2_red"), f.get("rmse_log_v"),
+                 f.get("aic"), f.get("delta_aic"), f.get("weight"), f.get("bic"))
+                for m, f in fits.items()]
+        parts = ["### Parameters (confidence intervals from the fit)",
+                 md_table(["model", "parameter", "value", "CI low", "CI high", "unit"], prow),
+                 "### Fit statistics (all walls together)",
+                 md_table(["model", "N", "k", "χ²_red", "RMSE ln v", "AIC", "ΔAIC",
+                           "Akaike weight", "BIC"], srow)]
+        mat = data["matrix"]
+        for key, label in (("rmse_log_v", "RMSE of ln v"), ("chi2_red", "χ²_red"),
+                           ("aic", "AIC"), ("delta_aic", "ΔAIC"), ("weight", "Akaike weight")):
+            cells = mat.get(key) or {}
+            if not any(v is not None for row in cells.values() for v in row.values()):
+                continue
+            rows = [(m, *[cells[m].get(e) for e in mat["experiments"]]) for m in sorted(cells)]
+            parts += [f"### Models × experiments: {label}",
+                      md_table(["model", *mat["experiments"]], rows)]
+        return "\n\n".join(parts)
+
+
+class CollapseSection(ReportSection):
+    """μ θ^p against I: the Kim–Kamrin rescaling of the walls onto one curve."""
+
+    name = "collapse"
+    version = "1"
+    order = 40
+    title = "Rescaled μ(I): μ θ^p"
+    description = "μ θ^p against I (p fitted by kim-kamrin, else 1/8), with a collapse measure"
+
+    def build(self, results: Any) -> dict[str, Any] | None:
+        exps = []
+        for name in results.experiments:
+            m = results.table(name, "rheology_measured")
+            if m is not None:
+                exps.append({"name": name, "I": column(m, "I"), "mu": column(m, "mu"),
+                             "theta": column(m, "theta_T")})
+        if not exps:
+            return None
+        models = results.models() or {}
+        p, source = 0.125, "p = 1/8 (2-D value of Kim & Kamrin)"
+        kk = (models.get("kim-kamrin") or {}).get("fit")
+        if kk:
+            rows = {r["name"]: r for r in param_rows(kk)}
+            if "p" in rows and rows["p"]["value"] is not None:
+                p, source = float(rows["p"]["value"]), "p fitted by the kim-kamrin model"
+        spread_raw = collapse_spread(exps, 0.0)
+        spread = collapse_spread(exps, p)
+        ratio = spread / spread_raw if spread is not None and spread_raw else None
+        return {"p": p, "p_source": source, "experiments": exps,
+                "summary": {"p": p, "spread_ln_mu": spread_raw, "spread_ln_mu_theta_p": spread,
+                            "spread_ratio": ratio}}
+
+    def figures(self, data: Mapping[str, Any]) -> dict[str, Any]:
+        fig, (ax0, ax1) = figure(2)
+        p = data["p"]
+        for i, e in enumerate(data["experiments"]):
+            i_num, mu, th = arr(e["I"]), arr(e["mu"]), arr(e["theta"])
+            ok = np.isfinite(i_num) & (i_num > 0) & np.isfinite(mu) & (th > 0)
+            ax0.plot(i_num[ok], mu[ok], "o", ms=3, color=color(i), label=e["name"])
+            ax1.plot(i_num[ok], mu[ok] * th[ok] ** p, "o", ms=3, color=color(i))
+        for ax, lab in ((ax0, "μ"), (ax1, f"μ θ^{p:.3g}")):
+            ax.set_xscale("log")
+            ax.set_xlabel("I")
+            ax.set_ylabel(lab)
+        ax0.set_title("(a) μ(I)")
+        ax1.set_title("(b) rescaled")
+        ax0.legend()
+        return {"collapse": fig}
+
+    def markdown(self, data: Mapping[str, Any]) -> str:
+        s = data["summary"]
+        return (f"Exponent: {data['p_source']} (p = {s['p']:.4g}).\n\n"
+                + md_table(["measure", "value"], [
+                    ("spread of ln μ between walls at equal I", s["spread_ln_mu"]),
+                    ("spread of ln μθ^p between walls at equal I", s["spread_ln_mu_theta_p"]),
+                    ("ratio (below 1: the rescaling collapses the walls)", s["spread_ratio"])]))
+
+
+def collapse_spread(exps: list[Mapping[str, Any]], p: float, n_bins: int = 12) -> float | None:
+    """Mean over log-I bins (holding ≥ 2 walls) of the standard deviation of ln(μ θ^p)."""
+    xs, ys, ids = [], [], []
+    for k, e in enumerate(exps):
+        i_num, mu, th = arr(e["I"]), arr(e["mu"]), arr(e["theta"])
+        ok = np.isfinite(i_num) & (i_num > 0) & np.isfinite(mu) & (mu > 0) & (th > 0)
+        xs.append(np.log(i_num[ok]))
+        ys.append(np.log(mu[ok]) + p * np.log(th[ok]))
+        ids.append(np.full(int(ok.sum()), k))
+    x, y, w = np.concatenate(xs), np.concatenate(ys), np.concatenate(ids)
+    if x.size < 4:
+        return None
+    edges = np.linspace(x.min(), x.max() + 1e-12, n_bins + 1)
+    which = np.digitize(x, edges) - 1
+    spreads = [np.std(y[which == b]) for b in range(n_bins)
+               if len(set(w[which == b])) >= 2]
+    return float(np.mean(spreads)) if spreads else None

@@ -1,0 +1,117 @@
+"""From an :class:`ExperimentProfiles` to the arrays and callables the kernels need."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from granlab.core.errors import DataError
+from granlab.core.options import StageOptions, option
+from granlab.core.stages import ExperimentProfiles
+
+from .grid import interpolate_profile, smooth_profile
+
+
+class ProfileModelOptions(StageOptions):
+    """Options shared by the models that predict v(Δr) from the measured μ(r), P(r)."""
+
+    n_nodes: int = option(2001, "nodes of the fine radial grid between the outermost bins",
+                          "", ge=11, le=200_001)
+    richardson: bool = option(True, "Richardson extrapolation with the halved grid (4th order)")
+    smooth_mu_d: float = option(
+        0.0, "Gaussian smoothing (standard deviation) of the measured mu(r) before the solve; "
+        "0 = none. Use it when noisy mu(r) crosses mu_s several times", "d", ge=0)
+    mu_interp: Literal["linear", "pchip"] = option(
+        "linear", "interpolation of mu(r), P(r) between bins (constant beyond the data)")
+    wall_bins: int = option(1, "bins nearest each wall averaged for the wall boundary value",
+                            "", ge=1)
+    slip_anchor: Literal["slip_bins", "outer_wall"] = option(
+        "slip_bins", "where v = v_slip is imposed: the mean radius of the slip_bins outermost "
+        "bins (where v_slip is measured), or the outer wall R_o (rigid rotation beyond the "
+        "last bin)")
+    slip_bins: int = option(3, "bins that define v_slip (kinematics uses 3)", "", ge=1)
+
+
+@dataclass
+class ProfileInputs:
+    """One experiment's bins and interpolants, in SI units."""
+
+    r: np.ndarray  # (n,) bin radii, m
+    dr: np.ndarray  # (n,) m
+    mu_bins: np.ndarray  # (n,) stress ratio used by the model (smoothed, gaps filled)
+    pressure_bins: np.ndarray  # (n,) N/m
+    gamma_dot_bins: np.ndarray  # (n,) 1/s, measured magnitude
+    r_lo: float
+    r_hi: float
+    r_anchor: float
+    v_anchor_m_s: float
+    d_m: float
+    rho_a: float
+    mu_interp: str
+
+    def mu_fn(self, r: np.ndarray) -> np.ndarray:
+        return interpolate_profile(self.r, self.mu_bins, r, self.mu_interp)
+
+    def pressure_fn(self, r: np.ndarray) -> np.ndarray:
+        return interpolate_profile(self.r, self.pressure_bins, r, self.mu_interp)
+
+    def wall_values(self, field: np.ndarray, n_bins: int) -> tuple[float, float]:
+        """Means of ``field`` over the ``n_bins`` first and last bins (NaN ignored)."""
+        lo = np.nanmean(field[:n_bins]) if np.isfinite(field[:n_bins]).any() else 0.0
+        hi = np.nanmean(field[-n_bins:]) if np.isfinite(field[-n_bins:]).any() else 0.0
+        return float(max(lo, 0.0)), float(max(hi, 0.0))
+
+
+def _column(df, name):
+    return df[name].to_numpy(dtype=float) if df is not None and name in df.columns else None
+
+
+def pressure_on_bins(data: ExperimentProfiles, r: np.ndarray) -> np.ndarray:
+    """P on the bins: the measured table's ``pressure``, else the stress profile, else
+    ρ_A (γ̇ d / I)² from the measured I and γ̇."""
+    p = _column(data.measured, "pressure")
+    if p is not None and np.isfinite(p).sum() >= 2:
+        return p
+    if data.stress is not None and len(data.stress):
+        st = data.stress.sort_values("r")
+        return np.interp(r, st["r"].to_numpy(float), st["pressure"].to_numpy(float))
+    gd, i_num = _column(data.measured, "gamma_dot"), _column(data.measured, "I")
+    if gd is not None and i_num is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = data.areal_density_kg_m2 * (gd * data.diameter_m / i_num) ** 2
+        p[~np.isfinite(p) | (p <= 0)] = np.nan
+        if np.isfinite(p).sum() >= 2:
+            return p
+    raise DataError(f"experiment {data.name!r}: no pressure on the bins", stage="rheology",
+                    table="rheology_measured", column="pressure")
+
+
+def profile_inputs(data: ExperimentProfiles, opts: ProfileModelOptions) -> ProfileInputs:
+    """Bins, μ and P profiles, anchor of the slip for one experiment."""
+    meas = data.measured
+    r = meas["r"].to_numpy(dtype=float)
+    if len(r) < 5:
+        raise DataError(f"experiment {data.name!r}: fewer than 5 bins", stage="rheology",
+                        table="rheology_measured")
+    mu = meas["mu"].to_numpy(dtype=float)
+    if np.isfinite(mu).sum() < 2:
+        raise DataError(f"experiment {data.name!r}: fewer than two finite mu values",
+                        stage="rheology", table="rheology_measured", column="mu")
+    mu = smooth_profile(r, mu, opts.smooth_mu_d * data.diameter_m)
+    mu = interpolate_profile(r, mu, r, "linear")  # fill gaps (constant at the ends)
+    p = interpolate_profile(r, pressure_on_bins(data, r), r, "linear")
+    gd = _column(meas, "gamma_dot")
+    if gd is None:
+        gd = data.velocity["gamma_dot"].to_numpy(dtype=float)
+        gd = -gd if np.nansum(gd) < 0 else gd
+    r_lo, r_hi = float(r[0]), float(r[-1])
+    if opts.slip_anchor == "outer_wall":
+        r_anchor = float(data.outer_radius_m)
+    else:
+        r_anchor = float(np.mean(r[-opts.slip_bins:]))
+    return ProfileInputs(r=r, dr=meas["dr"].to_numpy(dtype=float), mu_bins=mu, pressure_bins=p,
+                         gamma_dot_bins=gd, r_lo=r_lo, r_hi=r_hi, r_anchor=r_anchor,
+                         v_anchor_m_s=float(data.v_slip_m_s), d_m=float(data.diameter_m),
+                         rho_a=float(data.areal_density_kg_m2), mu_interp=opts.mu_interp)

@@ -1,0 +1,171 @@
+"""Empirical slip relations v_slip(MAE): pure kernels (arrays in, numbers out, no I/O).
+
+Three forms, each a straight line ``y = a + c x`` fitted by ordinary least squares in
+its own transformed coordinates, with Gaussian scatter of constant variance in ``y``:
+
+========== ====================== ===================== ==================
+form       relation               x                     y
+========== ====================== ===================== ==================
+``semilog`` v = a + c ln(MAE)     ln(MAE)               v  (m/s)
+``exp``     ln v = a + c MAE      MAE                   ln(v / (1 m/s))
+``loglog``  ln v = a + c ln(MAE)  ln(MAE)               ln(v / (1 m/s))
+========== ====================== ===================== ==================
+
+``semilog`` is the paper's "logarithmic-like" relation (v_slip linear in log MAE,
+Fig. 6b); ``exp`` is the other semi-log reading (log v linear in MAE); ``loglog`` is a
+power law v = e^a MAE^c. The forms are compared on the same data — the likelihood of
+the measured v, so the ln v forms carry the Jacobian term −Σ ln v_i — by AIC and by the
+small-sample AICc = AIC + 2k(k+1)/(n−k−1), k = 3 (a, c, σ). With equal k the ranking by
+AIC and AICc is the same; AICc matters when comparing with predictors of other k.
+
+Prediction intervals are the OLS ones in ``y``:
+ŷ ± t_{n−2,(1+level)/2} · s · √(1 + 1/n + (x₀ − x̄)²/Sxx), s² = RSS/(n−2), mapped back to
+v (for the ln v forms the point prediction exp(ŷ) is the median of v).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy import stats
+
+FORMS = ("semilog", "exp", "loglog")
+N_PARAMS = 3  # a, c, sigma
+
+
+def _x(form: str, mae: np.ndarray) -> np.ndarray:
+    return np.asarray(mae, float) if form == "exp" else np.log(np.asarray(mae, float))
+
+
+def _y(form: str, v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, float) if form == "semilog" else np.log(np.asarray(v, float))
+
+
+def form_applicable(form: str, mae: np.ndarray, v: np.ndarray) -> str | None:
+    """None if ``form`` can be fitted to (mae, v); else the reason it cannot."""
+    if form not in FORMS:
+        return f"unknown form {form!r} (known: {', '.join(FORMS)})"
+    if form != "exp" and np.any(np.asarray(mae) <= 0):
+        return "needs MAE > 0 (ln MAE)"
+    if form != "semilog" and np.any(np.asarray(v) <= 0):
+        return "needs v_slip > 0 (ln v)"
+    return None
+
+
+@dataclass(frozen=True)
+class LineFit:
+    """An OLS line of one form, with what its intervals need.
+
+    ``a``, ``c`` and their standard errors are in the form's own coordinates
+    (see the module table); ``sigma`` is the ML scatter √(RSS/n) and ``s`` the unbiased
+    √(RSS/(n−2)); ``loglik_v`` the Gaussian log-likelihood of the measured v (Jacobian
+    included for the ln v forms); ``aic``/``aicc`` from it with k = 3.
+    """
+
+    form: str
+    n: int
+    a: float
+    c: float
+    a_se: float
+    c_se: float
+    s: float
+    sigma: float
+    rss: float
+    x_mean: float
+    sxx: float
+    loglik_v: float
+    aic: float
+    aicc: float
+
+    def as_dict(self) -> dict[str, float | int | str]:
+        return asdict(self)
+
+
+def fit_line(form: str, mae: np.ndarray, v: np.ndarray) -> LineFit:
+    """Fit one form to ``n`` walls.
+
+    Parameters
+    ----------
+    form : {"semilog", "exp", "loglog"}
+    mae : (n,) array, dimensionless
+        Excess fluctuation of each wall.
+    v : (n,) array, m/s
+        Measured slip of each wall.
+
+    Raises
+    ------
+    ValueError
+        with fewer than 3 points, a form that does not apply, or all MAE equal.
+    """
+    mae = np.asarray(mae, float)
+    v = np.asarray(v, float)
+    reason = form_applicable(form, mae, v)
+    if reason:
+        raise ValueError(f"form {form}: {reason}")
+    n = mae.size
+    if n < 3:
+        raise ValueError(f"form {form}: needs at least 3 walls, got {n}")
+    x, y = _x(form, mae), _y(form, v)
+    xm = float(x.mean())
+    sxx = float(np.sum((x - xm) ** 2))
+    if sxx <= 0:
+        raise ValueError(f"form {form}: all walls have the same MAE")
+    c = float(np.sum((x - xm) * (y - y.mean())) / sxx)
+    a = float(y.mean() - c * xm)
+    rss = float(np.sum((y - a - c * x) ** 2))
+    rss = max(rss, 1e-300 * max(1.0, float(np.sum(y**2))))
+    s = float(np.sqrt(rss / (n - 2)))
+    sigma = float(np.sqrt(rss / n))
+    loglik = -0.5 * n * (np.log(2 * np.pi * sigma**2) + 1.0)
+    if form != "semilog":
+        loglik -= float(np.sum(np.log(v)))  # density of v from that of ln v
+    k = N_PARAMS
+    aic = 2 * k - 2 * loglik
+    aicc = aic + 2 * k * (k + 1) / (n - k - 1) if n - k - 1 > 0 else float("inf")
+    return LineFit(
+        form=form, n=n, a=a, c=c,
+        a_se=float(s * np.sqrt(1.0 / n + xm**2 / sxx)), c_se=float(s / np.sqrt(sxx)),
+        s=s, sigma=sigma, rss=rss, x_mean=xm, sxx=sxx,
+        loglik_v=float(loglik), aic=float(aic), aicc=float(aicc),
+    )
+
+
+def akaike_weights(scores: np.ndarray) -> np.ndarray:
+    """exp(−Δ/2) normalised; Δ = score − min over finite scores (inf → weight 0)."""
+    scores = np.asarray(scores, float)
+    finite = np.isfinite(scores)
+    w = np.zeros_like(scores)
+    if finite.any():
+        d = scores[finite] - scores[finite].min()
+        e = np.exp(-0.5 * d)
+        w[finite] = e / e.sum()
+    return w
+
+
+def predict_line(fit: LineFit, mae: np.ndarray, level: float = 0.9
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Point prediction and prediction interval of v (m/s) at ``mae``.
+
+    Returns
+    -------
+    v, lo, hi : (m,) arrays, m/s
+        For ``semilog`` the interval is symmetric in v and may reach below zero (the
+        caller decides what a non-positive slip means); for the ln v forms, v is the
+        median exp(ŷ) and the interval is exp of the interval in ln v.
+    """
+    mae = np.asarray(mae, float)
+    x = _x(fit.form, mae) if fit.form == "exp" else np.log(np.where(mae > 0, mae, np.nan))
+    yhat = fit.a + fit.c * x
+    t = stats.t.ppf(0.5 * (1.0 + level), fit.n - 2)
+    half = t * fit.s * np.sqrt(1.0 + 1.0 / fit.n + (x - fit.x_mean) ** 2 / fit.sxx)
+    lo, hi = yhat - half, yhat + half
+    if fit.form == "semilog":
+        return yhat, lo, hi
+    return np.exp(yhat), np.exp(lo), np.exp(hi)
+
+
+def line_from_dict(d: dict) -> LineFit:
+    """Rebuild a :class:`LineFit` from :meth:`LineFit.as_dict` (e.g. read from JSON)."""
+    names = LineFit.__dataclass_fields__
+    return LineFit(**{k: d[k] for k in names})

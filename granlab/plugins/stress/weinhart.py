@@ -1,0 +1,147 @@
+"""The ``weinhart`` coarse-grainer: Goldhirsch/Weinhart contact stress, radial profiles.
+
+See docs/stages/coarse_grainer.md and :mod:`granlab.plugins.stress.kernels` for the
+conventions (compression positive, width = kernel standard deviation).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+
+from granlab.core.experiment import Experiment
+from granlab.core.geometry import polar_components
+from granlab.core.options import StageOptions, option
+from granlab.core.stages import CoarseGrainer, FrameData, StageContext
+
+from . import kernels as K
+from .common import annulus_bins, contact_vectors, frame_rows, time_average
+
+
+class WeinhartOptions(StageOptions):
+    kernel: Literal["gaussian", "lucy"] = option(
+        "gaussian", "coarse-graining function: Gaussian (cut and renormalised) or Lucy")
+    width_d: float = option(
+        1.3, "kernel width w = its standard deviation per axis (the paper's w = 1.3 d)",
+        unit="d", gt=0)
+    cutoff_w: float = option(3.0, "Gaussian cutoff radius in units of w", unit="w", gt=0)
+    bin_width_d: float = option(
+        0.65, "spacing of the radial profile points (same rings as the kinematics)",
+        unit="d", gt=0)
+    branch_points: int = option(
+        3, "Gauss-Legendre points along each half-branch", ge=1, le=16)
+    kinetic: bool = option(
+        True, "add sum m v'v' phi when trajectories carry velocities vx, vy (m/s)")
+    converged_only: bool = option(
+        False, "use only contacts whose disk fit converged (default: all contacts)")
+
+
+def _kinetic_deposits(traj: pd.DataFrame, experiment: Experiment, edges: np.ndarray,
+                      frame_pos: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    """Point deposits m v'⊗v' at disk centres; v' relative to the ring-mean flow."""
+    if traj is None or not len(traj) or not {"vx", "vy"} <= set(traj.columns):
+        return None
+    t = traj[np.isfinite(traj["vx"].to_numpy(float)) & np.isfinite(traj["vy"].to_numpy(float))]
+    if not len(t):
+        return None
+    x, y = t["x"].to_numpy(float), t["y"].to_numpy(float)
+    vr, vt = polar_components(x, y, t["vx"].to_numpy(float), t["vy"].to_numpy(float))
+    rad = t["radius"].to_numpy(float) if "radius" in t else np.full(len(t), 0.5 *
+                                                                     experiment.mean_diameter_m)
+    mass = experiment.particles.areal_density_kg_m2 * np.pi * rad**2
+    ring = np.clip(np.searchsorted(edges, np.hypot(x, y)) - 1, 0, len(edges) - 2)
+    fi = frame_pos[t["frame"].to_numpy(np.int64)]
+    key = fi * (len(edges) - 1) + ring
+    n = np.bincount(key)
+    mvr = np.bincount(key, weights=vr) / np.maximum(n, 1)
+    mvt = np.bincount(key, weights=vt) / np.maximum(n, 1)
+    dvr, dvt = vr - mvr[key], vt - mvt[key]
+    th = np.arctan2(y, x)
+    ux = dvr * np.cos(th) - dvt * np.sin(th)
+    uy = dvr * np.sin(th) + dvt * np.cos(th)
+    return fi, x, y, np.ones(len(t)), mass * ux * ux, mass * ux * uy, mass * uy * ux, \
+        mass * uy * uy
+
+
+def coarse_grain_frames(
+    contacts: pd.DataFrame, trajectories: pd.DataFrame | None, experiment: Experiment,
+    options: WeinhartOptions | None = None, table: K.RadialTable | None = None,
+) -> pd.DataFrame:
+    """Per-frame radial stress rows for all frames of ``contacts`` at once.
+
+    Columns: frame, dr, r (m), sigma_rr, sigma_tt, sigma_rt, sigma_asym (contact part +
+    kinetic part, N/m), sigma_rr_kin, sigma_tt_kin, sigma_rt_kin (kinetic part alone),
+    pressure, tau (per frame).
+    """
+    opt = options or WeinhartOptions()
+    edges, r_c = annulus_bins(experiment, opt.bin_width_d)
+    w = opt.width_d * experiment.mean_diameter_m
+    if table is None:
+        table = K.radial_table(r_c, w, opt.kernel, opt.cutoff_w)
+    cv = contact_vectors(contacts, trajectories, experiment, opt.converged_only)
+    frames = np.unique(cv["frame"])
+    if trajectories is not None and len(trajectories):
+        frames = np.unique(np.concatenate([frames, trajectories["frame"].to_numpy(np.int64)]))
+    frames = frames.astype(np.int64)
+    frame_pos = np.full(int(frames.max()) + 1 if len(frames) else 1, -1, np.int64)
+    frame_pos[frames] = np.arange(len(frames))
+    bx, by, dxx, dxy, dyx, dyy = K.contact_dyads(cv["cx"], cv["cy"], cv["xc"], cv["yc"],
+                                                 cv["fx"], cv["fy"])
+    px, py, wt, src = K.branch_deposits(cv["cx"], cv["cy"], bx, by, opt.branch_points)
+    comps = K.radial_profiles(table, frame_pos[cv["frame"]][src], len(frames), px, py, wt,
+                              dxx[src], dxy[src], dyx[src], dyy[src])
+    kin = _kinetic_deposits(trajectories, experiment, edges, frame_pos) if opt.kinetic \
+        else None
+    zero = np.zeros((len(frames), len(r_c)))
+    kin_comps = {"sigma_rr": zero, "sigma_tt": zero, "sigma_rt": zero}
+    if kin is not None:
+        kin_comps = K.radial_profiles(table, kin[0], len(frames), *kin[1:])
+    for key in ("sigma_rr", "sigma_tt", "sigma_rt"):
+        comps[key] = comps[key] + kin_comps[key]
+        comps[key + "_kin"] = kin_comps[key]
+    return frame_rows(frames, r_c, experiment.geometry.inner_radius_m, comps)
+
+
+class WeinhartCoarseGrainer(CoarseGrainer):
+    """Goldhirsch/Weinhart coarse-graining of contact (and kinetic) stress, θ-averaged."""
+
+    name = "weinhart"
+    version = "1"
+    description = ("contact stress f⊗l spread along branches (Gaussian/Lucy, w = 1.3 d), "
+                   "polar components averaged over θ")
+    Options = WeinhartOptions
+
+    def _table(self, experiment: Experiment) -> K.RadialTable:
+        _, r_c = annulus_bins(experiment, self.options.bin_width_d)
+        key = (tuple(np.round(r_c, 12)), experiment.mean_diameter_m)
+        cache = self.__dict__.setdefault("_tables", {})
+        if key not in cache:
+            w = self.options.width_d * experiment.mean_diameter_m
+            cache[key] = K.radial_table(r_c, w, self.options.kernel, self.options.cutoff_w)
+        return cache[key]
+
+    def prepare(self, ctx: StageContext) -> None:
+        self._table(ctx.experiment)
+
+    def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
+        contacts = frame.tables.get("contacts")
+        traj = frame.tables.get("trajectories")
+        if contacts is not None and not len(contacts):
+            contacts = contacts.assign(frame=pd.Series([], dtype=np.int64))
+        rows = coarse_grain_frames(contacts, traj, ctx.experiment, self.options,
+                                   self._table(ctx.experiment))
+        if not len(rows):  # a frame without any contact: zero contact stress
+            _, r_c = annulus_bins(ctx.experiment, self.options.bin_width_d)
+            zero = {k: np.zeros((1, len(r_c))) for k in (
+                "sigma_rr", "sigma_tt", "sigma_rt", "sigma_asym", "sigma_rr_kin",
+                "sigma_tt_kin", "sigma_rt_kin")}
+            rows = frame_rows(np.array([frame.frame]), r_c,
+                              ctx.experiment.geometry.inner_radius_m, zero)
+        rows["frame"] = frame.frame
+        return rows
+
+    def conclude(self, table: pd.DataFrame, ctx: StageContext) -> pd.DataFrame:
+        w = self.options.width_d * ctx.experiment.mean_diameter_m
+        return time_average(table, ctx.experiment, w, plugin=self.name)

@@ -1,0 +1,175 @@
+"""The report: report.json numbers, Markdown and self-contained HTML, determinism."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+
+import numpy as np
+import pytest
+from _runfixture import WALLS, _ToyPlugin, make_run
+from matplotlib.figure import Figure
+
+from granlab.core.hookspecs import hookimpl
+from granlab.core.plugins import Registry, make_plugin_manager
+from granlab.core.report import build_report
+from granlab.core.report_html import markdown_to_html
+from granlab.core.runview import open_run
+from granlab.core.slip import SlipOptions, run_slip
+from granlab.core.stages import ReportSection
+
+
+class ExtraSection(ReportSection):
+    name = "third-party"
+    title = "A third-party model"
+    order = 70
+
+    def build(self, results):
+        return {"n": len(results.experiments), "summary": {"n_experiments":
+                                                           len(results.experiments)}}
+
+    def figures(self, data):
+        fig = Figure(figsize=(2, 2))
+        fig.add_subplot().plot([0, 1], [0, data["n"]])
+        return {"line": fig}
+
+    def markdown(self, data):
+        return f"This section counted **{data['n']}** experiments."
+
+
+class BrokenSection(ReportSection):
+    name = "broken"
+    order = 80
+
+    def build(self, results):
+        raise RuntimeError("boom")
+
+
+class _ExtraPlugin:
+    @hookimpl
+    def register_report_sections(self, register):
+        register(ExtraSection)
+        register(BrokenSection)
+
+
+def _registry():
+    pm = make_plugin_manager(load_entry_points=False, strict=True,
+                             default_plugins=("granlab.plugins.slip", "granlab.plugins.report"),
+                             extra_plugins=[_ToyPlugin(), _ExtraPlugin()])
+    return Registry(pm)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    run_dir = make_run(tmp_path_factory.mktemp("rep") / "run")
+    # a second model, worse by 4 in AIC
+    other = run_dir / "models" / "toy-slow"
+    shutil.copytree(run_dir / "models" / "toy-decay", other)
+    fit = json.loads((other / "fit.json").read_text())
+    fit["aic"] = fit["aic"] + 4.0
+    for e in fit["per_experiment"].values():
+        e["aic"] = 2.0
+    (other / "fit.json").write_text(json.dumps(fit))
+    fit0 = json.loads((run_dir / "models" / "toy-decay" / "fit.json").read_text())
+    for i, e in enumerate(fit0["per_experiment"].values()):
+        e["aic"] = 2.0 + (i - 2)
+    (run_dir / "models" / "toy-decay" / "fit.json").write_text(json.dumps(fit0))
+    reg = _registry()
+    with pytest.warns(RuntimeWarning, match="broken"):
+        run_slip(open_run(run_dir), reg, SlipOptions(model="toy-decay"))
+        out = build_report(run_dir, reg)
+    return run_dir, out, reg
+
+
+def _snapshot(out):
+    return {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def test_same_inputs_same_bytes(built):
+    run_dir, out, reg = built
+    first = _snapshot(out)
+    with pytest.warns(RuntimeWarning):
+        build_report(run_dir, reg)
+    second = _snapshot(out)
+    assert set(first) == set(second) and len(first) >= 10
+    for k in first:
+        assert first[k] == second[k], k
+
+
+def test_html_is_self_contained(built):
+    _, out, _ = built
+    html = (out / "report.html").read_text()
+    assert not re.search(r"https?://", html)
+    assert "<script" not in html and "<link" not in html
+    srcs = re.findall(r'<img [^>]*src="([^"]+)"', html)
+    pngs = list((out / "figures").glob("*.png"))
+    assert len(srcs) == len(pngs) >= 8
+    assert all(s.startswith("data:image/png;base64,") for s in srcs)
+    md = (out / "report.md").read_text()
+    for p in pngs:
+        assert f"(figures/{p.name})" in md
+
+
+def test_report_json_numbers(built):
+    run_dir, out, _ = built
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["order"][:6] == ["kinematics", "stress", "models", "collapse", "fluctuations",
+                                "slip"]
+    assert doc["order"][-1] == "provenance"
+    slip = json.loads((run_dir / "slip" / "slip.json").read_text())
+    assert doc["summary"]["slip"] == slip["summary"]
+    assert doc["summary"]["third-party"] == {"n_experiments": 6}
+    assert doc["errors"]["broken"].startswith("RuntimeError: boom")
+    run = open_run(run_dir)
+    kin = {e["name"]: e for e in doc["sections"]["kinematics"]["data"]["experiments"]}
+    vel = run.table("SO", "velocity_profile")
+    np.testing.assert_allclose(kin["SO"]["v_m_s"], vel["v_theta"])
+    np.testing.assert_allclose(np.array(kin["SO"]["dr_d"]) * 0.01, vel["dr"])
+    assert kin["SO"]["v_slip_m_s"] == run.results("SO")["kinematics"]["v_slip_m_s"]
+
+
+def test_model_comparison_matrix(built):
+    _, out, _ = built
+    data = json.loads((out / "report.json").read_text())["sections"]["models"]["data"]
+    fits, mat = data["fits"], data["matrix"]
+    assert fits["toy-slow"]["delta_aic"] == pytest.approx(4.0)
+    assert fits["toy-decay"]["weight"] == pytest.approx(1 / (1 + np.exp(-2.0)))
+    # per experiment: toy-decay's AIC is 0, 1, 2, 3, 4, 5 against toy-slow's 2
+    for i, e in enumerate(WALLS):
+        a0, a1 = 2.0 + (i - 2), 2.0
+        assert mat["delta_aic"]["toy-decay"][e] == pytest.approx(a0 - min(a0, a1))
+        w0 = 1 / (1 + np.exp(-(a1 - a0) / 2))
+        assert mat["weight"]["toy-decay"][e] == pytest.approx(w0)
+    assert fits["toy-decay"]["params"][0] == {"name": "lam", "value": 4.0, "lo": 3.8,
+                                              "hi": 4.2, "se": None, "unit": "d",
+                                              "fixed": False}
+
+
+def test_fluctuation_line_reproduces_mae(built):
+    _, out, _ = built
+    data = json.loads((out / "report.json").read_text())["sections"]["fluctuations"]["data"]
+    for e in data["experiments"]:
+        assert e["mae_from_line"] == pytest.approx(e["mae"], rel=1e-6)
+        assert "Δr in d" in e["line_source"]
+
+
+def test_no_clock_in_report(built):
+    _, out, _ = built
+    text = (out / "report.json").read_text()
+    stamps = set(re.findall(r"\d{4}-\d{2}-\d{2}T[\d:]+", text))
+    assert stamps == {"2026-01-01T00:00:00"}
+
+
+def test_third_party_section_rendered(built):
+    _, out, _ = built
+    html = (out / "report.html").read_text()
+    assert "A third-party model" in html
+    assert "This section counted <strong>6</strong> experiments." in html
+    assert (out / "figures" / "third-party-line.png").is_file()
+
+
+def test_markdown_to_html_subset():
+    html = markdown_to_html("### T\n\n| a | b |\n|---|---|\n| 1 | <x> |\n\n- one\n- `two`\n")
+    assert "<h3>T</h3>" in html and "<td>&lt;x&gt;</td>" in html
+    assert "<li><code>two</code></li>" in html

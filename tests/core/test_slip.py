@@ -1,0 +1,121 @@
+"""The slip step: per-wall table, fit, leave-one-wall-out validation, files written."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from _runfixture import LAM_TRUE, MAE, WALLS, make_run, registry, toy_speed
+
+from granlab.core.errors import ConfigError
+from granlab.core.runview import open_run
+from granlab.core.slip import SlipOptions, coerce_options, run_slip, slip_table
+
+
+@pytest.fixture(scope="module")
+def reg():
+    return registry()
+
+
+@pytest.fixture(scope="module")
+def slip_run(tmp_path_factory, reg):
+    run_dir = make_run(tmp_path_factory.mktemp("run"))
+    run = open_run(run_dir)
+    result = run_slip(run, reg, SlipOptions(model="toy-decay",
+                                            options={"form": "semilog"}))
+    return run_dir, run, result
+
+
+def test_slip_table_reads_results(tmp_path):
+    run = open_run(make_run(tmp_path))
+    t = slip_table(run)
+    assert list(t["experiment"]) == WALLS
+    np.testing.assert_allclose(t["mae"], MAE)
+    for exp, v in zip(t["experiment"], t["v_slip"]):
+        assert v == pytest.approx(run.results(exp)["kinematics"]["v_slip_m_s"])
+
+
+def test_loo_slip_matches_independent_fit(slip_run):
+    _, run, result = slip_run
+    t = slip_table(run)
+    walls = {w["experiment"]: w for w in result["walls"]}
+    for i, exp in enumerate(t["experiment"]):
+        others = t.drop(index=i)
+        c, a = np.polyfit(np.log(others["mae"]), others["v_slip"], 1)
+        expected = a + c * np.log(t["mae"].iloc[i])
+        assert walls[exp]["v_slip_loo"] == pytest.approx(expected, rel=1e-9)
+        lo, hi = walls[exp]["v_slip_loo_lo"], walls[exp]["v_slip_loo_hi"]
+        assert lo < walls[exp]["v_slip_loo"] < hi
+        ratio = walls[exp]["v_slip_loo"] / walls[exp]["v_slip"]
+        assert walls[exp]["slip_factor"] == pytest.approx(max(ratio, 1 / ratio))
+
+
+def test_loo_profiles_and_errors(slip_run):
+    run_dir, run, result = slip_run
+    prof = pd.read_parquet(run_dir / "slip" / "loo_profiles.parquet")
+    assert set(prof["experiment"]) == set(WALLS)
+    walls = {w["experiment"]: w for w in result["walls"]}
+    for exp, g in prof.groupby("experiment"):
+        r = g["r"].to_numpy()
+        # the reference run uses the measured slip, the LOO run the predicted one
+        np.testing.assert_allclose(g["v_ref"], toy_speed(r, LAM_TRUE, walls[exp]["v_slip"]),
+                                   rtol=1e-9)
+        np.testing.assert_allclose(g["v_loo"], toy_speed(r, LAM_TRUE, walls[exp]["v_slip_loo"]),
+                                   rtol=1e-9)
+        meas = g["v_measured"].to_numpy()
+        rmse = np.sqrt(np.mean(np.log(g["v_loo"] / meas) ** 2))
+        assert walls[exp]["rmse_log_v_loo"] == pytest.approx(rmse, rel=1e-9)
+        assert walls[exp]["rmse_ratio"] == pytest.approx(
+            rmse / walls[exp]["rmse_log_v_ref"], rel=1e-9)
+        # 4 % noise in v, plus the offset of v_slip (mean of the 3 outer bins) from v(R_o)
+        assert 0.01 < walls[exp]["rmse_log_v_ref"] < 0.2
+        tail = g.sort_values("r").iloc[-3:]
+        assert walls[exp]["v_outer_factor_ref"] == pytest.approx(
+            np.exp(abs(np.log(tail["v_ref"].mean() / tail["v_measured"].mean()))))
+    s = result["summary"]
+    f = np.array([walls[w]["slip_factor"] for w in WALLS])
+    assert s["n_slip_within_factor"] == int(np.sum(f <= 1.5))
+    assert s["n_walls"] == 6
+    assert result["model"]["name"] == "toy-decay"
+
+
+def test_files_are_json_clean(slip_run):
+    run_dir, run, result = slip_run
+    text = (run_dir / "slip" / "slip.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text)["summary"] == result["summary"]
+    t = pd.read_parquet(run_dir / "slip" / "slip.parquet")
+    assert list(t["experiment"]) == WALLS
+    assert not [p for p in (run_dir / "slip").iterdir() if p.name.endswith(".tmp")]
+    assert run.slip()["status"] == "ok"
+
+
+def test_skipped_with_two_walls(tmp_path, reg):
+    run = open_run(make_run(tmp_path, n_walls=2))
+    result = run_slip(run, reg, SlipOptions(model="toy-decay"))
+    assert result["status"] == "skipped"
+    assert json.loads((tmp_path / "slip" / "slip.json").read_text())["status"] == "skipped"
+
+
+def test_no_model_still_fits_slip(tmp_path, reg):
+    run = open_run(make_run(tmp_path, with_model=False))
+    result = run_slip(run, reg, None)
+    assert result["status"] == "ok"
+    assert "model" not in result and "v_slip_loo" in result["walls"][0]
+    assert "rmse_log_v_loo" not in result["walls"][0]
+
+
+def test_options_from_config_and_errors():
+    cfg = {"stages": {"slip_predictor": {"plugin": "fluctuation-log",
+                                         "options": {"form": "loglog"}}},
+           "models": [{"name": "local"}, {"name": "bouzid"}]}
+    o = coerce_options(None, cfg)
+    assert o.options == {"form": "loglog"} and o.model == "local"
+    o2 = coerce_options(None, {"models": ["local", "nonlocal-kk"]})
+    assert o2.model == "nonlocal-kk"
+    o3 = coerce_options({"plugin": "fluctuation-log", "options": {}, "models": ["bouzid"]})
+    assert o3.model == "bouzid" and o3.plugin == "fluctuation-log"
+    with pytest.raises(ConfigError, match="stages.slip_predictor.bogus"):
+        coerce_options({"bogus": 1})

@@ -1,0 +1,115 @@
+"""The fluctuation-log slip predictor: fits, model choice, intervals, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from granlab.core.errors import ConfigError, DataError
+from granlab.core.plugins import Registry, make_plugin_manager
+from granlab.plugins.slip import FluctuationLogPredictor
+from granlab.plugins.slip.relations import akaike_weights, fit_line, predict_line
+
+MAE = np.array([0.09, 0.05, 0.03, 0.015, 0.008, 0.004])
+NAMES = [f"w{i}" for i in range(MAE.size)]
+
+
+def _truth(form, mae):
+    if form == "semilog":
+        return 3e-4 - 5e-4 * np.log(mae)
+    if form == "exp":
+        return np.exp(-5.5 - 30.0 * mae)
+    return np.exp(-11.0 - 1.1 * np.log(mae))
+
+
+def _table(v, mae=MAE):
+    return pd.DataFrame({"experiment": NAMES[: len(mae)], "mae": mae, "v_slip": v})
+
+
+def test_registered_by_name():
+    reg = Registry(make_plugin_manager(load_entry_points=False,
+                                       default_plugins=("granlab.plugins.slip",)))
+    assert "fluctuation-log" in reg.names("slip_predictor")
+    p = reg.create("slip_predictor", "fluctuation-log", {"form": "loglog"})
+    assert p.options.form == "loglog"
+    with pytest.raises(ConfigError, match="unknown option"):
+        reg.create("slip_predictor", "fluctuation-log", {"bogus": 1})
+
+
+@pytest.mark.parametrize("form", ["semilog", "exp", "loglog"])
+def test_recovers_form_and_parameters(form):
+    rng = np.random.default_rng(1)
+    v = _truth(form, MAE) * (1 + rng.normal(0, 1e-4, MAE.size))
+    fitted = FluctuationLogPredictor().fit(_table(v))
+    assert fitted["form"] == form
+    w = {f: d["weight"] for f, d in fitted["forms"].items()}
+    assert w[form] > 0.99 and sum(w.values()) == pytest.approx(1.0)
+    pred = FluctuationLogPredictor().predict(fitted, _table(v))
+    np.testing.assert_allclose(pred["v_slip_pred"], _truth(form, MAE), rtol=2e-3)
+
+
+def test_coefficients_and_likelihood_match_scipy():
+    rng = np.random.default_rng(2)
+    v = _truth("loglog", MAE) * np.exp(rng.normal(0, 0.1, MAE.size))
+    fit = fit_line("loglog", MAE, v)
+    lr = stats.linregress(np.log(MAE), np.log(v))
+    assert fit.c == pytest.approx(lr.slope) and fit.a == pytest.approx(lr.intercept)
+    assert fit.c_se == pytest.approx(lr.stderr) and fit.a_se == pytest.approx(lr.intercept_stderr)
+    # likelihood of v itself: a lognormal with the ML scatter
+    resid_sigma = np.sqrt(np.mean((np.log(v) - lr.intercept - lr.slope * np.log(MAE)) ** 2))
+    ll = stats.lognorm.logpdf(v, s=resid_sigma,
+                              scale=np.exp(lr.intercept + lr.slope * np.log(MAE))).sum()
+    assert fit.loglik_v == pytest.approx(ll)
+    assert fit.aic == pytest.approx(6 - 2 * ll)
+    assert fit.aicc == pytest.approx(6 - 2 * ll + 24 / 2)
+    semi = fit_line("semilog", MAE, v)
+    ll_s = stats.norm.logpdf(v, loc=semi.a + semi.c * np.log(MAE), scale=semi.sigma).sum()
+    assert semi.loglik_v == pytest.approx(ll_s)
+
+
+def test_prediction_interval_coverage():
+    rng = np.random.default_rng(4)
+    x0, hits, trials = 0.02, 0, 600
+    for _ in range(trials):
+        v = _truth("loglog", MAE) * np.exp(rng.normal(0, 0.2, MAE.size))
+        fit = fit_line("loglog", MAE, v)
+        _, lo, hi = predict_line(fit, np.array([x0]), level=0.9)
+        new = _truth("loglog", np.array([x0])) * np.exp(rng.normal(0, 0.2))
+        hits += bool(lo[0] <= new[0] <= hi[0])
+    assert 0.86 <= hits / trials <= 0.94
+
+
+def test_akaike_weights():
+    w = akaike_weights(np.array([10.0, 12.0, np.inf]))
+    assert w[2] == 0 and w[0] / w[1] == pytest.approx(np.e)
+
+
+def test_nonpositive_semilog_prediction_is_clipped():
+    v = _truth("semilog", MAE)
+    p = FluctuationLogPredictor({"form": "semilog", "min_slip_fraction": 0.5})
+    fitted = p.fit(_table(v))
+    out = p.predict(fitted, pd.DataFrame({"experiment": ["far"], "mae": [50.0]}))
+    assert bool(out["clipped"].iloc[0])
+    assert out["v_slip_pred"].iloc[0] == pytest.approx(0.5 * v.min())
+    assert out["v_slip_lo"].iloc[0] >= 0
+
+
+def test_zero_mae_leaves_only_exp_form():
+    mae = MAE.copy()
+    mae[0] = 0.0
+    fitted = FluctuationLogPredictor().fit(_table(_truth("exp", mae), mae))
+    assert fitted["form"] == "exp" and set(fitted["skipped"]) == {"semilog", "loglog"}
+
+
+def test_bad_tables_raise_data_error():
+    p = FluctuationLogPredictor()
+    with pytest.raises(DataError, match="v_slip"):
+        p.fit(pd.DataFrame({"experiment": ["a"], "mae": [0.1]}))
+    v = _truth("semilog", MAE)
+    v[2] = np.nan
+    with pytest.raises(DataError, match="w2"):
+        p.fit(_table(v))
+    with pytest.raises(DataError, match="at least 3"):
+        p.fit(_table(v[:2], MAE[:2]))
