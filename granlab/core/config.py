@@ -60,6 +60,7 @@ class StageChoice:
     plugin: str | None
     options: Any  # a StageOptions / pydantic model, or a plain dict when not validated yet
     explicit: bool = False  # written in the config (vs. a built-in default)
+    available: bool = True  # False: a default plugin that is not installed here
 
     def options_dict(self) -> dict[str, Any]:
         if isinstance(self.options, BaseModel):
@@ -102,6 +103,8 @@ class PipelineConfig:
     def to_dict(self) -> dict[str, Any]:
         stages = {}
         for key, ch in self.stages.items():
+            if not ch.available:
+                continue
             block: dict[str, Any] = {}
             if ch.plugin is not None:
                 block["plugin"] = ch.plugin
@@ -234,7 +237,8 @@ def _parse_plugin_block(key: str, raw: Any, registry: Any, source: Path | None) 
                 f"stages.{key}.plugin: unknown {family} plugin {name!r}; registered: {known}",
                 plugin=name, field=f"stages.{key}.plugin",
             )
-        return StageChoice(key, name, {}, explicit=False)  # default not installed: checked later
+        # a default that is not installed: an error only if a step needs it
+        return StageChoice(key, name, {}, explicit=False, available=False)
     cls = registry.get(family, name)
     options = validate_options(cls.Options, opts, f"stages.{key}.options", name)
     return StageChoice(key, name, options, explicit=explicit)

@@ -5,7 +5,8 @@ Residuals (DESIGN.md §5, issue 7):
 - speed targets (``"v_theta"``): (ln v_pred − ln v_meas)/σ_ln v with
   σ_ln v = √((v_sem/v)² + f²), ``f = log_v_floor``; bins with v ≤ 0 are left out (the
   log is undefined) for every model alike, so N is the same for all speed models;
-  a predicted v ≤ 0 is floored at ``v_pred_floor_fraction`` × max v_meas;
+  with ``min_v_over_sem`` noise-dominated bins are left out too; a predicted v ≤ 0
+  is floored at ``v_pred_floor_fraction`` × max v_meas;
 - μ targets (``"mu"``): (μ_pred − μ_meas)/√(μ_sem² + mu_floor²).
 
 Each experiment keeps its own boundary data (slip, wall values) inside the model's
@@ -60,6 +61,9 @@ class FitOptions(StageOptions):
         "speed before taking the log", "", gt=0)
     exclude_wall_d: float = option(0.0, "leave out bins closer than this to either wall", "d",
                                    ge=0)
+    min_v_over_sem: float = option(
+        0.0, "leave out speed bins with v < min_v_over_sem * v_sem (noise-dominated bins, "
+        "whose log is biased by keeping only positive values)", "", ge=0)
     fixed: dict[str, float] = option(
         {}, "fixed parameters: {'param': value} for every model that has it, or "
         "{'model.param': value} for one model")
@@ -112,6 +116,7 @@ def _observations(data: ExperimentProfiles, targets: Sequence[str], o: FitOption
     if "v_theta" in targets:
         v, sem = _measured_speed(data)
         ok = keep & np.isfinite(v) & (v > 0) & np.isfinite(sem)
+        ok &= ~(v < o.min_v_over_sem * np.nan_to_num(sem))
         v_idx = np.flatnonzero(ok)
         log_v = np.log(v[ok])
         sig_v = np.sqrt((sem[ok] / v[ok]) ** 2 + o.log_v_floor**2)
@@ -405,8 +410,20 @@ def _profile_bound(prob: _Problem, x_best: np.ndarray, chi2_min: float, j: int, 
         return float(t), True
     warm["x"] = x_best[others].copy()
     lo_t, hi_t = sorted((inside, t))
-    root = brentq(excess, lo_t, hi_t, xtol=1e-4 * step0 + 1e-12, rtol=1e-6, maxiter=40)
-    return float(root), False
+    try:
+        return float(brentq(excess, lo_t, hi_t, xtol=1e-4 * step0 + 1e-12, rtol=1e-6,
+                            maxiter=40)), False
+    except ValueError:  # the re-optimised profile is not monotone here: bisect on the sign
+        a_in, b_out = inside, t
+        for _ in range(30):
+            mid = 0.5 * (a_in + b_out)
+            if excess(mid) > 0:
+                b_out = mid
+            else:
+                a_in = mid
+            if abs(b_out - a_in) < 1e-4 * step0 + 1e-12:
+                break
+        return float(b_out), False
 
 
 def _profile_ci(prob, x_best, chi2_min, cov, delta):
@@ -507,6 +524,7 @@ def fit_model(model: RheologyModel, data: Sequence[ExperimentProfiles],
         sol = _minimise(prob, x0, sp.lo, sp.hi, prob.residuals, o.max_nfev)
         x, success, message = sol.x, bool(sol.success), str(sol.message)
     params = sp.params(x)
+    params = {p.name: params[p.name] for p in model.parameters}  # declaration order
     st = _stats(prob, params, k)
     scale = max(st["chi2_red"], 1.0) if o.scale_ci_by_chi2 else 1.0
     if k:

@@ -33,7 +33,7 @@ class FluctuationOptions(StageOptions):
         "threshold", "particle pixels: particle-channel threshold, or inside the detected "
         "disks of the frame (needs trajectories)")
     particle_threshold: float | None = option(
-        None, "particle-channel threshold in [0, 1]; None: Otsu per frame", unit="")
+        None, "particle-channel threshold in [0, 1]; None: Otsu per frame (256 bins, annulus pixels)", unit="")
     disk_margin_px: float = option(1.5, "disks mode: shrink each disk by this", unit="px")
     fit_column: Literal["F_norm", "F"] = option("F_norm", "column the linear fit uses")
     fit_start_d: float = option(1.0, "inner fit region starts at this Δr", unit="d", ge=0)
@@ -88,16 +88,15 @@ class FluctuationStage(PerFrameStage):
                             frame=frame.frame, path=frame.source or None)
         (rmap, row0, col0), edges = self._ring_map(img.shape[:2], exp)
         fc, pc = _CH[exp.optics.fringe_channel], _CH[exp.optics.particle_channel]
-        mask, thr = None, 0.0
+        n_rings = len(edges) - 1
         if self.options.particle_mask == "disks":
             mask = self._disk_mask(frame, exp, rmap.shape, row0, col0)
+            count, s1, s2 = KF.ring_sums(img, fc, pc, rmap, row0, col0, n_rings, mask=mask)
         elif self.options.particle_threshold is not None:
-            thr = self.options.particle_threshold
-        else:
-            sub = img[row0:row0 + rmap.shape[0]:4, col0:col0 + rmap.shape[1]:4]
-            chan = sub.mean(axis=2) if pc < 0 else sub[:, :, pc]
-            thr = KF.otsu_threshold(chan[rmap[::4, ::4] >= 0])
-        count, s1, s2 = KF.ring_sums(img, fc, pc, rmap, row0, col0, len(edges) - 1, thr, mask)
+            count, s1, s2 = KF.ring_sums(img, fc, pc, rmap, row0, col0, n_rings,
+                                         self.options.particle_threshold)
+        else:  # Otsu's threshold of this frame, in the same pass
+            count, s1, s2, _ = KF.ring_sums_otsu(img, fc, pc, rmap, row0, col0, n_rings)
         with np.errstate(invalid="ignore", divide="ignore"):
             fstd = np.sqrt(np.maximum(s2 - s1 * s1 / count, 0.0) / (count - 1))
         fstd = np.where(count > 1, fstd, 0.0)

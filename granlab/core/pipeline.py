@@ -132,6 +132,20 @@ class Engine:
         self.store.save_table(exp, name, df, key, meta)
         st.keys[name] = key
         self._tables[(exp, name)] = df
+        self.absorb_geometry(st, df, None)
+
+    def absorb_geometry(self, st: ExpState, df: pd.DataFrame, meta: dict | None) -> None:
+        """Apply a geometry fit a stage reported (``df.attrs["geometry_fit"]``) or stored
+        (table metadata) to the experiment, so later steps see the fitted centre."""
+        fit = df.attrs.get("geometry_fit") if hasattr(df, "attrs") else None
+        if fit and isinstance(fit, dict) and fit.get("centre_px") is not None:
+            from .kinematics import apply_geometry_fit
+
+            st.experiment = apply_geometry_fit(st.experiment, fit)
+        elif meta and st.experiment.geometry.centre_px == "fit":
+            centre = (meta.get("geometry") or {}).get("centre_px")
+            if isinstance(centre, list):
+                st.experiment = st.experiment.with_centre(tuple(centre))
 
     def cached(self, exp: str, name: str, key: str) -> bool:
         """True (and the table remembered) if the stored ``name`` has ``key``."""
@@ -139,11 +153,7 @@ class Engine:
         if df is None:
             return False
         st = self.exps[exp]
-        meta = read_table_meta(self.store.table_path(exp, name)) or {}
-        if st.experiment.geometry.centre_px == "fit" and meta.get("geometry"):
-            centre = meta["geometry"].get("centre_px")
-            if isinstance(centre, list):
-                st.experiment = st.experiment.with_centre(tuple(centre))
+        self.absorb_geometry(st, df, read_table_meta(self.store.table_path(exp, name)) or {})
         st.keys[name] = key
         self._tables[(exp, name)] = df
         return True

@@ -122,6 +122,9 @@ def render_markdown(doc: dict[str, Any], registry: Any, figures: dict[str, dict[
                    if inline else f"figures/{name}-{fig}.png")
             lines += [f"![{name} {fig}]({src})", ""]
         parts.append((entry["title"], "\n".join(lines)))
+    if doc.get("comparison"):
+        parts.append(("Comparison with the reference run",
+                      _comparison_markdown(doc["comparison"])))
     if doc["errors"]:
         errs = "\n".join(f"- `{k}`: {v}" for k, v in sorted(doc["errors"].items()))
         parts.append(("Errors", errs + "\n"))
@@ -129,9 +132,56 @@ def render_markdown(doc: dict[str, Any], registry: Any, figures: dict[str, dict[
     return body.rstrip() + "\n", parts
 
 
-def build_report(run_dir: str | Path, registry: Any = None) -> Path:
+def _leaves(obj: Any, prefix: str = "") -> dict[str, float]:
+    if isinstance(obj, dict):
+        out: dict[str, float] = {}
+        for k in sorted(obj):
+            out.update(_leaves(obj[k], f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    if isinstance(obj, (int, float)) and not isinstance(obj, bool):
+        return {prefix: float(obj)}
+    return {}
+
+
+def compare_summaries(doc: dict[str, Any], ref: dict[str, Any]) -> dict[str, Any]:
+    """Every numeric ``summary`` value present in both reports: value, reference value,
+    difference and relative difference (by the reference's magnitude)."""
+    a, b = _leaves(doc.get("summary", {})), _leaves(ref.get("summary", {}))
+    rows = []
+    for key in sorted(set(a) & set(b)):
+        diff = a[key] - b[key]
+        rel = diff / abs(b[key]) if b[key] != 0 else None
+        rows.append({"path": f"summary.{key}", "value": a[key], "reference": b[key],
+                     "difference": diff, "relative": rel})
+    rels = [abs(r["relative"]) for r in rows if r["relative"] is not None]
+    return {"reference_run": ref.get("run", {}).get("name"), "values": rows,
+            "max_abs_relative": max(rels) if rels else None,
+            "median_abs_relative": sorted(rels)[len(rels) // 2] if rels else None}
+
+
+def _g(x: Any) -> str:
+    return "–" if x is None else f"{x:.3g}"
+
+
+def _comparison_markdown(cmp: dict[str, Any]) -> str:
+    lines = [f"Numbers of this run against the reference run `{cmp['reference_run']}` "
+             "(e.g. the same pipeline from the twin's truth tables). Median |relative "
+             f"difference| {_g(cmp['median_abs_relative'])}, max "
+             f"{_g(cmp['max_abs_relative'])}.", "",
+             "| quantity | this run | reference | relative difference |", "|---|---|---|---|"]
+    for r in cmp["values"]:
+        rel = "–" if r["relative"] is None else f"{r['relative']:+.3g}"
+        lines.append(f"| `{r['path']}` | {r['value']:.4g} | {r['reference']:.4g} | {rel} |")
+    return "\n".join(lines) + "\n"
+
+
+def build_report(run_dir: str | Path, registry: Any = None,
+                 reference: str | Path | None = None) -> Path:
     """Write ``RUN_DIR/report/{report.json, report.md, report.html, figures/*.png}``.
 
+    ``reference``: another run directory whose ``report/report.json`` exists (e.g. the
+    truth-table run of the demo); the report then carries ``comparison`` (every numeric
+    summary value of both) and a section "Comparison with the reference run".
     Returns the path of ``report.json``'s folder (``RUN_DIR/report``).
     """
     if registry is None:
@@ -142,6 +192,12 @@ def build_report(run_dir: str | Path, registry: Any = None) -> Path:
     if not registry.names("report_section"):
         raise StageError("no report sections are registered", stage="report")
     doc = json.loads(json.dumps(collect(run, registry), allow_nan=False))  # as read back
+    if reference is not None:
+        ref_json = Path(reference) / "report" / "report.json"
+        if not ref_json.is_file():
+            raise StageError(f"reference run has no report at {ref_json}", stage="report",
+                             path=str(ref_json))
+        doc["comparison"] = to_jsonable(compare_summaries(doc, json.loads(ref_json.read_text())))
     out = Path(run.dir) / "report"
     figures = render_figures(doc, registry)
     text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n"

@@ -35,6 +35,7 @@ import pyarrow.parquet as pq
 from .errors import ConfigError, DataError, RunLockedError
 
 META_KEY = b"granlab"
+ATTRS_KEY = b"granlab_attrs"  # DataFrame.attrs (JSON), e.g. a reader's geometry_fit
 LOCK_NAME = ".granlab.lock"
 
 
@@ -131,6 +132,8 @@ def write_table(path: str | Path, df: pd.DataFrame, meta: Mapping[str, Any] | No
     info = {"granlab_version": granlab_version(), **dict(meta or {})}
     md = dict(table.schema.metadata or {})
     md[META_KEY] = canonical_json(info).encode()
+    if df.attrs:
+        md[ATTRS_KEY] = json.dumps(df.attrs, sort_keys=True, default=_json_default).encode()
     table = table.replace_schema_metadata(md)
     tmp = _tmp_path(path)
     try:
@@ -158,10 +161,20 @@ def read_table_meta(path: str | Path) -> dict[str, Any] | None:
 
 
 def read_table(path: str | Path) -> pd.DataFrame:
+    """A Parquet table as a DataFrame, with the ``attrs`` stored by :func:`write_table`."""
     try:
-        return pq.read_table(path).to_pandas()
+        table = pq.read_table(path)
     except (OSError, pa.ArrowException) as exc:
         raise DataError(f"cannot read Parquet table: {exc}", path=str(path)) from None
+    md = table.schema.metadata or {}
+    df = table.to_pandas()
+    df.attrs = {}
+    if ATTRS_KEY in md:
+        try:
+            df.attrs = json.loads(md[ATTRS_KEY])
+        except ValueError:
+            pass
+    return df
 
 
 # -- the lock --------------------------------------------------------------------

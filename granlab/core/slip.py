@@ -44,6 +44,9 @@ class SlipOptions(StageOptions):
         "default: the parameters fitted on all walls")
     outer_bins: int = option(3, "bins nearest the outer wall averaged for the outer-wall "
                              "speed error (the v_slip definition)", ge=1)
+    v_floor_fraction: float = option(
+        1e-3, "predicted speeds below this fraction of the wall's largest measured speed "
+        "count as that floor in the RMSE of ln v", gt=0, lt=1)
     curve_points: int = option(64, "points of the fitted relation stored for the report",
                                ge=2)
 
@@ -143,12 +146,14 @@ def summarize(per_wall: pd.DataFrame) -> dict[str, Any]:
         f = per_wall["slip_factor"].to_numpy(float)
         out.update(
             n_slip_within_factor=int(np.sum(f <= SLIP_FACTOR)),
+            fraction_slip_within_factor=float(np.mean(f <= SLIP_FACTOR)),
             slip_factor_median=float(np.nanmedian(f)), slip_factor_max=float(np.nanmax(f)),
         )
     if "rmse_log_v_loo" in per_wall:
         ratio = per_wall["rmse_ratio"].to_numpy(float)
         out.update(
             n_rmse_within_factor=int(np.sum(ratio <= RMSE_FACTOR)),
+            fraction_rmse_within_factor=float(np.mean(ratio <= RMSE_FACTOR)),
             rmse_ratio_max=float(np.nanmax(ratio)),
             rmse_ratio_median=float(np.nanmedian(ratio)),
             rmse_log_v_loo_mean=float(np.nanmean(per_wall["rmse_log_v_loo"])),
@@ -194,7 +199,7 @@ def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
                                                                  errors="ignore"),
                            on="experiment", how="left")
     profiles = None
-    if opts.loo and len(table) >= 4:
+    if opts.loo and len(table) >= 3:
         per_wall = per_wall.merge(_loo_slip(predictor, table), on="experiment", how="left")
         per_wall["slip_ratio"] = per_wall["v_slip_loo"] / per_wall["v_slip"]
         per_wall["slip_factor"] = np.exp(np.abs(np.log(per_wall["slip_ratio"])))
@@ -202,10 +207,10 @@ def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
         if model_part is not None:
             model_name, profiles, notes = model_part
             result["model"] = {"name": model_name, **notes}
-            errs = profile_errors(profiles, opts.outer_bins)
+            errs = profile_errors(profiles, opts.outer_bins, opts.v_floor_fraction)
             per_wall = per_wall.merge(errs, on="experiment", how="left")
     elif opts.loo:
-        result["loo_skipped"] = "leave-one-out needs at least 4 walls"
+        result["loo_skipped"] = "leave-one-out needs at least 3 walls"
     result.update(fit=fitted, curve=_curve(predictor, fitted, table, opts.curve_points),
                   walls=per_wall.to_dict(orient="records"), summary=summarize(per_wall))
     result = to_jsonable(result)

@@ -4,8 +4,9 @@ Used by :func:`granlab.core.slip.run_slip`. For each wall the model (its paramet
 fitted on the run, or refitted without that wall) is run twice with the wall's own
 stress fields: with the slip predicted by the others (``v_loo``) and with the measured
 slip (``v_ref``, the reference). Errors: RMSE of ln v against the measured v(Δr) over
-the bins where both are positive, and the factor between predicted and measured speed
-at the outer wall (mean of the ``outer_bins`` outermost bins, the v_slip definition).
+the bins with a positive measured speed (predictions below a floor count as the
+floor), and the factor between predicted and measured speed at the outer wall (mean of
+the ``outer_bins`` outermost bins, the v_slip definition).
 """
 
 from __future__ import annotations
@@ -79,13 +80,14 @@ def predict_profile(model: Any, params: Mapping[str, float], data: ExperimentPro
 
 
 def _on_radii(pred: pd.DataFrame, r: np.ndarray) -> np.ndarray:
-    """Predicted v_theta interpolated (in ln v) onto radii ``r``; NaN outside."""
+    """Predicted v_theta interpolated linearly onto radii ``r`` (the model predicts on the
+    measured radii, so this is mostly the identity); NaN outside its range."""
     p = pred.sort_values("r")
     pr, pv = p["r"].to_numpy(float), p["v_theta"].to_numpy(float)
-    ok = np.isfinite(pv) & (pv > 0)
+    ok = np.isfinite(pv)
     if ok.sum() < 2:
         return np.full(r.shape, np.nan)
-    out = np.exp(np.interp(r, pr[ok], np.log(pv[ok])))
+    out = np.interp(r, pr[ok], pv[ok])
     out[(r < pr[ok][0] - 1e-12) | (r > pr[ok][-1] + 1e-12)] = np.nan
     return out
 
@@ -154,25 +156,35 @@ def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any
     return name, table, notes
 
 
-def _rmse_ln(pred: np.ndarray, meas: np.ndarray) -> float:
-    ok = np.isfinite(pred) & np.isfinite(meas) & (pred > 0) & (meas > 0)
+def _rmse_ln(pred: np.ndarray, meas: np.ndarray, floor: float) -> tuple[float, int]:
+    """RMSE of ln v over the bins with a positive measured speed; predicted speeds below
+    ``floor`` (m/s) count as ``floor``. Also the number of floored bins."""
+    ok = np.isfinite(pred) & np.isfinite(meas) & (meas > 0)
     if not ok.any():
-        return float("nan")
-    return float(np.sqrt(np.mean((np.log(pred[ok]) - np.log(meas[ok])) ** 2)))
+        return float("nan"), 0
+    p = np.maximum(pred[ok], floor)
+    return (float(np.sqrt(np.mean((np.log(p) - np.log(meas[ok])) ** 2))),
+            int(np.sum(pred[ok] < floor)))
 
 
-def profile_errors(profiles: pd.DataFrame, outer_bins: int = 3) -> pd.DataFrame:
-    """Per experiment: RMSE of ln v (LOO and reference), their ratio, outer-wall factors."""
+def profile_errors(profiles: pd.DataFrame, outer_bins: int = 3,
+                   v_floor_fraction: float = 1e-3) -> pd.DataFrame:
+    """Per experiment: RMSE of ln v (LOO and reference), their ratio, outer-wall factors.
+
+    Predicted speeds below ``v_floor_fraction`` × the wall's largest measured speed (a
+    model that stops the flow, or reverses it) count as that floor, so a prediction
+    that fails in the creeping region is penalised, not dropped."""
     rows = []
     for exp, g in profiles.groupby("experiment", sort=False):
         g = g.sort_values("r")
         meas = g["v_measured"].to_numpy(float)
+        floor = v_floor_fraction * float(np.nanmax(np.abs(meas))) if len(meas) else 0.0
         row: dict[str, Any] = {"experiment": exp, "n_bins": int(np.isfinite(meas).sum())}
         for kind in ("loo", "ref"):
             pred = g[f"v_{kind}"].to_numpy(float)
-            row[f"rmse_log_v_{kind}"] = _rmse_ln(pred, meas)
+            row[f"rmse_log_v_{kind}"], row[f"n_floored_{kind}"] = _rmse_ln(pred, meas, floor)
             tail = slice(max(0, len(g) - outer_bins), len(g))
-            vm, vp = np.nanmean(meas[tail]), np.nanmean(pred[tail])
+            vm, vp = np.nanmean(meas[tail]), max(float(np.nanmean(pred[tail])), floor)
             ratio = vp / vm if vm > 0 and vp > 0 else float("nan")
             row[f"v_outer_pred_{kind}"] = float(vp)
             row[f"v_outer_factor_{kind}"] = float(np.exp(abs(np.log(ratio))))

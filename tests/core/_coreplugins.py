@@ -18,7 +18,7 @@ from granlab.core.errors import DataError
 from granlab.core.hookspecs import hookimpl
 from granlab.core.options import option
 from granlab.core.plugins import Registry, make_plugin_manager
-from granlab.core.stages import CoarseGrainer, ForceSolver, StageOptions, Tracker
+from granlab.core.stages import CoarseGrainer, ForceSolver, Reader, StageOptions, Tracker
 
 
 class PairSolver(ForceSolver):
@@ -114,7 +114,23 @@ class CopyTracker(Tracker):
         return out
 
 
+class CsvTrajectories(Reader):
+    """Trajectories from a CSV file with granlab's column names."""
+
+    name = "csv-trajectories-test"
+    kind = "table"
+    produces = "trajectories"
+    suffixes = (".csv",)
+
+    def read_table(self, path, experiment):
+        return pd.read_csv(path)
+
+
 class CorePlugins:
+    @hookimpl
+    def register_readers(self, register):
+        register(CsvTrajectories)
+
     @hookimpl
     def register_force_solvers(self, register):
         register(PairSolver)

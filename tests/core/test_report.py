@@ -173,3 +173,23 @@ def test_markdown_to_html_subset():
     html = markdown_to_html("### T\n\n| a | b |\n|---|---|\n| 1 | <x> |\n\n- one\n- `two`\n")
     assert "<h3>T</h3>" in html and "<td>&lt;x&gt;</td>" in html
     assert "<li><code>two</code></li>" in html
+
+
+def test_comparison_with_reference_run(built, tmp_path):
+    run_dir, out, reg = built
+    ref_dir = make_run(tmp_path / "truth", seed=11)
+    with pytest.warns(RuntimeWarning):
+        run_slip(open_run(ref_dir), reg, SlipOptions(model="toy-decay"))
+        build_report(ref_dir, reg)
+        build_report(run_dir, reg, reference=ref_dir)
+    doc = json.loads((out / "report.json").read_text())
+    ref = json.loads((ref_dir / "report" / "report.json").read_text())
+    rows = {r["path"]: r for r in doc["comparison"]["values"]}
+    row = rows["summary.kinematics.v_slip_m_s.SI"]
+    assert row["value"] == doc["summary"]["kinematics"]["v_slip_m_s"]["SI"]
+    assert row["reference"] == ref["summary"]["kinematics"]["v_slip_m_s"]["SI"]
+    assert row["relative"] == pytest.approx(row["value"] / row["reference"] - 1)
+    assert "summary.slip.n_walls" in rows
+    assert "Comparison with the reference run" in (out / "report.html").read_text()
+    with pytest.warns(RuntimeWarning):
+        build_report(run_dir, reg)  # leave the shared fixture as it was

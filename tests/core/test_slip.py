@@ -7,11 +7,15 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from _runfixture import LAM_TRUE, MAE, WALLS, make_run, registry, toy_speed
+from _runfixture import LAM_TRUE, MAE, WALLS, _ToyPlugin, make_run, registry, toy_speed
 
 from granlab.core.errors import ConfigError
+from granlab.core.hookspecs import hookimpl
+from granlab.core.plugins import Registry, make_plugin_manager
 from granlab.core.runview import open_run
 from granlab.core.slip import SlipOptions, coerce_options, run_slip, slip_table
+from granlab.core.slip_loo import profile_errors
+from granlab.core.stages import SlipPredictor
 
 
 @pytest.fixture(scope="module")
@@ -119,3 +123,68 @@ def test_options_from_config_and_errors():
     assert o3.model == "bouzid" and o3.plugin == "fluctuation-log"
     with pytest.raises(ConfigError, match="stages.slip_predictor.bogus"):
         coerce_options({"bogus": 1})
+
+
+class MeanSlip(SlipPredictor):
+    """A baseline predictor: the mean slip of the training walls."""
+
+    name, version = "mean-slip", "1"
+
+    def fit(self, table):
+        return {"mean": float(table["v_slip"].mean())}
+
+    def predict(self, fitted, table):
+        m = fitted["mean"]
+        return pd.DataFrame({"experiment": table["experiment"], "v_slip_pred": m,
+                             "v_slip_lo": m / 2, "v_slip_hi": m * 2})
+
+
+class _MeanPlugin:
+    @hookimpl
+    def register_slip_predictors(self, register):
+        register(MeanSlip)
+
+
+def test_another_predictor_same_tables(tmp_path):
+    pm = make_plugin_manager(load_entry_points=False, default_plugins=("granlab.plugins.slip",),
+                             extra_plugins=[_ToyPlugin(), _MeanPlugin()])
+    run = open_run(make_run(tmp_path))
+    result = run_slip(run, Registry(pm), {"plugin": "mean-slip", "options": {},
+                                          "models": ["toy-decay"]})
+    t = slip_table(run)
+    walls = {w["experiment"]: w for w in result["walls"]}
+    for i, exp in enumerate(t["experiment"]):
+        assert walls[exp]["v_slip_loo"] == pytest.approx(t["v_slip"].drop(index=i).mean())
+        assert walls[exp]["rmse_log_v_loo"] > 0
+    assert result["predictor"]["name"] == "mean-slip"
+    assert result["summary"]["n_walls"] == 6
+
+
+def test_three_walls_loo_on_pairs(tmp_path, reg):
+    """The reduced demo has 3 walls: each is predicted from the line through the other two."""
+    run = open_run(make_run(tmp_path, n_walls=3))
+    result = run_slip(run, reg, SlipOptions(model="toy-decay"))
+    t = slip_table(run)
+    walls = {w["experiment"]: w for w in result["walls"]}
+    for i, exp in enumerate(t["experiment"]):
+        o = t.drop(index=i)
+        c = np.diff(o["v_slip"].to_numpy())[0] / np.diff(np.log(o["mae"].to_numpy()))[0]
+        expected = o["v_slip"].iloc[0] + c * (np.log(t["mae"].iloc[i]) - np.log(o["mae"].iloc[0]))
+        assert walls[exp]["v_slip_loo"] == pytest.approx(expected)
+        assert walls[exp]["v_slip_loo_lo"] is None
+    assert result["summary"]["n_walls"] == 3
+    assert 0 <= result["summary"]["fraction_slip_within_factor"] <= 1
+
+
+def test_profile_errors_floor_stopped_flow():
+    """A model that stops the flow near the wall is penalised at the floor, not dropped."""
+    meas = np.array([1e-2, 1e-3, 1e-4, 1e-5])
+    prof = pd.DataFrame({"experiment": "w", "dr": np.arange(4.0), "r": 1 + np.arange(4.0),
+                         "v_measured": meas, "v_sem": 0.0,
+                         "v_loo": [1e-2, 1e-3, 0.0, -1e-4], "v_ref": meas})
+    e = profile_errors(prof, outer_bins=2, v_floor_fraction=1e-3).iloc[0]
+    floor = 1e-5
+    expected = np.sqrt(np.mean(np.log(np.array([1e-2, 1e-3, floor, floor]) / meas) ** 2))
+    assert e["rmse_log_v_loo"] == pytest.approx(expected)
+    assert e["n_floored_loo"] == 2 and e["rmse_log_v_ref"] == 0
+    assert e["v_outer_factor_loo"] == pytest.approx(np.mean(meas[2:]) / floor)

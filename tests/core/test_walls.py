@@ -9,8 +9,13 @@ import pytest
 
 from granlab.core.errors import ConfigError
 from granlab.core.walls import (
-    PAPER_DIAMETERS_M, PAPER_FRACTIONS, area_between, catalogue, catalogue_summary,
-    feature_offset, get_wall,
+    PAPER_DIAMETERS_M,
+    PAPER_FRACTIONS,
+    area_between,
+    catalogue,
+    catalogue_summary,
+    feature_offset,
+    get_wall,
 )
 
 PAPER_COUNTS = {"SI": 1784, "SO": 1740, "smooth": 1715, "LI": 1747, "LO": 1724,

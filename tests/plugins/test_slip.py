@@ -111,5 +111,15 @@ def test_bad_tables_raise_data_error():
     v[2] = np.nan
     with pytest.raises(DataError, match="w2"):
         p.fit(_table(v))
-    with pytest.raises(DataError, match="at least 3"):
-        p.fit(_table(v[:2], MAE[:2]))
+    with pytest.raises(DataError, match="at least 2"):
+        p.fit(_table(v[:1], MAE[:1]))
+
+
+def test_two_walls_exact_line_without_interval():
+    v = _truth("semilog", MAE[:2])
+    p = FluctuationLogPredictor()
+    fitted = p.fit(_table(v, MAE[:2]))
+    assert fitted["form"] == "semilog" and "selection" in fitted["skipped"]
+    out = p.predict(fitted, pd.DataFrame({"experiment": ["x"], "mae": [0.02]}))
+    assert out["v_slip_pred"].iloc[0] == pytest.approx(_truth("semilog", np.array([0.02]))[0])
+    assert np.isnan(out["v_slip_lo"].iloc[0]) and np.isnan(out["v_slip_hi"].iloc[0])

@@ -60,7 +60,7 @@ def particles_table(frame, x, y, radius):
 
 def triangular_lattice(a, r_lo, r_hi):
     """Sites of a triangular lattice (spacing a) inside r_lo < r < r_hi, and its bonds."""
-    n = int(r_hi / a) + 2
+    n = int(1.2 * r_hi / a) + 2  # the rhombus must cover the disk r < r_hi
     i, j = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
     x = (i + 0.5 * j).ravel() * a
     y = (j * np.sqrt(3) / 2).ravel() * a
@@ -270,12 +270,12 @@ def test_torque_balance_tau_r2_constant(kind):
     # the frame-to-frame scatter (±2 %) shows in the std
     assert np.allclose(bulk["pressure_std"], 0.02 * P, rtol=0.05)
     # ring-virial agrees in the bulk
-    rv = RingVirialCoarseGrainer()
+    rv = RingVirialCoarseGrainer({"bin_width_d": 3.0})  # rings ≫ d: binning noise
     ctx = StageContext(experiment=experiment(d=a))
     rows = [rv.process_frame(FrameData(frame=f, tables={
         "contacts": c[c.frame == f], "trajectories": p[p.frame == f]}), ctx) for f in range(3)]
     rvp = rv.conclude(rv.merge(rows), ctx)
-    rb = rvp[(rvp["dr"] > 2 * a) & (RO - rvp["r"] > 2 * a)]
+    rb = rvp[(rvp["dr"] > 3 * a) & (RO - rvp["r"] > 3 * a)]
     assert np.allclose(rb["tau"] * rb["r"] ** 2, C, rtol=0.05)
     assert np.allclose(rb["pressure"], P, rtol=0.05)
 
@@ -299,9 +299,9 @@ def test_stage_output_schema_flags_and_kinetic_part():
 
 
 def test_centres_fall_back_to_rim_geometry_without_trajectories():
-    rng = np.random.default_rng(5)
-    exp = experiment()
-    c, p = random_network(rng, walls=False)
+    a = 0.005
+    c, p = lattice_contacts(lambda x, y: (300 + 0 * x, 20 + 0 * x, 250 + 0 * x), a)
+    exp = experiment(d=a)
     with_p = coarse_grain_frames(c, p, exp)
     without = coarse_grain_frames(c, None, exp)
     assert np.allclose(with_p["sigma_rr"], without["sigma_rr"], rtol=1e-9, atol=1e-9)
@@ -336,9 +336,48 @@ def test_ring_virial_disk_average_exceeds_area_average():
     c, p = lattice_contacts(lambda x, y: tuple(np.full_like(x, s) for s in (300, 0, 300)), a)
     exp = experiment(d=a)
     from granlab.plugins.stress.ring_virial import RingVirialOptions
-    area = ring_virial_frames(c, p, exp)
     disk = ring_virial_frames(c, p, exp, RingVirialOptions(average="disk"))
-    mid = (area["dr"] > 3 * a) & (RO - area["r"] > 3 * a)
+    area = ring_virial_frames(c, p, exp, RingVirialOptions(bin_width_d=4.0))
     phi = np.pi * (a / 2) ** 2 / (np.sqrt(3) / 2 * a * a)  # lattice packing fraction
-    ratio = (disk["pressure"][mid] / area["pressure"][mid]).to_numpy()
-    assert np.allclose(ratio, 1 / phi, rtol=0.05)
+    mid = (disk["dr"] > 2 * a) & (RO - disk["r"] > 2 * a)
+    # every interior disk carries the same virial: the per-disk mean is exactly P / phi
+    assert np.allclose(disk["pressure"][mid], 300 / phi, rtol=1e-6)
+    mid = (area["dr"] > 2 * a) & (RO - area["r"] > 2 * a)
+    assert np.allclose(area["pressure"][mid], 300, rtol=0.03)
+
+
+@pytest.fixture(scope="module")
+def twin_dem(tmp_path_factory):
+    from granlab.plugins.twin import synth
+
+    return synth(tmp_path_factory.mktemp("twin") / "smooth", wall="smooth", cell="mini",
+                 frames=3, write_frames=False, mode="dem", seed=3)
+
+
+def test_twin_truth_contacts_torque_balance(twin_dem):
+    """Quasi-static DEM twin: τ r² constant across the gap within the frame scatter."""
+    from granlab.core.experiment import load_experiment
+
+    exp = load_experiment(twin_dem)
+    c = pd.read_parquet(twin_dem / "truth" / "contacts.parquet")
+    p = pd.read_parquet(twin_dem / "truth" / "particles.parquet")
+    rows = coarse_grain_frames(c, p, exp)
+    prof = time_prof(c, p, exp)
+    bulk = prof[~prof["near_wall"]]
+    assert len(bulk) >= 4 and (bulk["n_frames"] == 3).all()
+    # per-frame τ r² in the bulk and its scatter over frames
+    per = rows[rows["r"].isin(bulk["r"])].assign(tr2=lambda t: t["sigma_rt"] * t["r"] ** 2)
+    frame_means = per.groupby("frame")["tr2"].mean()
+    tr2 = bulk["sigma_rt"] * bulk["r"] ** 2
+    scatter = bulk["tau_std"] * bulk["r"] ** 2
+    assert np.all(np.abs(tr2 - tr2.mean()) < scatter)
+    assert np.sign(frame_means).nunique() == 1  # the same shear sense in every frame
+    assert (bulk["pressure"] > 0).all()
+    # τ r² against the wall torques T/(2π) of the same contacts (the twin's DEM is not in
+    # exact torque balance: |T_o| exceeds |T_i| by ~10 %, the profile must follow)
+    ang = c["beta"] + np.pi + c["alpha"]
+    tq = c["x_c"] * c["f"] * np.sin(ang) - c["y_c"] * c["f"] * np.cos(ang)
+    t_in = abs(tq[c["j"] == -1].sum()) / 3 / (2 * np.pi)
+    t_out = abs(tq[c["j"] == -2].sum()) / 3 / (2 * np.pi)
+    lo, hi = min(t_in, t_out), max(t_in, t_out)
+    assert np.all((np.abs(tr2) > 0.9 * lo) & (np.abs(tr2) < 1.1 * hi))

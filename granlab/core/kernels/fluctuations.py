@@ -40,37 +40,100 @@ def ring_map(
     return idx.astype(np.int16), row0, col0
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pixel(image, y, x, c):
+    if c >= 0:
+        return np.float64(image[y, x, c])
+    return (np.float64(image[y, x, 0]) + image[y, x, 1] + image[y, x, 2]) / 3.0
+
+
 @numba.njit(cache=True, nogil=True)
 def _sums(image, fringe_c, particle_c, rmap, row0, col0, threshold, mask, use_mask, n_rings):
-    count = np.zeros(n_rings, np.int64)
+    count = np.zeros(n_rings, np.float64)
     s1 = np.zeros(n_rings, np.float64)
     s2 = np.zeros(n_rings, np.float64)
     h, w = rmap.shape
     for y in range(h):
-        for x in range(w):
+        x0 = 0  # skip the rows' parts outside the outer ring edge
+        while x0 < w and rmap[y, x0] < 0:
+            x0 += 1
+        x1 = w
+        while x1 > x0 and rmap[y, x1 - 1] < 0:
+            x1 -= 1
+        for x in range(x0, x1):
             k = rmap[y, x]
             if k < 0:
                 continue
             if use_mask:
-                if mask[y, x] == 0:
-                    continue
-            else:
-                if particle_c >= 0:
-                    p = image[row0 + y, col0 + x, particle_c]
-                else:
-                    p = (image[row0 + y, col0 + x, 0] + image[row0 + y, col0 + x, 1]
-                         + image[row0 + y, col0 + x, 2]) / 3.0
-                if p <= threshold:
-                    continue
-            if fringe_c >= 0:
-                g = np.float64(image[row0 + y, col0 + x, fringe_c])
-            else:
-                g = (np.float64(image[row0 + y, col0 + x, 0]) + image[row0 + y, col0 + x, 1]
-                     + image[row0 + y, col0 + x, 2]) / 3.0
-            count[k] += 1
+                m = 1.0 if mask[y, x] != 0 else 0.0
+            else:  # branch-free: the test is a 0/1 weight
+                m = np.float64(_pixel(image, row0 + y, col0 + x, particle_c) > threshold)
+            g = _pixel(image, row0 + y, col0 + x, fringe_c) * m
+            count[k] += m
             s1[k] += g
             s2[k] += g * g
+    return count.astype(np.int64), s1, s2
+
+
+@numba.njit(cache=True, nogil=True)
+def _hist_sums(image, fringe_c, particle_c, rmap, row0, col0, n_rings, n_bins):
+    count = np.zeros((n_rings, n_bins), np.float64)
+    s1 = np.zeros((n_rings, n_bins), np.float64)
+    s2 = np.zeros((n_rings, n_bins), np.float64)
+    h, w = rmap.shape
+    for y in range(h):
+        x0 = 0
+        while x0 < w and rmap[y, x0] < 0:
+            x0 += 1
+        x1 = w
+        while x1 > x0 and rmap[y, x1 - 1] < 0:
+            x1 -= 1
+        for x in range(x0, x1):
+            k = rmap[y, x]
+            if k < 0:
+                continue
+            p = _pixel(image, row0 + y, col0 + x, particle_c)
+            b = min(max(int(p * n_bins), 0), n_bins - 1)
+            g = _pixel(image, row0 + y, col0 + x, fringe_c)
+            count[k, b] += 1.0
+            s1[k, b] += g
+            s2[k, b] += g * g
     return count, s1, s2
+
+
+def ring_sums_otsu(
+    image: np.ndarray, fringe_channel: int, particle_channel: int, rmap: np.ndarray,
+    row0: int, col0: int, n_rings: int, n_bins: int = 256,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """:func:`ring_sums` with Otsu's threshold of the particle channel, in one pass.
+
+    The pass accumulates the sums per ring and per particle-intensity bin (``n_bins``
+    bins on [0, 1]); Otsu's threshold of the annulus' particle-channel histogram then
+    selects the bins that are particle pixels. Returns count, s1, s2 (n_rings,) and the
+    threshold (a bin edge).
+    """
+    c, s1, s2 = _hist_sums(image, int(fringe_channel), int(particle_channel), rmap,
+                           int(row0), int(col0), int(n_rings), int(n_bins))
+    b = otsu_bin(c.sum(axis=0))
+    return (c[:, b:].sum(axis=1).astype(np.int64), s1[:, b:].sum(axis=1),
+            s2[:, b:].sum(axis=1), b / n_bins)
+
+
+def otsu_bin(hist: np.ndarray) -> int:
+    """First foreground bin by Otsu's method on histogram counts (n_bins,).
+
+    The between-class variance is maximal over the whole empty gap between two well
+    separated modes: the middle of that plateau is taken, not its first edge.
+    """
+    p = np.asarray(hist, float) / max(float(np.sum(hist)), 1.0)
+    centres = (np.arange(len(p)) + 0.5) / len(p)
+    w0 = np.cumsum(p)
+    m0 = np.cumsum(p * centres)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        between = (m0[-1] * w0 - m0) ** 2 / (w0 * (1.0 - w0))
+    between[~np.isfinite(between)] = -1.0
+    top = np.flatnonzero(between >= between.max() * (1.0 - 1e-9))
+    return int(round(0.5 * (top[0] + top[-1]))) + 1
 
 
 def ring_sums(
@@ -100,17 +163,9 @@ def ring_sums(
 
 
 def otsu_threshold(values: np.ndarray, bins: int = 256) -> float:
-    """Otsu's threshold of ``values`` in [0, 1] (between-class variance maximum)."""
-    hist, edges = np.histogram(np.clip(values, 0.0, 1.0), bins=bins, range=(0.0, 1.0))
-    p = hist.astype(float) / max(hist.sum(), 1)
-    centres = 0.5 * (edges[:-1] + edges[1:])
-    w0 = np.cumsum(p)
-    m0 = np.cumsum(p * centres)
-    mt = m0[-1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        between = (mt * w0 - m0) ** 2 / (w0 * (1.0 - w0))
-    between[~np.isfinite(between)] = -1.0
-    return float(edges[int(np.argmax(between)) + 1])
+    """Otsu's threshold of ``values`` in [0, 1] (a bin edge; see :func:`otsu_bin`)."""
+    hist, _ = np.histogram(np.clip(values, 0.0, 1.0), bins=bins, range=(0.0, 1.0))
+    return otsu_bin(hist) / bins
 
 
 def disk_mask(

@@ -105,7 +105,7 @@ class HoughDetector(Detector):
         canny_high: float = option(60.0, "upper Canny threshold of the Hough transform "
                                    "(channel stretched to 0..255)", gt=0)
         accumulator: float = option(
-            0.45, "Hough accumulator threshold as a fraction of the rim length 2πr of the "
+            0.3, "Hough accumulator threshold as a fraction of the rim length 2πr of the "
             "Hough image", gt=0, le=1)
         per_class: bool = option(True, "one Hough pass per size class (False: one pass "
                                  "over all radii)")

@@ -31,8 +31,11 @@ class TrackpyLocateDetector(Detector):
         separation_factor: float = option(
             0.9, "minimum separation as a fraction of the smallest disk diameter", gt=0)
         minmass_fraction: float = option(
-            0.3, "minmass as a fraction of the median feature mass", ge=0, lt=1)
-        preprocess: bool = option(True, "trackpy band-pass preprocessing")
+            0.2, "minmass as a fraction of the median feature mass", ge=0, lt=1)
+        preprocess: bool = option(False, "trackpy band-pass preprocessing")
+        blur_fraction: float = option(
+            0.3, "Gaussian blur (std, fraction of the smallest radius) applied first so a "
+            "flat-topped disk becomes a peaked blob trackpy can centre (0: none)", ge=0)
         class_tolerance: float = option(0.35, "relative radius tolerance of a class", gt=0)
 
     def detect_arrays(self, channel: np.ndarray, experiment: Experiment) -> dict[str, np.ndarray]:
@@ -41,7 +44,12 @@ class TrackpyLocateDetector(Detector):
         o = self.options
         radii = class_radii_px(experiment)
         diam = int(round(2 * radii.min() * o.diameter_factor)) | 1
-        img = channel.astype(np.float64)
+        img = channel.astype(np.float32)
+        if o.blur_fraction > 0:
+            import cv2
+
+            img = cv2.GaussianBlur(img, (0, 0), o.blur_fraction * radii.min())
+        img = img.astype(np.float64)
         mask = cell_mask(channel.shape, experiment)
         if mask is not None:
             img = np.where(mask, img, 0.0)

@@ -1,1 +1,218 @@
-"""Photoelastic force solvers (``photoelastic``, ``gsquared``) and their tools."""
+"""Photoelastic force solvers: ``photoelastic`` (batched inverse) and ``gsquared``.
+
+Both read the fringe channel (``experiment.optics.fringe_channel``) of the prepared
+frame and this frame's disks (``FrameData.tables["trajectories"]``) and write the
+``contacts`` table, one row per disk side. See docs/stages/force_solver.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from granlab.core.errors import ConfigError, DataError
+from granlab.core.hookspecs import hookimpl
+from granlab.core.options import StageOptions, option
+from granlab.core.schemas import validate_table
+from granlab.core.stages import ForceSolver as _ForceSolver
+from granlab.core.stages import FrameData, StageContext
+
+from .contacts import box_from_disks, detect_contacts
+from .frame import solve_frame
+from .gsq import g2_initial_guess
+from .solver import SolverSettings
+
+
+def _geometry(experiment, disks: pd.DataFrame) -> dict:
+    g = experiment.geometry
+    s = experiment.optics.pixel_size_m
+    if g.kind == "annulus":
+        return {"kind": "annulus", "centre_px": experiment.centre_px(),
+                "inner_radius_px": g.inner_radius_m / s, "outer_radius_px": g.outer_radius_m / s}
+    if g.kind == "box":
+        if g.box_walls is None or g.box_walls == "fit":
+            return box_from_disks(disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
+                                  disks["radius_px"].to_numpy())
+        b = g.box_walls
+        return {"kind": "box", "left": b.left_px, "right": b.right_px, "top": b.top_px,
+                "bottom": b.bottom_px}
+    return {"kind": "none"}
+
+
+def load_calibration(experiment) -> dict:
+    """The calibration file named by ``optics.calibration`` (JSON or YAML), or {}."""
+    path = experiment.optics.calibration
+    if not path:
+        return {}
+    import json
+
+    import yaml
+
+    p = experiment.resolve(path) if experiment.directory else path
+    try:
+        text = open(p).read()
+        return json.loads(text) if str(p).endswith(".json") else yaml.safe_load(text)
+    except (OSError, ValueError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read calibration file: {exc}", path=str(p),
+                          field="optics.calibration") from None
+
+
+def fringe_constant(experiment, override: float | None) -> float:
+    if override:
+        return float(override)
+    if experiment.optics.fringe_constant_n_per_m:
+        return float(experiment.optics.fringe_constant_n_per_m)
+    cal = load_calibration(experiment)
+    if cal.get("f_sigma_n_per_m"):
+        return float(cal["f_sigma_n_per_m"])
+    raise ConfigError("no fringe constant: set optics.fringe_constant_n_per_m or "
+                      "optics.calibration (granlab calibrate)",
+                      field="optics.fringe_constant_n_per_m", path=str(experiment.yaml_path))
+
+
+def _frame_inputs(frame: FrameData, ctx: StageContext, plugin: str):
+    disks = frame.tables.get("trajectories")
+    if disks is None:
+        raise DataError("the force solver needs this frame's trajectories", frame=frame.frame,
+                        plugin=plugin, table="trajectories")
+    if frame.image is None:
+        raise DataError("the force solver needs the frame image", frame=frame.frame,
+                        plugin=plugin)
+    fringe = frame.channel(ctx.experiment.optics.fringe_channel).astype(float)
+    return disks.reset_index(drop=True), fringe
+
+
+def contacts_table(frame: int, disks: pd.DataFrame, res: dict, experiment) -> pd.DataFrame:
+    """Rows of the ``contacts`` schema from a :func:`solve_frame`-like result."""
+    ids = disks["particle"].to_numpy()
+    d = res["disk"]
+    other = res["other"]
+    j = np.where(other >= 0, ids[np.maximum(other, 0)], other)
+    rad = disks["radius"].to_numpy()[d]
+    xc = disks["x"].to_numpy()[d] + rad * np.cos(res["beta"])
+    yc = disks["y"].to_numpy()[d] + rad * np.sin(res["beta"])
+    f, a = res["f"], res["alpha"]
+    out = pd.DataFrame({
+        "frame": np.full(d.size, frame, int), "i": ids[d], "j": j, "beta": res["beta"],
+        "alpha": a, "f": f, "f_n": f * np.cos(a), "f_t": f * np.sin(a), "x_c": xc, "y_c": yc,
+        "residual": res["residual"], "converged": res["converged"],
+        "f_side": res.get("f_side", f), "alpha_side": res.get("alpha_side", a),
+    })
+    return validate_table(out, "contacts", stage="forces")
+
+
+class PhotoelasticSolver(_ForceSolver):
+    """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
+
+    name = "photoelastic"
+    version = "1"
+    description = ("batched LM fit of contact forces to the fringe image, analytic "
+                   "Jacobian, balance in the solve, third-law reconciliation")
+
+    class Options(StageOptions):
+        contact_tolerance: float = option(0.1, "pair gap tolerance, fraction of the pair's "
+                                          "mean radius (walls: of the mean radius)", "")
+        spot_fraction: float = option(0.25, "G2 spot radius (and depth inside the rim), "
+                                      "fraction of R", "")
+        g2_threshold: float = option(0.0, "minimum spot G2 on both sides to keep a contact "
+                                     "(0 = keep every geometric contact)", "1/px^2")
+        rim_fraction: float = option(0.1, "rim band left out of the fit, fraction of R", "")
+        balance_weight: float = option(3.0, "weight of the force/torque balance rows", "")
+        max_iter: int = option(40, "LM iterations per start", "")
+        restarts: int = option(3, "extra starts when the fit is poor", "")
+        restart_residual: float = option(0.1, "relative residual above which to restart", "")
+        max_residual: float = option(0.3, "relative residual above which a disk is flagged "
+                                     "converged = false", "")
+        alpha_max: float = option(1.2, "bound on |alpha|", "rad")
+        fit_intensity: bool = option(True, "fit a per-disk intensity scale and offset", "")
+        reconcile_balance: float = option(1.0, "weight of disk balance in the third-law "
+                                          "reconciliation", "")
+        fringe_constant_n_per_m: float | None = option(None, "override f_sigma", "N/m")
+        threads: int = option(1, "numba threads inside one frame", "")
+
+    def prepare(self, ctx: StageContext) -> None:
+        fringe_constant(ctx.experiment, self.options.fringe_constant_n_per_m)
+
+    def settings(self, experiment) -> SolverSettings:
+        o = self.options
+        return SolverSettings(dark=experiment.optics.field == "dark",
+                              fit_intensity=o.fit_intensity, balance_weight=o.balance_weight,
+                              max_iter=o.max_iter, alpha_max=o.alpha_max,
+                              restart_residual=o.restart_residual, n_restarts=o.restarts)
+
+    def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
+        import numba
+
+        disks, fringe = _frame_inputs(frame, ctx, self.name)
+        if disks.empty:
+            return validate_table(pd.DataFrame(columns=["frame", "i", "j", "beta", "alpha", "f",
+                                  "f_n", "f_t", "x_c", "y_c", "residual", "converged"]),
+                                  "contacts", stage="forces")
+        exp = ctx.experiment
+        unit = fringe_constant(exp, self.options.fringe_constant_n_per_m) * exp.optics.pixel_size_m
+        cal = load_calibration(exp)
+        o = self.options
+        numba.set_num_threads(max(1, min(o.threads, numba.config.NUMBA_NUM_THREADS)))
+        res = solve_frame(fringe, disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
+                          disks["radius_px"].to_numpy(), _geometry(exp, disks), unit,
+                          self.settings(exp), o.contact_tolerance, o.spot_fraction,
+                          o.g2_threshold, o.rim_fraction, o.max_residual,
+                          cal.get("g2_per_load"), o.reconcile_balance)
+        return contacts_table(frame.frame, disks, res, exp)
+
+
+class GSquaredSolver(_ForceSolver):
+    """Fast force estimate from G^2 alone (Σ|F| from the disk's mean G^2, split among
+    contacts by spot G^2); directions along the normals (alpha = 0)."""
+
+    name = "gsquared"
+    version = "1"
+    description = "G2-only force estimate per disk and per contact (screening)"
+
+    class Options(StageOptions):
+        contact_tolerance: float = option(0.1, "pair gap tolerance, fraction of mean radius", "")
+        spot_fraction: float = option(0.25, "G2 spot radius, fraction of R", "")
+        g2_threshold: float = option(0.0, "minimum spot G2 to keep a contact", "1/px^2")
+        rim_fraction: float = option(0.1, "rim band left out, fraction of R", "")
+        fringe_constant_n_per_m: float | None = option(None, "override f_sigma", "N/m")
+
+    def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
+        from .frame import crop_disk
+        from .reconcile import reconcile
+
+        disks, fringe = _frame_inputs(frame, ctx, self.name)
+        exp = ctx.experiment
+        o = self.options
+        unit = fringe_constant(exp, o.fringe_constant_n_per_m) * exp.optics.pixel_size_m
+        x, y, r = (disks[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
+        cl = detect_contacts(x, y, r, fringe, _geometry(exp, disks), o.contact_tolerance,
+                             o.spot_fraction, o.g2_threshold)
+        crops, fracs = zip(*(crop_disk(fringe, x[i], y[i], r[i]) for i in range(len(x)))) \
+            if len(x) else ((), ())
+        guesses, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], r,
+                                         np.asarray(fracs).reshape(-1, 2),
+                                         [cl.beta[cl.of(i)] for i in range(len(x))],
+                                         exp.optics.field, o.rim_fraction,
+                                         load_calibration(exp).get("g2_per_load"))
+        f_side = np.zeros(cl.disk.size)
+        for i in range(len(x)):
+            f_side[cl.of(i)] = guesses[i] * unit
+        a_r, f_r = reconcile(cl.disk, cl.other, cl.beta, np.zeros_like(f_side), f_side,
+                             np.ones_like(f_side), 0.0)
+        res = {"disk": cl.disk, "other": cl.other, "beta": cl.beta, "alpha": np.zeros_like(f_r),
+               "f": f_r, "f_side": f_side, "alpha_side": np.zeros_like(f_r),
+               "residual": np.full(f_r.size, np.nan), "converged": np.ones(f_r.size, bool)}
+        return contacts_table(frame.frame, disks, res, exp)
+
+
+@hookimpl
+def register_force_solvers(register):
+    register(PhotoelasticSolver)
+    register(GSquaredSolver)
+
+
+@hookimpl
+def register_commands(cli):
+    from .calibrate import calibrate_command
+
+    cli.add_command(calibrate_command)

@@ -260,7 +260,7 @@ def _contrib(xs, ys, radius, beta_m, alpha_m, ga, gb):
 
 @nb.njit(cache=True)
 def _local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq, amax,
-                 stride):
+                 stride, n_sweep):
     """Per-contact 2-D scans of (f, alpha) on the resolved pixels near each contact,
     the other contacts held fixed (coarse sweep, then a fine one)."""
     k = beta.size
@@ -273,11 +273,12 @@ def _local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq,
         _contrib(xs, ys, radius, beta[m], alpha[m], ga_all[m], gb_all[m])
     cbx = radius * np.cos(beta)
     cby = radius * np.sin(beta)
-    for sweep in range(2):
-        span = 2.5 if sweep == 0 else 1.2
-        n_f = 21 if sweep == 0 else 9
-        n_a = 9 if sweep == 0 else 5
-        a_half = 0.6 if sweep == 0 else 0.1
+    for sweep in range(n_sweep):
+        last = sweep == n_sweep - 1
+        span = 2.5 if sweep == 0 else (1.2 if last else 1.6)
+        n_f = 21 if sweep == 0 else (9 if last else 13)
+        n_a = 9 if sweep == 0 else (5 if last else 7)
+        a_half = 0.6 if sweep == 0 else (0.1 if last else 0.3)
         for m in range(k):
             f_c = max(ft[m], 0.02 * radius)
             fmax = f_c * span
@@ -318,6 +319,8 @@ def _local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq,
             best_f = ft[m]
             best_a = alpha[m]
             a_c = 0.0 if sweep == 0 else alpha[m]
+            if not last and sweep > 0:
+                a_c = 0.0
             for ia in range(n_a):
                 al = a_c + a_half * (2.0 * ia / (n_a - 1) - 1.0)
                 if al > amax or al < -amax:
@@ -378,9 +381,9 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
     sd = data[::stride].copy()
     zero = np.zeros(k)
     if have_guess:
-        lo = 0.6 * ft0.sum()
-        hi = 1.6 * ft0.sum()
-        npts = max(scan_n // 3, 5)
+        lo = 0.5 * ft0.sum()
+        hi = 2.0 * ft0.sum()
+        npts = max(scan_n // 2, 5)
     else:
         lo = scan_lo * diam * k / 2.0
         hi = scan_hi * diam * k / 2.0
@@ -414,7 +417,7 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
                 a_init[m] = 0.2 * (((m + s) % 3) - 1.0)
             f_init = base * totals[order[min(s, npts - 1)]] if s % 2 == 1 else best_ft.copy()
         f_init, a_init = _local_scans(xs, ys, data, radius, beta, f_init, a_init, a0, b0,
-                                      dark, 0.6, nyquist, amax, stride)
+                                      dark, 0.6, nyquist, amax, stride, 3)
         for _rep in range(2):
             sel = _resolved(xs, ys, radius, beta, f_init, nyquist)
             lx = xs[sel]
@@ -518,7 +521,7 @@ def pack_batch(
         dx, dy, _ = disk_pixel_grid(float(r), float(fx), float(fy))
         if dx.shape != c.shape:
             raise ValueError(f"crop shape {c.shape} does not match the disk grid {dx.shape}")
-        m = dx**2 + dy**2 <= ((1.0 - rim_frac) * r) ** 2
+        m = (dx**2 + dy**2 <= ((1.0 - rim_frac) * r) ** 2) & np.isfinite(c)
         xs.append(dx[m])
         ys.append(-dy[m])
         data.append(c[m])

@@ -6,10 +6,9 @@ Two sources, in order of preference:
   wall (``edge == +1``), as PeGS2's annulus variant writes them;
 - the particle cloud: per angular sector the innermost and the outermost disk.
 
-Both sets are fitted jointly as two concentric circles (linear least squares,
-``x² + y² = 2 a x + 2 b y + c_k``), with two rounds of 3·MAD outlier rejection.
-The wall radii are the fitted circles of disk centres moved by the mean disk radius
-of each set: ``R_i = ρ_inner − <r>``, ``R_o = ρ_outer + <r>``.
+Both sets are fitted jointly as two concentric wall circles, each disk centre lying
+one disk radius off its wall (``|p − c| = R_i + r`` or ``R_o − r``): an algebraic
+start, Gauss–Newton on the geometric distances, and 3·MAD outlier rejection.
 """
 
 from __future__ import annotations
@@ -19,10 +18,17 @@ import numpy as np
 from granlab.core.errors import DataError
 
 
-def concentric_fit(x: np.ndarray, y: np.ndarray, group: np.ndarray
+def concentric_fit(x: np.ndarray, y: np.ndarray, group: np.ndarray,
+                   offset: np.ndarray | None = None, iterations: int = 8
                    ) -> tuple[float, float, np.ndarray]:
-    """Least-squares concentric circles: (x_c, y_c, radius per group 0..G-1)."""
+    """Concentric circles ``|p − c| = R_g + offset``: (x_c, y_c, R per group 0..G-1).
+
+    Algebraic (Kasa) start, then Gauss–Newton on the geometric distances; ``offset``
+    (px) is +r for disks touching an inner wall and −r for an outer wall, so that the
+    fitted R are the wall surfaces whatever the disk sizes.
+    """
     group = np.asarray(group, int)
+    off = np.zeros(len(x)) if offset is None else np.asarray(offset, float)
     ng = int(group.max()) + 1
     a = np.zeros((len(x), 2 + ng))
     a[:, 0], a[:, 1] = x, y
@@ -30,23 +36,35 @@ def concentric_fit(x: np.ndarray, y: np.ndarray, group: np.ndarray
     sol, *_ = np.linalg.lstsq(a, x * x + y * y, rcond=None)
     xc, yc = sol[0] / 2, sol[1] / 2
     radii = np.sqrt(np.maximum(sol[2:] + xc * xc + yc * yc, 0.0))
+    radii = radii - np.bincount(group, off, ng) / np.maximum(np.bincount(group, None, ng), 1)
+    for _ in range(iterations):
+        dx, dy = x - xc, y - yc
+        rho = np.maximum(np.hypot(dx, dy), 1e-9)
+        res = rho - radii[group] - off
+        jac = np.zeros((len(x), 2 + ng))
+        jac[:, 0], jac[:, 1] = -dx / rho, -dy / rho
+        jac[np.arange(len(x)), 2 + group] = -1.0
+        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        xc, yc, radii = xc + step[0], yc + step[1], radii + step[2:]
+        if np.max(np.abs(step)) < 1e-6:
+            break
     return float(xc), float(yc), radii
 
 
-def _robust_concentric(x, y, group, rounds: int = 2):
+def _robust_concentric(x, y, group, offset, rounds: int = 3):
     keep = np.ones(len(x), bool)
-    xc, yc, radii = concentric_fit(x, y, group)
+    xc, yc, radii = concentric_fit(x, y, group, offset)
     for _ in range(rounds):
-        res = np.hypot(x - xc, y - yc) - radii[group]
+        res = np.hypot(x - xc, y - yc) - radii[group] - offset
         mad = np.median(np.abs(res[keep] - np.median(res[keep]))) + 1e-9
         new = np.abs(res) < 3 * 1.4826 * mad + 0.5
         for g in range(len(radii)):  # never drop a whole group
             if (new & (group == g)).sum() < 3:
                 new |= group == g
-        if new.sum() == keep.sum() and np.all(new == keep):
+        if np.all(new == keep):
             break
         keep = new
-        xc, yc, radii = concentric_fit(x[keep], y[keep], group[keep])
+        xc, yc, radii = concentric_fit(x[keep], y[keep], group[keep], offset[keep])
     return xc, yc, radii, keep
 
 
@@ -81,8 +99,10 @@ def fit_annulus(x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
         if inner.sum() >= 3 and outer.sum() >= 3:
             sel = inner | outer
             grp = np.where(inner[sel], 0, 1)
-            xc, yc, radii, keep = _robust_concentric(x[sel], y[sel], grp)
-            return _result(xc, yc, radii, rad[sel], grp, keep, x[sel], y[sel], "wall-rows")
+            off = np.where(grp == 0, rad[sel], -rad[sel])
+            xc, yc, radii, keep = _robust_concentric(x[sel], y[sel], grp, off)
+            return _result(xc, yc, radii, off, grp, keep, x[sel], y[sel], "wall-rows")
+    sectors = int(np.clip(len(x) // 25, 8, sectors))
     xc, yc = float(np.mean(x)), float(np.mean(y))
     for _ in range(4):
         th = np.arctan2(y - yc, x - xc)
@@ -95,14 +115,13 @@ def fit_annulus(x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
             idx_out.append(members[np.argmax(rr[members])])
         idx = np.concatenate([idx_in, idx_out])
         grp = np.r_[np.zeros(len(idx_in), int), np.ones(len(idx_out), int)]
-        xc, yc, radii, keep = _robust_concentric(x[idx], y[idx], grp)
-    return _result(xc, yc, radii, rad[idx], grp, keep, x[idx], y[idx], "particle-cloud")
+        off = np.where(grp == 0, rad[idx], -rad[idx])
+        xc, yc, radii, keep = _robust_concentric(x[idx], y[idx], grp, off)
+    return _result(xc, yc, radii, off, grp, keep, x[idx], y[idx], "particle-cloud")
 
 
-def _result(xc, yc, radii, rad, grp, keep, x, y, method) -> dict:
-    r_in = float(radii[0] - np.mean(rad[keep & (grp == 0)]))
-    r_out = float(radii[1] + np.mean(rad[keep & (grp == 1)]))
-    res = np.hypot(x - xc, y - yc) - radii[grp]
-    return {"centre_px": [float(xc), float(yc)], "inner_radius_px": r_in,
-            "outer_radius_px": r_out, "method": method, "n_points": int(keep.sum()),
+def _result(xc, yc, radii, off, grp, keep, x, y, method) -> dict:
+    res = np.hypot(x - xc, y - yc) - radii[grp] - off
+    return {"centre_px": [float(xc), float(yc)], "inner_radius_px": float(radii[0]),
+            "outer_radius_px": float(radii[1]), "method": method, "n_points": int(keep.sum()),
             "rms_px": float(np.sqrt(np.mean(res[keep] ** 2)))}

@@ -7,6 +7,11 @@ radii are fitted (:func:`~.annulus_fit.fit_annulus`) and stored in
 ``table.attrs["geometry_fit"]`` (``centre_px``, ``inner_radius_m``, ``outer_radius_m``
 ...); :func:`granlab.core.kinematics.apply_geometry_fit` applies it to the experiment.
 
+PeGS2 is MATLAB: its pixel coordinates are 1-based (the first pixel centre is 1), and
+granlab's are 0-based, so PeGS2 readers subtract 1 from x and y (``MATLAB_OFFSET_PX``);
+on the real square-compression frames this removes a mean offset of about 1 px
+between their centres and granlab's detections.
+
 Frame numbers are kept as the foreign file gives them (PeGS2 tracked tables), or are
 0, 1, ... in natural file order (per-frame ``*_centers.txt``, like the image reader).
 """
@@ -28,6 +33,7 @@ from granlab.core.stages import Reader
 from .annulus_fit import fit_annulus
 
 PEGS_COLUMNS = ["frame", "particleID", "x", "y", "r", "edge"]
+MATLAB_OFFSET_PX = 1.0  # MATLAB pixel centres are 1, 2, ...; granlab's are 0, 1, ...
 
 
 def size_class_of(radius_px: np.ndarray, experiment: Experiment) -> np.ndarray:
@@ -70,13 +76,21 @@ def build_table(frame, particle, x_px, y_px, radius_px, experiment: Experiment,
     return df
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text.strip().strip("'\""))
+    except ValueError:
+        return False
+    return True
+
+
 def _read_numeric(path: Path, ncols: int, names: list[str]) -> pd.DataFrame:
     """CSV of ``ncols`` numeric columns, with or without a header line."""
     try:
         first = path.read_text(errors="replace").splitlines()[:1]
     except OSError as exc:
         raise DataError(f"cannot read {path}: {exc}", path=str(path)) from None
-    header = bool(first) and re.search(r"[A-Za-z]", first[0]) is not None
+    header = bool(first) and not _is_number(first[0].split(",")[0])
     try:
         df = pd.read_csv(path, header=None, skiprows=1 if header else 0, names=names,
                          usecols=range(ncols), skipinitialspace=True)
@@ -123,7 +137,8 @@ class PegsCentersReader(Reader):
             df.insert(0, "frame", i)
             parts.append(df)
         df = pd.concat(parts, ignore_index=True)
-        return build_table(df["frame"], np.full(len(df), -1), df["x"], df["y"], df["r"],
+        return build_table(df["frame"], np.full(len(df), -1), df["x"] - MATLAB_OFFSET_PX,
+                           df["y"] - MATLAB_OFFSET_PX, df["r"],
                            experiment, extra={"edge": df["edge"].astype(np.int64)},
                            source=str(path))
 
@@ -157,7 +172,8 @@ class PegsTrackedReader(Reader):
             row = int(np.flatnonzero(dup.to_numpy())[0])
             raise DataError(f"{path}: particle listed twice in one frame (data row {row})",
                             path=str(path))
-        return build_table(df["frame"], df["particleID"], df["x"], df["y"], df["r"],
+        return build_table(df["frame"], df["particleID"], df["x"] - MATLAB_OFFSET_PX,
+                           df["y"] - MATLAB_OFFSET_PX, df["r"],
                            experiment, table="trajectories",
                            extra={"edge": df["edge"].astype(np.int64)}, source=str(path))
 

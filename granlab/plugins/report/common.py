@@ -27,8 +27,11 @@ def figure(n_panels: int = 1, ncols: int = 2, panel_size: tuple[float, float] = 
     """A figure with ``n_panels`` axes in rows of ``ncols`` (extra axes removed)."""
     ncols = max(1, min(ncols, n_panels))
     nrows = math.ceil(n_panels / ncols)
-    fig = Figure(figsize=(panel_size[0] * ncols, panel_size[1] * nrows), layout="constrained")
+    w, h = panel_size[0] * ncols, panel_size[1] * nrows
+    fig = Figure(figsize=(w, h))  # fixed margins: constrained layout doubles the draw time
     axes = fig.subplots(nrows, ncols, squeeze=False, sharex=sharex, sharey=sharey).ravel()
+    fig.subplots_adjust(left=0.85 / w, right=1 - 0.2 / w, bottom=0.75 / h, top=1 - 0.35 / h,
+                        wspace=0.9 / (panel_size[0] - 0.9), hspace=1.0 / (panel_size[1] - 1.0))
     for ax in axes[n_panels:]:
         fig.delaxes(ax)
     return fig, list(axes[:n_panels])

@@ -81,22 +81,27 @@ class ModelsSection(ReportSection):
         if axes:
             axes[0].legend()
         fig_mu, (ax,) = figure(1, panel_size=(5.5, 4.0))
+        measured_i = []
         for i, e in enumerate(exps):
             i_num, mu = positive(arr(e["I"]), arr(e["mu"]))[:2] if e["I"] else ([], [])
             if len(i_num):
                 ax.plot(i_num, mu, "o", ms=3, color=color(i), label=e["name"], alpha=0.8)
+                measured_i.append(i_num[i_num > 0])
         for j, m in enumerate(models):
-            xs, ys = [], []
-            for p in data["predictions"].get(m, {}).values():
+            drawn = False
+            for i, e in enumerate(exps):  # one line per wall, along the profile
+                p = data["predictions"].get(m, {}).get(e["name"]) or {}
                 if p.get("I") and p.get("mu"):
-                    xs.append(arr(p["I"]))
-                    ys.append(arr(p["mu"]))
-            if xs:
-                x, y = np.concatenate(xs), np.concatenate(ys)
-                ok = np.isfinite(x) & np.isfinite(y) & (x > 0)
-                order = np.argsort(x[ok])
-                ax.plot(x[ok][order], y[ok][order], ls=LINESTYLES[j % 6], color="k", lw=1,
-                        label=m)
+                    x, y = arr(p["I"]), arr(p["mu"])
+                    ok = np.isfinite(x) & np.isfinite(y) & (x > 0)
+                    ax.plot(x[ok], y[ok], ls=LINESTYLES[j % 6], color=color(i), lw=1)
+                    drawn = True
+            if drawn:
+                ax.plot([], [], ls=LINESTYLES[j % 6], color="k", lw=1, label=m)
+        if measured_i:
+            allx = np.concatenate(measured_i)
+            if allx.size:
+                ax.set_xlim(allx.min() / 3, allx.max() * 3)
         ax.set_xscale("log")
         ax.set_xlabel("I")
         ax.set_ylabel("μ = τ/P")

@@ -34,7 +34,9 @@ def _fit_line(x_d: np.ndarray, dr_m: np.ndarray, y: np.ndarray, fl: Mapping[str,
     if inner is not None:
         m &= (x_d >= inner[0]) & (x_d <= inner[1])
     slope, icpt = fl.get("slope"), fl.get("intercept")
-    if slope is not None and icpt is not None and m.any():
+    if fl.get("slope_per_d") is not None and icpt is not None:
+        return icpt + fl["slope_per_d"] * x_d, "fit of the fluctuation step (Δr in d)"
+    if slope is not None and icpt is not None and m.any():  # unit not stated: the better one
         cands = {"d": icpt + slope * x_d, "m": icpt + slope * dr_m}
         best = min(cands, key=lambda k: float(np.nanmean((cands[k][m] - y[m]) ** 2)))
         return cands[best], f"fit of the fluctuation step (Δr in {best})"
@@ -62,7 +64,8 @@ class FluctuationsSection(ReportSection):
                 continue
             d = diameter(results, name)
             x_d, dr = prof["dr"].to_numpy(float) / d, prof["dr"].to_numpy(float)
-            ycol = "F_norm" if np.isfinite(prof["F_norm"].to_numpy(float)).any() else "F"
+            ycol = fl.get("column") or (
+                "F_norm" if np.isfinite(prof["F_norm"].to_numpy(float)).any() else "F")
             y = prof[ycol].to_numpy(float)
             inner = _region(fl.get("inner_region_d"), x_d)
             outer = _region(fl.get("outer_region_d"), x_d)
@@ -96,7 +99,7 @@ class FluctuationsSection(ReportSection):
                 ax.plot(x[x >= inner[1]], line[x >= inner[1]], "--", color="k", lw=1)
             ax.set_title(f"{e['name']}  MAE = {fmt(e['mae'], 3)}")
             ax.set_xlabel("Δr / d")
-            ax.set_ylabel("F")
+            ax.set_ylabel(e.get("column") or "F")
         ax = axes[-1]
         names = [e["name"] for e in exps]
         mae = arr([e["mae"] for e in exps])
@@ -115,6 +118,10 @@ class FluctuationsSection(ReportSection):
                 "MAE = ⟨|F′ − F|⟩ over the shaded outer region, F′ the inner linear fit.\n\n"
                 + md_table(["experiment", "MAE", "MAE (redrawn line)", "inner region (d)",
                             "outer region (d)", "line"], rows))
+
+
+def _interval(lo: float | None, hi: float | None) -> str:
+    return "–" if lo is None or hi is None else f"{fmt(lo, 3)} to {fmt(hi, 3)}"
 
 
 def _rng(r: list[float] | None) -> str:
@@ -228,7 +235,7 @@ class SlipSection(ReportSection):
             ["wall", "MAE", "v_slip", "LOO v_slip", "interval", "factor", "RMSE ln v (LOO)",
              "RMSE ln v (measured slip)", "ratio", "v outer factor (LOO)"],
             [(w["experiment"], w.get("mae"), w.get("v_slip"), w.get("v_slip_loo"),
-              f"{fmt(w.get('v_slip_loo_lo'), 3)}–{fmt(w.get('v_slip_loo_hi'), 3)}",
+              _interval(w.get("v_slip_loo_lo"), w.get("v_slip_loo_hi")),
               w.get("slip_factor"), w.get("rmse_log_v_loo"), w.get("rmse_log_v_ref"),
               w.get("rmse_ratio"), w.get("v_outer_factor_loo")) for w in data["walls"]]))
         s = data.get("summary") or {}

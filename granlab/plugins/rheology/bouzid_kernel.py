@@ -137,7 +137,7 @@ def bouzid_speed_profile(
     rho_a_kg_m2: float,
     i_inner: float,
     i_outer: float,
-    r_anchor: float,
+    r_anchor: float | np.ndarray,
     v_anchor_m_s: float,
     n_nodes: int = 2001,
     richardson: bool = True,

@@ -98,23 +98,30 @@ def speed_from_integral(
     r_eval: np.ndarray,
     r_grid: np.ndarray,
     w_integral: np.ndarray,
-    r_anchor: float,
+    r_anchor: float | np.ndarray,
     v_anchor_m_s: float,
 ) -> np.ndarray:
-    """v(r) from W = ∫_r 2γ̇/s ds with v(r_anchor) = v_anchor: v/r = v_a/r_a + W(r) − W(r_a).
+    """v(r) = r (c + W(r)) from W = ∫_r 2γ̇/s ds, with the constant c set by the slip.
 
-    ``W`` is interpolated with a cubic spline (4th order), so that a 4th-order
-    (Richardson) ``W`` keeps its accuracy at any ``r_eval`` and ``r_anchor``.
+    A scalar ``r_anchor`` imposes v(r_anchor) = v_anchor; an array imposes that the mean
+    of v over the radii ``r_anchor`` is v_anchor (the definition of the measured slip:
+    the mean speed of the bins nearest the outer wall). Radii beyond the grid see the
+    end value of W (rigid rotation). ``W`` is interpolated with a cubic spline (4th
+    order), so that a Richardson-extrapolated ``W`` keeps its accuracy.
 
     Returns
     -------
     (len(r_eval),) float, m/s
     """
     spline = CubicSpline(r_grid, w_integral)
+
+    def w_at(x):
+        return spline(np.clip(np.asarray(x, float), r_grid[0], r_grid[-1]))
+
+    r_a = np.atleast_1d(np.asarray(r_anchor, float))
+    c = (v_anchor_m_s - np.mean(r_a * w_at(r_a))) / np.mean(r_a)
     r_eval = np.asarray(r_eval, float)
-    w_anchor = float(spline(np.clip(r_anchor, r_grid[0], r_grid[-1])))
-    omega = v_anchor_m_s / r_anchor + spline(np.clip(r_eval, r_grid[0], r_grid[-1])) - w_anchor
-    return omega * r_eval
+    return r_eval * (c + w_at(r_eval))
 
 
 def log_interpolate(r_eval: np.ndarray, r_grid: np.ndarray, values: np.ndarray) -> np.ndarray:

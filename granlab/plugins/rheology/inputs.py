@@ -28,9 +28,9 @@ class ProfileModelOptions(StageOptions):
     wall_bins: int = option(1, "bins nearest each wall averaged for the wall boundary value",
                             "", ge=1)
     slip_anchor: Literal["slip_bins", "outer_wall"] = option(
-        "slip_bins", "where v = v_slip is imposed: the mean radius of the slip_bins outermost "
-        "bins (where v_slip is measured), or the outer wall R_o (rigid rotation beyond the "
-        "last bin)")
+        "slip_bins", "how v_slip is imposed: the mean predicted speed of the slip_bins outermost "
+        "bins equals v_slip (its definition in kinematics), or v(R_o) = v_slip at the outer "
+        "wall (rigid rotation between the last bin and R_o)")
     slip_bins: int = option(3, "bins that define v_slip (kinematics uses 3)", "", ge=1)
 
 
@@ -45,7 +45,7 @@ class ProfileInputs:
     gamma_dot_bins: np.ndarray  # (n,) 1/s, measured magnitude
     r_lo: float
     r_hi: float
-    r_anchor: float
+    r_anchor: float | np.ndarray  # a radius, or the slip bins (their mean speed = v_slip)
     v_anchor_m_s: float
     d_m: float
     rho_a: float
@@ -58,10 +58,13 @@ class ProfileInputs:
         return interpolate_profile(self.r, self.pressure_bins, r, self.mu_interp)
 
     def wall_values(self, field: np.ndarray, n_bins: int) -> tuple[float, float]:
-        """Means of ``field`` over the ``n_bins`` first and last bins (NaN ignored)."""
-        lo = np.nanmean(field[:n_bins]) if np.isfinite(field[:n_bins]).any() else 0.0
-        hi = np.nanmean(field[-n_bins:]) if np.isfinite(field[-n_bins:]).any() else 0.0
-        return float(max(lo, 0.0)), float(max(hi, 0.0))
+        """Means of ``field`` over its ``n_bins`` first and last finite bins, clipped at 0
+        (a noisy negative shear rate near a wall means "no measurable flow")."""
+        f = np.asarray(field, float)
+        f = f[np.isfinite(f)]
+        if not len(f):
+            return 0.0, 0.0
+        return float(max(f[:n_bins].mean(), 0.0)), float(max(f[-n_bins:].mean(), 0.0))
 
 
 def _column(df, name):
@@ -88,6 +91,19 @@ def pressure_on_bins(data: ExperimentProfiles, r: np.ndarray) -> np.ndarray:
                     table="rheology_measured", column="pressure")
 
 
+def _speed_bins(data: ExperimentProfiles, r: np.ndarray) -> np.ndarray:
+    """Bins with a measured speed (kinematics leaves empty rings NaN): the solve spans
+    the first to the last of them, and the slip is the mean of the last ones."""
+    vel = data.velocity
+    if vel is None or "v_theta" not in vel or len(vel) != len(r):
+        return np.ones(len(r), bool)
+    valid = np.isfinite(vel["v_theta"].to_numpy(dtype=float))
+    if valid.sum() < 5:
+        raise DataError(f"experiment {data.name!r}: fewer than 5 bins with a speed",
+                        stage="rheology", table="velocity_profile", column="v_theta")
+    return valid
+
+
 def profile_inputs(data: ExperimentProfiles, opts: ProfileModelOptions) -> ProfileInputs:
     """Bins, μ and P profiles, anchor of the slip for one experiment."""
     meas = data.measured
@@ -106,11 +122,13 @@ def profile_inputs(data: ExperimentProfiles, opts: ProfileModelOptions) -> Profi
     if gd is None:
         gd = data.velocity["gamma_dot"].to_numpy(dtype=float)
         gd = -gd if np.nansum(gd) < 0 else gd
-    r_lo, r_hi = float(r[0]), float(r[-1])
+    valid = _speed_bins(data, r)
+    r_lo, r_hi = float(r[valid][0]), float(r[valid][-1])
     if opts.slip_anchor == "outer_wall":
         r_anchor = float(data.outer_radius_m)
     else:
-        r_anchor = float(np.mean(r[-opts.slip_bins:]))
+        r_anchor = r[valid][-opts.slip_bins:].copy()  # mean speed of these bins = v_slip
+    gd = np.where(valid, gd, np.nan)
     return ProfileInputs(r=r, dr=meas["dr"].to_numpy(dtype=float), mu_bins=mu, pressure_bins=p,
                          gamma_dot_bins=gd, r_lo=r_lo, r_hi=r_hi, r_anchor=r_anchor,
                          v_anchor_m_s=float(data.v_slip_m_s), d_m=float(data.diameter_m),

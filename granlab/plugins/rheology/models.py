@@ -108,7 +108,9 @@ class BouzidGradient(RheologyModel):
     targets = ("v_theta",)
 
     class Options(ProfileModelOptions):
-        pass
+        n_nodes: int = option(1001, "nodes of the fine radial grid between the outermost bins "
+                              "(each Newton step solves this grid and its halving)", "",
+                              ge=11, le=200_001)
 
     def predict(self, params: Mapping[str, float], data: ExperimentProfiles) -> pd.DataFrame:
         o = self.options
@@ -174,7 +176,7 @@ class KimKamrin(RheologyModel):
         if not np.isfinite(gd).all():
             return {}
         w = inverse_speed_integral(r, gd)
-        r_anchor = float(np.mean(r[-3:]))
+        r_anchor = r[-3:]  # mean speed of the three outermost bins = v_slip
         return {"v_theta": speed_from_integral(r, r, w, r_anchor, data.v_slip_m_s),
                 "gamma_dot": gd}
 

@@ -177,7 +177,7 @@ def nonlocal_speed_profile(
     rho_a_kg_m2: float,
     g_inner: float,
     g_outer: float,
-    r_anchor: float,
+    r_anchor: float | np.ndarray,
     v_anchor_m_s: float,
     bc_inner: str = "dirichlet",
     bc_outer: str = "dirichlet",
@@ -186,8 +186,10 @@ def nonlocal_speed_profile(
 ) -> dict[str, np.ndarray]:
     """g, γ̇ = μ g, v and I = γ̇ T at ``r_eval`` (m) for one experiment.
 
-    The speed is integrated from v(r_anchor) = v_anchor (the wall slip) with
-    d(v/r)/dr = −2γ̇/r; with ``richardson`` the speed integral is extrapolated too.
+    The speed is integrated from the wall slip with d(v/r)/dr = −2γ̇/r: v(r_anchor) =
+    v_anchor for a scalar ``r_anchor``, or mean v over the radii ``r_anchor`` = v_anchor
+    (see :func:`~.grid.speed_from_integral`); with ``richardson`` the speed integral is
+    extrapolated too.
 
     Returns
     -------

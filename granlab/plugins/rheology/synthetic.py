@@ -1,7 +1,8 @@
 """Kinematic synthetic data from the nonlocal model: known (A, b, μ_s), several walls.
 
 Each "wall" is an annular flow with τ ∝ 1/r² (torque balance), a slightly graded
-pressure, its own wall fluidities and slip; the true speed profile comes from
+pressure, its own wall fluidities and slip (set at the last bin, from 0.5 to 20 times
+the shear-driven speed three bins inside); the true speed profile comes from
 :func:`~.nonlocal_kernel.nonlocal_speed_profile` and is measured with noise: speeds
 with a relative error growing from ``noise_inner`` at the inner wall to ``noise_outer``
 at the outer wall (log-normal), shear rates ``noise_gamma``, μ ``noise_mu`` (relative),
@@ -23,7 +24,8 @@ from .nonlocal_kernel import inertial_time, local_fluidity, nonlocal_speed_profi
 
 DEFAULT_WALLS = (
     # (mu at the inner wall, pressure N/m, inner g factor, outer g (1/s)); the stress
-    # ratios reach well above mu_s so that b is identifiable from the speed alone
+    # ratios reach well above mu_s so that b is identifiable from the speed alone; the slip
+    # grows from wall 0 to wall 5
     (0.42, 25.0, 1.0, 2e-4),
     (0.48, 30.0, 1.2, 1e-3),
     (0.55, 35.0, 1.0, 5e-3),
@@ -89,10 +91,12 @@ def synthetic_walls(
         g_loc0 = float(local_fluidity(mu_fn(r[:1]), p_fn(r[:1]), truth["b"], truth["mu_s"], d,
                                       rho_a)[0])
         g_in = g_fac * max(g_loc0, 1e-3)
-        v_slip = 1e-5 * 10 ** (2.0 * k / max(len(walls) - 1, 1))
-        out = nonlocal_speed_profile(r, r[0], r[-1], mu_fn, p_fn, truth["A"], truth["b"],
-                                     truth["mu_s"], d, rho_a, g_in, g_out,
-                                     float(np.mean(r[-3:])), v_slip)
+        args = (r, r[0], r[-1], mu_fn, p_fn, truth["A"], truth["b"], truth["mu_s"], d, rho_a,
+                g_in, g_out, float(r[-1]))
+        shear_only = nonlocal_speed_profile(*args, 0.0)["v_theta"]  # no slip at the last bin
+        # slip at the last bin: from half to 20 times the shear-driven speed three bins in
+        v_last = shear_only[-3] * 0.5 * 40.0 ** (k / max(len(walls) - 1, 1))
+        out = nonlocal_speed_profile(*args, v_last)
         sig_v = noise_inner + (noise_outer - noise_inner) * frac
         v_meas = out["v_theta"] * np.exp(sig_v * rng.standard_normal(len(r)))
         gd_meas = out["gamma_dot"] * np.exp(noise_gamma * rng.standard_normal(len(r)))

@@ -76,12 +76,19 @@ class FluctuationLogPredictor(SlipPredictor):
         scores = np.array([getattr(fits[f], o.criterion) for f in names])
         if not np.isfinite(scores).any():  # AICc undefined for n <= 4: fall back to AIC
             scores = np.array([fits[f].aic for f in names])
-        weights = akaike_weights(scores)
-        best = names[int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))]
+        if np.isfinite(scores).any():
+            weights = akaike_weights(scores)
+            best = names[int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))]
+        else:  # two walls: every form passes through both, keep the first candidate
+            weights = np.full(len(names), np.nan)
+            best = names[0]
+            skipped["selection"] = "2 walls: forms not distinguishable, first candidate used"
         forms_out = {}
+        best_score = float(np.min(scores))
         for f, w, sc in zip(names, weights, scores):
             d = fits[f].as_dict()
-            d.update(weight=float(w), delta=float(sc - scores.min()))
+            delta = sc - best_score if np.isfinite(sc) and np.isfinite(best_score) else np.nan
+            d.update(weight=float(w), delta=float(delta))
             forms_out[f] = d
         return {
             "form": best,

@@ -96,7 +96,9 @@ def fit_line(form: str, mae: np.ndarray, v: np.ndarray) -> LineFit:
     Raises
     ------
     ValueError
-        with fewer than 3 points, a form that does not apply, or all MAE equal.
+        with fewer than 2 points, a form that does not apply, or all MAE equal. With
+        exactly 2 points the line is exact: ``s``, ``sigma`` and ``loglik_v`` are NaN,
+        ``aic``/``aicc`` infinite, and :func:`predict_line` gives no interval (NaN).
     """
     mae = np.asarray(mae, float)
     v = np.asarray(v, float)
@@ -104,8 +106,8 @@ def fit_line(form: str, mae: np.ndarray, v: np.ndarray) -> LineFit:
     if reason:
         raise ValueError(f"form {form}: {reason}")
     n = mae.size
-    if n < 3:
-        raise ValueError(f"form {form}: needs at least 3 walls, got {n}")
+    if n < 2:
+        raise ValueError(f"form {form}: needs at least 2 walls, got {n}")
     x, y = _x(form, mae), _y(form, v)
     xm = float(x.mean())
     sxx = float(np.sum((x - xm) ** 2))
@@ -114,15 +116,19 @@ def fit_line(form: str, mae: np.ndarray, v: np.ndarray) -> LineFit:
     c = float(np.sum((x - xm) * (y - y.mean())) / sxx)
     a = float(y.mean() - c * xm)
     rss = float(np.sum((y - a - c * x) ** 2))
-    rss = max(rss, 1e-300 * max(1.0, float(np.sum(y**2))))
-    s = float(np.sqrt(rss / (n - 2)))
-    sigma = float(np.sqrt(rss / n))
-    loglik = -0.5 * n * (np.log(2 * np.pi * sigma**2) + 1.0)
-    if form != "semilog":
-        loglik -= float(np.sum(np.log(v)))  # density of v from that of ln v
     k = N_PARAMS
-    aic = 2 * k - 2 * loglik
-    aicc = aic + 2 * k * (k + 1) / (n - k - 1) if n - k - 1 > 0 else float("inf")
+    if n == 2:  # the line through two walls: no scatter estimate, no interval, no AIC
+        s = sigma = loglik = float("nan")
+        aic = aicc = float("inf")
+    else:
+        rss = max(rss, 1e-300 * max(1.0, float(np.sum(y**2))))
+        s = float(np.sqrt(rss / (n - 2)))
+        sigma = float(np.sqrt(rss / n))
+        loglik = -0.5 * n * (np.log(2 * np.pi * sigma**2) + 1.0)
+        if form != "semilog":
+            loglik -= float(np.sum(np.log(v)))  # density of v from that of ln v
+        aic = 2 * k - 2 * loglik
+        aicc = aic + 2 * k * (k + 1) / (n - k - 1) if n - k - 1 > 0 else float("inf")
     return LineFit(
         form=form, n=n, a=a, c=c,
         a_se=float(s * np.sqrt(1.0 / n + xm**2 / sxx)), c_se=float(s / np.sqrt(sxx)),
@@ -157,7 +163,7 @@ def predict_line(fit: LineFit, mae: np.ndarray, level: float = 0.9
     mae = np.asarray(mae, float)
     x = _x(fit.form, mae) if fit.form == "exp" else np.log(np.where(mae > 0, mae, np.nan))
     yhat = fit.a + fit.c * x
-    t = stats.t.ppf(0.5 * (1.0 + level), fit.n - 2)
+    t = stats.t.ppf(0.5 * (1.0 + level), fit.n - 2) if fit.n > 2 else float("nan")
     half = t * fit.s * np.sqrt(1.0 + 1.0 / fit.n + (x - fit.x_mean) ** 2 / fit.sxx)
     lo, hi = yhat - half, yhat + half
     if fit.form == "semilog":

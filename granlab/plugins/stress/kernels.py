@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -166,6 +167,19 @@ def radial_table(
     return RadialTable(r, rho, h, k0, k2)
 
 
+def inside_fraction(table: RadialTable, inner_radius_m: float,
+                    outer_radius_m: float) -> np.ndarray:
+    """Mass of the kernel centred at ``table.r_m`` that lies inside R_i < ρ < R_o, (n_r,).
+
+    ``∫ 2πρ K0(r, ρ) dρ`` over the cell (midpoint rule on the table's ρ grid with the
+    end cells cut at the walls); 1 far from the walls.
+    """
+    rho, h = table.rho_m, table.drho_m
+    lo = np.clip(rho - 0.5 * h, inner_radius_m, outer_radius_m)
+    hi = np.clip(rho + 0.5 * h, inner_radius_m, outer_radius_m)
+    return table.k0 @ (2.0 * np.pi * rho * (hi - lo))
+
+
 def _angular_moments(r, rho, c, xg, wg, width_m, kind, cutoff_w):
     rr, pp = r[:, None], rho[None, :]
     prod = rr * pp
@@ -219,9 +233,9 @@ def radial_profiles(
     symmetric part (σ_rθ + σ_θr)/2) and ``sigma_asym`` (the antisymmetric part
     ``σ_rθ - sigma_rt`` = (D_xy - D_yx)/2 spread, ~0 for torque-balanced disks).
     """
-    rho = np.hypot(px, py)
-    psi = np.arctan2(py, px)
-    c2, s2 = np.cos(2.0 * psi), np.sin(2.0 * psi)
+    rho2 = np.maximum(px * px + py * py, 1e-300)
+    rho = np.sqrt(rho2)
+    c2, s2 = (px * px - py * py) / rho2, 2.0 * px * py / rho2
     w = np.asarray(weight, float)
     half_tr = 0.5 * (dxx + dyy) * w
     half_dev = 0.5 * (dxx - dyy)
@@ -257,3 +271,56 @@ def ring_virial(
     for key, v in (("sigma_rr", srr), ("sigma_tt", stt), ("sigma_rt", srt)):
         out[key] = np.bincount(ring[ok], weights=v, minlength=n_rings) / ring_area_m2
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _deposit_branches(frame_pos, cx, cy, bx, by, fx, fy, s_nodes, s_weights, rho0, h, out):
+    n_rho = out.shape[2]
+    for k in range(cx.shape[0]):
+        fi = frame_pos[k]
+        dxx, dxy = -fx[k] * bx[k], -fx[k] * by[k]
+        dyx, dyy = -fy[k] * bx[k], -fy[k] * by[k]
+        half_tr = 0.5 * (dxx + dyy)
+        half_dev = 0.5 * (dxx - dyy)
+        sym = 0.5 * (dxy + dyx)
+        asym = 0.5 * (dxy - dyx)
+        for q in range(s_nodes.shape[0]):
+            px = cx[k] + s_nodes[q] * bx[k]
+            py = cy[k] + s_nodes[q] * by[k]
+            rho2 = px * px + py * py
+            if rho2 <= 0.0:
+                continue
+            rho = np.sqrt(rho2)
+            c2 = (px * px - py * py) / rho2
+            s2 = 2.0 * px * py / rho2
+            t = (rho - rho0) / h
+            m = int(np.floor(t))
+            if m < 0 or m >= n_rho - 1:
+                continue
+            fr = t - m
+            w = s_weights[q]
+            vals = (half_tr * w, (half_dev * c2 + sym * s2) * w,
+                    (-half_dev * s2 + sym * c2) * w, asym * w)
+            for j in range(4):
+                out[j, fi, m] += vals[j] * (1.0 - fr)
+                out[j, fi, m + 1] += vals[j] * fr
+
+
+def branch_profiles(
+    table: RadialTable, frame_index: np.ndarray, n_frames: int, centre_x: np.ndarray,
+    centre_y: np.ndarray, bx: np.ndarray, by: np.ndarray, fx: np.ndarray, fy: np.ndarray,
+    n_points: int = 3,
+) -> dict[str, np.ndarray]:
+    """Same as :func:`radial_profiles` for contact rows spread along their half-branches
+    (fused, one pass: no per-point temporaries). Inputs (n,) per contact row: frame
+    index, disk centre (m), branch (m), force on the disk (N)."""
+    s, w = branch_quadrature(n_points)
+    acc = np.zeros((4, n_frames, len(table.rho_m)))
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    _deposit_branches(np.ascontiguousarray(frame_index, dtype=np.int64), f64(centre_x),
+                      f64(centre_y), f64(bx), f64(by), f64(fx), f64(fy), s, w,
+                      float(table.rho_m[0]), float(table.drho_m), acc)
+    k0t, k2t = table.k0.T, table.k2.T
+    iso, dev = acc[0] @ k0t, acc[1] @ k2t
+    return {"sigma_rr": iso + dev, "sigma_tt": iso - dev, "sigma_rt": acc[2] @ k2t,
+            "sigma_asym": acc[3] @ k0t}

@@ -22,6 +22,22 @@ class RingVirialOptions(StageOptions):
     converged_only: bool = option(False, "use only contacts whose disk fit converged")
 
 
+def _disks_per_ring(cv, particles, frames, pos, ring, edges) -> np.ndarray:
+    """Number of disks per (frame, ring): from the particle table when given (disks
+    without contacts count, with zero stress), else from the contact rows."""
+    nr = len(edges) - 1
+    if particles is not None and len(particles) and {"x", "y"} <= set(particles):
+        p = particles[np.isin(particles["frame"].to_numpy(np.int64), frames)]
+        pr = np.searchsorted(edges, np.hypot(p["x"], p["y"]), side="right") - 1
+        ok = (pr >= 0) & (pr < nr)
+        key = np.searchsorted(frames, p["frame"].to_numpy(np.int64))[ok] * nr + pr[ok]
+    else:
+        first = ~pd.MultiIndex.from_arrays([cv["frame"], cv["i"]]).duplicated()
+        ok = first & (ring >= 0)
+        key = pos[ok] * nr + ring[ok]
+    return np.maximum(np.bincount(key, minlength=len(frames) * nr), 1).astype(float)
+
+
 def ring_virial_frames(contacts: pd.DataFrame, particles: pd.DataFrame | None, experiment,
                        options: RingVirialOptions | None = None) -> pd.DataFrame:
     """Per-frame ring rows (same columns as the weinhart per-frame rows, no kinetic part).
@@ -44,11 +60,7 @@ def ring_virial_frames(contacts: pd.DataFrame, particles: pd.DataFrame | None, e
         area = np.tile(np.pi * (edges[1:] ** 2 - edges[:-1] ** 2), len(frames))
         scale = np.ones(len(r))
     else:  # mean over disks of sum(l⊗f)/A_i: count disks per (frame, ring)
-        disk_key = pd.MultiIndex.from_arrays([cv["frame"], cv["i"]])
-        first = ~disk_key.duplicated()
-        key_all = np.where(ring >= 0, pos * nr + ring, -1)
-        area = np.bincount(key_all[first & (ring >= 0)], minlength=len(frames) * nr)
-        area = np.maximum(area, 1).astype(float)
+        area = _disks_per_ring(cv, particles, frames, pos, ring, edges)
         scale = 1.0 / (np.pi * cv["radius"] ** 2)
     key = np.where(ring >= 0, pos * nr + ring, -1)
     comps = K.ring_virial(key, len(frames) * nr, np.arctan2(cv["cy"], cv["cx"]),

@@ -32,6 +32,9 @@ class WeinhartOptions(StageOptions):
         unit="d", gt=0)
     branch_points: int = option(
         3, "Gauss-Legendre points along each half-branch", ge=1, le=16)
+    boundary_correction: bool = option(
+        True, "divide by the part of the kernel inside the cell (exact for a uniform "
+        "field; without it the stress dips within ~3 w of each wall)")
     kinetic: bool = option(
         True, "add sum m v'v' phi when trajectories carry velocities vx, vy (m/s)")
     converged_only: bool = option(
@@ -87,11 +90,9 @@ def coarse_grain_frames(
     frames = frames.astype(np.int64)
     frame_pos = np.full(int(frames.max()) + 1 if len(frames) else 1, -1, np.int64)
     frame_pos[frames] = np.arange(len(frames))
-    bx, by, dxx, dxy, dyx, dyy = K.contact_dyads(cv["cx"], cv["cy"], cv["xc"], cv["yc"],
-                                                 cv["fx"], cv["fy"])
-    px, py, wt, src = K.branch_deposits(cv["cx"], cv["cy"], bx, by, opt.branch_points)
-    comps = K.radial_profiles(table, frame_pos[cv["frame"]][src], len(frames), px, py, wt,
-                              dxx[src], dxy[src], dyx[src], dyy[src])
+    comps = K.branch_profiles(table, frame_pos[cv["frame"]], len(frames), cv["cx"], cv["cy"],
+                              cv["xc"] - cv["cx"], cv["yc"] - cv["cy"], cv["fx"], cv["fy"],
+                              opt.branch_points)
     kin = _kinetic_deposits(trajectories, experiment, edges, frame_pos) if opt.kinetic \
         else None
     zero = np.zeros((len(frames), len(r_c)))
@@ -101,6 +102,10 @@ def coarse_grain_frames(
     for key in ("sigma_rr", "sigma_tt", "sigma_rt"):
         comps[key] = comps[key] + kin_comps[key]
         comps[key + "_kin"] = kin_comps[key]
+    if opt.boundary_correction:
+        geo = experiment.geometry
+        frac = K.inside_fraction(table, geo.inner_radius_m, geo.outer_radius_m)
+        comps = {k: v / frac[None, :] for k, v in comps.items()}
     return frame_rows(frames, r_c, experiment.geometry.inner_radius_m, comps)
 
 

@@ -189,8 +189,8 @@ def kinematic_motion(
 
     Disks sit in concentric lanes that turn rigidly at Omega = v(Δr_lane)/r_lane, so
     no two disks ever overlap and every disk moves at exactly the prescribed v of
-    its radius; the lanes sweep outward together by up to one lane spacing over the
-    sequence so that every radius is sampled. ``dv``: standard deviation (m/s) of each
+    its radius; the lanes sweep outward together (0.01 d per frame at most, up to one
+    lane spacing, from a random start) so that every radius gets sampled. ``dv``: standard deviation (m/s) of each
     velocity component, constant or callable of Δr (default 0.15 v(Δr) + 0.002 V),
     realised as independent per-frame position jitter u of std dv * interval / sqrt(2)
     (forward differences then have variance dv^2); the jitter is clipped to a third of
@@ -212,8 +212,9 @@ def kinematic_motion(
     margin = max(0.03 * d, 7.0 * su_max)
     lane, ang, rad, n_lanes, w, a, sweep = _lane_layout(cell, margin, rng)
     n = rad.size
-    t_frac = np.arange(frames + 1) / max(frames, 1)
-    shift = sweep * t_frac
+    # sweep at most 0.01 d per frame (v changes by < 0.5 % over a frame), from a random start
+    total = min(sweep, 0.01 * d * frames)
+    shift = rng.uniform(0.0, sweep - total) + total * np.arange(frames + 1) / max(frames, 1)
     r_lane = ri + a + w * np.arange(n_lanes)[None, :] + shift[:, None]  # (F+1, L)
     omega = vfun(r_lane - ri) / r_lane
     mid = 0.5 * (omega[1:] + omega[:-1])
@@ -229,7 +230,7 @@ def kinematic_motion(
     vx = (X[1:] - X[:-1]) / interval_s
     vy = (Y[1:] - Y[:-1]) / interval_s
     X, Y = X[:-1], Y[:-1]
-    gap = margin + 0.01 * d
+    gap = margin + 0.12 * d  # neighbours that carry the prescribed stress
     contacts = [stress_contacts(X[k], Y[k], rad, cell, pressure_n_per_m, mu_inner, sense, gap)
                 for k in range(frames)]
     return Motion(X, Y, vx, vy, np.zeros_like(X), rad, contacts, interval_s, {

@@ -1,0 +1,191 @@
+"""Detection, linking and kinematics benchmark (issue 4).
+
+Measures, on one core and in one run (so ratios are meaningful on a shared machine):
+
+1. ``hough`` detection + refinement on dense synthetic ~2900 x 2900 frames (~1700
+   disks at 50 px/d) and, if the twin is installed, on paper-cell twin frames; the
+   ratio to ``trackpy.locate`` (the ``trackpy-locate`` detector at its tuned options)
+   on the same frames, with both accuracies against the truth;
+2. linking per frame at ~1700 disks (``trackpy`` tracker, ring-flow predictor);
+3. the kinematics step, frame reading + preparation;
+4. optionally the speed-up of the process and dask executors on the detection step;
+5. the estimate for 10^4 frames of the paper cell from the per-frame costs.
+
+Run:  python benchmarks/bench_detection.py [--quick] [--no-twin] [--no-executors]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "plugins"))
+
+from _flow import link_accuracy, sheared_frames  # noqa: E402
+from _synthetic import annulus_experiment, pack_annulus, render_red, rgb_frame  # noqa: E402
+
+from granlab.core.frames import prepare_image  # noqa: E402
+from granlab.core.kinematics import velocity_profile  # noqa: E402
+from granlab.core.stages import StageContext  # noqa: E402
+from granlab.plugins.detection.hough import HoughDetector  # noqa: E402
+from granlab.plugins.detection.trackpy_locate import TrackpyLocateDetector  # noqa: E402
+from granlab.plugins.tracking.trackpy_tracker import TrackpyTracker  # noqa: E402
+
+
+def timed(fn, repeat=3):
+    ts, out = [], None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts), out
+
+
+def accuracy(d, x, y, r):
+    dist, j = cKDTree(np.column_stack([x, y])).query(np.column_stack([d["x_px"], d["y_px"]]))
+    ok = dist < 0.2 * r.min() * 2
+    err = np.hypot(d["x_px"][ok] - x[j[ok]], d["y_px"][ok] - y[j[ok]])
+    return {"recall": len(set(j[ok])) / len(x), "false": int((~ok).sum()),
+            "centre_rms_px": float(np.sqrt(np.mean(err**2))),
+            "radius_rms_px": float(np.sqrt(np.mean((d["radius_px"][ok] - r[j[ok]]) ** 2))),
+            "class_ok": float(np.mean(d["size_class"][ok] == (r[j[ok]] > r.mean())))}
+
+
+def detection_bench(frames, repeat):
+    hough, tpl = HoughDetector({}), TrackpyLocateDetector({})
+    rows = []
+    for exp, img, (x, y, r) in frames:
+        ch = img[:, :, 0]
+        th, dh = timed(lambda: hough.detect_arrays(ch, exp), repeat)
+        tt, dt = timed(lambda: tpl.detect_arrays(ch, exp), max(1, repeat - 1))
+        rows.append({"disks": len(x), "shape": list(ch.shape), "hough_s": th,
+                     "trackpy_locate_s": tt, "ratio_trackpy_over_hough": tt / th,
+                     "hough": accuracy(dh, x, y, r), "trackpy": accuracy(dt, x, y, r)})
+    return rows
+
+
+def synthetic_frames(n, tmp):
+    rng = np.random.default_rng(42)
+    size = 2900
+    c = (size / 2, size / 2)
+    rin, rout = 0.08 * size, 0.492 * size
+    exp = annulus_experiment(Path(tmp) / "dense", size, c, rin, rout, 2e-4, [45, 55])
+    out = []
+    for _ in range(n):
+        x, y, r = pack_annulus(rng, c, rin, rout, [22.5, 27.5], 1750, gap=0.0, tries=90000)
+        rgb = rgb_frame(render_red((size, size), x, y, r, rng=rng), rng)
+        out.append((exp, prepare_image(rgb, exp), (x, y, r)))
+    return out
+
+
+def twin_frames(n, tmp):
+    from granlab.core.experiment import load_experiment
+    from granlab.core.geometry import cell_to_px
+    from granlab.plugins.twin import synth
+    from granlab.plugins.twin.cell import make_cell
+
+    cell = make_cell("paper", "smooth")
+    dt = 0.3 * cell.mean_diameter_m / cell.inner_wall_speed_m_s
+    path = synth(Path(tmp) / "paper", cell="paper", frames=n, seed=3, interval_s=dt)
+    exp = load_experiment(path)
+    import pandas as pd
+
+    t = pd.read_parquet(path / "truth" / "particles.parquet")
+    s = exp.optics.pixel_size_m
+    out = []
+    for i in range(n):
+        tf = t[t["frame"] == i]
+        xp, yp = cell_to_px(tf["x"], tf["y"], exp.centre_px(), s)
+        raw = cv2.cvtColor(cv2.imread(str(path / "frames" / f"frame_{i:05d}.png")),
+                           cv2.COLOR_BGR2RGB)
+        out.append((exp, prepare_image(raw, exp), (np.asarray(xp), np.asarray(yp),
+                                                   tf["radius"].to_numpy() / s)))
+    return exp, out
+
+
+def linking_bench(n_frames, tmp):
+    exp = annulus_experiment(Path(tmp) / "link", 2900, (1450.0, 1450.0), 750.0, 1400.0, 2e-4,
+                             [45, 55], frame_interval_s=0.1)
+    df, _ = sheared_frames(exp, n_frames, np.random.default_rng(1), n_target=1750,
+                           v_wall_d=0.3, jitter_d=0.02, drop=0.001, gap=0.2)
+    per = df.groupby("frame").size().mean()
+    tr = TrackpyTracker({})
+    t_link, traj = timed(lambda: tr.track(df, StageContext(exp)), 1)
+    right, n = link_accuracy(traj)
+    t_kin, _ = timed(lambda: velocity_profile(traj, exp), 3)
+    return {"disks_per_frame": float(per), "frames": n_frames,
+            "link_s_per_frame": t_link / n_frames, "links_right": right, "links": n,
+            "kinematics_s_per_frame": t_kin / n_frames}
+
+
+def read_bench(img, tmp):
+    p = Path(tmp) / "f.png"
+    cv2.imwrite(str(p), (img * 255).astype(np.uint8))
+    exp = annulus_experiment(Path(tmp) / "rd", 2900, (1450.0, 1450.0), 750, 1400, 2e-4,
+                             [45, 55])
+    t, _ = timed(lambda: prepare_image(cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB),
+                                       exp), 3)
+    return t
+
+
+def executor_bench(exp, n_frames):
+    from granlab.core.executors import ChunkTask, make_executor, portable_registry
+    from granlab.core.plugins import Registry, make_plugin_manager
+
+    reg = portable_registry(Registry(make_plugin_manager(
+        load_entry_points=False, default_plugins=("granlab.plugins.readers",))))
+    ctx = StageContext(exp)
+    stage = HoughDetector({})
+    out = {}
+    for kind in ("serial", "processes", "dask"):
+        tasks = [ChunkTask(stage, ctx, [i], registry=reg, step="detection")
+                 for i in range(n_frames)]
+        with make_executor(kind, workers=None if kind == "serial" else 2) as ex:
+            if kind == "dask":  # start-up of the cluster is not per-frame cost
+                ex.run(tasks[:1], lambda t, r: None)
+            t = time.perf_counter()
+            ex.run(tasks, lambda t, r: None)
+            out[kind] = (time.perf_counter() - t) / n_frames
+    return {f"{k}_s_per_frame": v for k, v in out.items()} | {
+        "speedup_processes": out["serial"] / out["processes"],
+        "speedup_dask": out["serial"] / out["dask"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--no-twin", action="store_true")
+    ap.add_argument("--no-executors", action="store_true")
+    a = ap.parse_args()
+    cv2.setNumThreads(1)
+    repeat = 2 if a.quick else 3
+    res: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        syn = synthetic_frames(1 if a.quick else 2, tmp)
+        res["synthetic"] = detection_bench(syn, repeat)
+        if not a.no_twin:
+            texp, tw = twin_frames(2 if a.quick else 4, tmp)
+            res["twin"] = detection_bench(tw[:2], repeat)
+            if not a.no_executors:
+                res["executors"] = executor_bench(texp, len(tw))
+        res["linking"] = linking_bench(6 if a.quick else 12, tmp)
+        res["read_prepare_s"] = read_bench(syn[0][1], tmp)
+    det = statistics.mean(r["hough_s"] for r in res["synthetic"])
+    per = det + res["linking"]["link_s_per_frame"] + res["linking"]["kinematics_s_per_frame"]
+    per += res["read_prepare_s"]
+    res["estimate_1e4_frames_one_core_s"] = per * 1e4
+    print(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""Benchmark: `granlab report` (build_report) and the slip step on a six-wall fake run.
+
+Run: ``python benchmarks/bench_report.py [--repeat 3]``. Uses the test fixture run of
+tests/core/_runfixture.py (six walls, ~20 bins each, one model); prints seconds per
+build and the ratio to a peer on the same machine: rendering one bare matplotlib
+figure of the same size 8 times (the report draws 8 built-in figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "core"))
+
+from _runfixture import make_run, registry  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from granlab.core.report import build_report  # noqa: E402
+from granlab.core.runview import open_run  # noqa: E402
+from granlab.core.slip import SlipOptions, run_slip  # noqa: E402
+
+
+def peer() -> float:
+    t = time.perf_counter()
+    for _ in range(8):
+        fig = Figure(figsize=(10, 5.4))
+        for k in range(6):
+            fig.add_subplot(2, 3, k + 1).plot(range(20), range(20), "o-")
+        fig.savefig(io.BytesIO(), format="png")
+    return time.perf_counter() - t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    reg = registry()
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = make_run(Path(tmp) / "run")
+        t = time.perf_counter()
+        run_slip(open_run(run_dir), reg, SlipOptions(model="toy-decay"))
+        t_slip = time.perf_counter() - t
+        times, peers = [], []
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            build_report(run_dir, reg)
+            times.append(time.perf_counter() - t)
+            peers.append(peer())
+    best, best_peer = min(times), min(peers)
+    print(f"run_slip (6 walls, LOO with toy model): {t_slip:.2f} s")
+    print(f"build_report: best {best:.2f} s of {args.repeat} (all: "
+          + ", ".join(f"{x:.2f}" for x in times) + ")")
+    print(f"peer (8 bare 2x3 figures to PNG): {best_peer:.2f} s; ratio {best / best_peer:.2f}")
+
+
+if __name__ == "__main__":
+    main()

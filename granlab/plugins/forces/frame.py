@@ -1,0 +1,81 @@
+"""One frame end to end: crops, contacts, G^2 guesses, batched solve, reconciliation."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from granlab.core.kernels.photoelastic import disk_pixel_grid
+
+from .contacts import ContactList, detect_contacts
+from .gsq import g2_initial_guess
+from .reconcile import reconcile, third_law_mismatch
+from .solver import SolverSettings, pack_batch, solve_batch
+
+
+def crop_disk(image: np.ndarray, x_px: float, y_px: float, radius_px: float):
+    """Bounding-box crop of a disk on the :func:`disk_pixel_grid` layout (NaN outside the
+    image) and the centre's sub-pixel offset (fx, fy) from the grid's middle pixel."""
+    ix, iy = int(round(x_px)), int(round(y_px))
+    fx, fy = x_px - ix, y_px - iy
+    dx, _, _ = disk_pixel_grid(radius_px, fx, fy)
+    h = (dx.shape[0] - 1) // 2
+    out = np.full(dx.shape, np.nan)
+    hh, ww = image.shape
+    r0, r1 = max(iy - h, 0), min(iy + h + 1, hh)
+    c0, c1 = max(ix - h, 0), min(ix + h + 1, ww)
+    if r1 > r0 and c1 > c0:
+        out[r0 - (iy - h):r1 - (iy - h), c0 - (ix - h):c1 - (ix - h)] = image[r0:r1, c0:c1]
+    return out, (fx, fy)
+
+
+def solve_frame(
+    fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
+    geometry: dict, force_unit_n: float, settings: SolverSettings | None = None,
+    tol_frac: float = 0.1, spot_frac: float = 0.25, g2_threshold: float = 0.0,
+    rim_frac: float = 0.1, max_residual: float = 0.3, g2_per_load: float | None = None,
+    reconcile_balance: float = 1.0, contacts: ContactList | None = None,
+) -> dict:
+    """Solve all disks of one frame.
+
+    ``force_unit_n`` = f_sigma * pixel_size (N per reduced force unit). Returns a dict of
+    per-side arrays: ``disk``, ``other``, ``beta``, ``alpha``, ``f`` (reconciled, N),
+    ``alpha_side``, ``f_side`` (one-sided), ``residual``, ``converged`` (of the side's
+    disk), plus per-disk ``disk_residual``, ``disk_converged``, ``scale``, ``offset``
+    and ``third_law_mismatch`` (per pair, before reconciliation).
+    """
+    settings = settings or SolverSettings()
+    n = len(x_px)
+    cl = contacts if contacts is not None else detect_contacts(
+        x_px, y_px, radius_px, fringe, geometry, tol_frac, spot_frac, g2_threshold)
+    crops, fracs, betas = [], [], []
+    for i in range(n):
+        c, fr = crop_disk(fringe, float(x_px[i]), float(y_px[i]), float(radius_px[i]))
+        crops.append(c)
+        fracs.append(fr)
+        betas.append(cl.beta[cl.of(i)])
+    fracs = np.asarray(fracs, float).reshape(n, 2)
+    guesses, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], radius_px, fracs,
+                                     betas, "dark" if settings.dark else "bright", rim_frac,
+                                     g2_per_load)
+    batch = pack_batch(crops, np.asarray(radius_px, float), fracs, betas, rim_frac, guesses)
+    out = solve_batch(batch, settings)
+    m = cl.disk.size
+    alpha_side = np.zeros(m)
+    f_side = np.zeros(m)
+    for i in range(n):
+        sides = cl.of(i)
+        alpha_side[sides] = out["alpha"][i, :sides.size]
+        f_side[sides] = out["ft"][i, :sides.size] * force_unit_n
+    res = out["residual"]
+    conv = out["lm_converged"] & np.isfinite(res) & (res <= max_residual)
+    side_res = res[cl.disk] if m else np.zeros(0)
+    w = np.where(conv[cl.disk], 1.0 / (np.nan_to_num(side_res, nan=1.0) + 0.02) ** 2, 1e-3) \
+        if m else np.zeros(0)
+    mismatch = third_law_mismatch(cl.disk, cl.other, f_side, alpha_side, cl.beta)
+    alpha_r, f_r = reconcile(cl.disk, cl.other, cl.beta, alpha_side, f_side, w,
+                             reconcile_balance)
+    return {"disk": cl.disk, "other": cl.other, "beta": cl.beta, "alpha": alpha_r, "f": f_r,
+            "alpha_side": alpha_side, "f_side": f_side, "residual": side_res,
+            "converged": conv[cl.disk] if m else np.zeros(0, bool), "disk_residual": res,
+            "disk_converged": conv, "scale": out["scale"], "offset": out["offset"],
+            "third_law_mismatch": mismatch, "spot_g2": cl.spot_g2}

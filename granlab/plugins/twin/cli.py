@@ -1,0 +1,41 @@
+"""``granlab synth``: the digital-twin command (added through ``register_commands``)."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("synth")
+@click.argument("out_dir", type=click.Path(file_okay=False))
+@click.option("--wall", default="smooth", show_default=True,
+              help="outer wall of the catalogue (SI, SO, smooth, LI, LO, leafspring)")
+@click.option("--cell", type=click.Choice(["paper", "mini"]), default="mini", show_default=True)
+@click.option("--frames", type=int, default=20, show_default=True, help="number of frames")
+@click.option("--interval", type=float, default=None,
+              help="frame interval, s (default: the inner wall moves 0.1 d per frame)")
+@click.option("--px-per-d", type=float, default=50.0, show_default=True,
+              help="pixels per mean diameter")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--mode", type=click.Choice(["dem", "kinematic"]), default="dem",
+              show_default=True)
+@click.option("--demo", is_flag=True, help="write the six-wall demo set into OUT_DIR")
+@click.option("--quick", is_flag=True, help="with --demo: the reduced (CI) demo set")
+@click.option("--calibration", is_flag=True,
+              help="write single disks under known diametric loads into OUT_DIR")
+def synth_command(out_dir, wall, cell, frames, interval, px_per_d, seed, mode, demo, quick,
+                  calibration):
+    """Generate a synthetic annular-shear experiment with complete ground truth."""
+    from . import synth, synth_calibration, synth_demo
+
+    if demo and calibration:
+        raise click.UsageError("--demo and --calibration exclude each other")
+    if demo:
+        cfg = synth_demo(out_dir, quick=quick, seed=seed)
+        click.echo(f"demo set written; pipeline config: {cfg}")
+    elif calibration:
+        path = synth_calibration(out_dir, px_per_d=px_per_d, seed=seed)
+        click.echo(f"calibration set written to {path}")
+    else:
+        path = synth(out_dir, wall=wall, cell=cell, frames=frames, interval_s=interval,
+                     px_per_d=px_per_d, seed=seed, mode=mode)
+        click.echo(f"experiment written to {path}")

@@ -1,0 +1,196 @@
+"""DEM mode: a soft-disk contact-dynamics simulation of the annular shear cell.
+
+Frictional bidisperse disks (linear spring-dashpot, Coulomb friction with a tangential
+spring), the rotating rough inner wall (the S.I. outline of the catalogue), the rigid or
+compliant outer wall (the outline of the chosen wall; leafspring: one radial spring
+per leaf), a confining-pressure control (the outer wall moves radially until the mean
+radial stress on it equals ``pressure``), optional basal friction. Quasi-static
+scaling: the simulation drives the inner wall at ``sim_speed_m_s`` (inertial number
+I ~ 1e-2 or less) and the recorded times and velocities are rescaled to the cell's
+drive speed (rate-independent regime); docs/twin.md records the figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .cell import Cell
+from .dem_kernel import build_pairs, run_steps
+from .kinematic import Motion
+from .packing import random_packing
+
+
+@dataclass(frozen=True)
+class DemOptions:
+    """DEM parameters (SI)."""
+
+    kn_n_per_m: float = 3000.0  #: normal contact stiffness
+    kt_over_kn: float = 0.5  #: tangential / normal stiffness
+    restitution: float = 0.3  #: normal restitution (sets the dashpot)
+    mu: float = 0.5  #: disk-disk friction coefficient
+    mu_wall: float = 0.5  #: disk-wall friction coefficient
+    basal_mu: float = 0.0  #: basal (bottom plate) friction coefficient, 0 = off
+    sim_speed_m_s: float = 0.12  #: simulated inner-wall speed (time rescaled)
+    dt_fraction: float = 0.04  #: time step / binary contact time
+    settle_strain_d: float = 12.0  #: inner-wall travel before recording, in d
+    barostat_time_s: float = 0.02  #: relaxation time of the pressure control
+    leaf_time_s: float = 0.01  #: relaxation time of a leaf spring
+    chunk: int = 40  #: steps between neighbour-list / wall updates
+    skin_d: float = 0.1  #: neighbour-list skin, in d
+
+
+def _outline(wall, n: int) -> tuple[np.ndarray, np.ndarray]:
+    from granlab.core.walls import feature_offset
+
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    r = wall.radius_m + feature_offset(wall, th)
+    return r * np.cos(th), r * np.sin(th)
+
+
+def _leaf_index(wall, n: int) -> np.ndarray:
+    if wall.rigidity != "compliant" or not wall.feature.count:
+        return np.full(n, -1, np.int64)
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    pitch = 2 * np.pi / wall.feature.count
+    return (np.floor((th + 0.5 * pitch) / pitch).astype(np.int64)) % wall.feature.count
+
+
+class DemState:
+    """All arrays of one simulation."""
+
+    def __init__(self, cell: Cell, rng: np.random.Generator, opts: DemOptions,
+                 pressure: float, sense: float):
+        self.cell, self.o, self.pressure = cell, opts, pressure
+        d = cell.mean_diameter_m
+        self.rad = cell.sizes(rng)
+        rho_a = cell.areal_density_kg_m2
+        self.mass = rho_a * np.pi * self.rad**2
+        self.inertia = 0.5 * self.mass * self.rad**2
+        ri, ro = cell.inner_radius_m, cell.outer_radius_m
+        self.x, self.y = random_packing(self.rad, ri, ro + 0.4 * d, rng, tol=1e-5)
+        n = self.rad.size
+        self.vx, self.vy, self.w = np.zeros(n), np.zeros(n), np.zeros(n)
+        nseg = int(max(1024, 64 * max(cell.inner.feature.count, cell.outer.feature.count, 1)))
+        nseg = int(min(nseg, 2 * np.pi * ro / (0.05 * d)))
+        ix, iy = _outline(cell.inner, nseg)
+        ox, oy = _outline(cell.outer, nseg)
+        self.wbx, self.wby = np.stack([ix, ox]), np.stack([iy, oy])
+        self.wlim = np.array([np.hypot(ix, iy).max(), np.hypot(ox, oy).min()])
+        self.wleaf = _leaf_index(cell.outer, nseg)
+        self.n_leaf = max(int(self.wleaf.max()) + 1, 0)
+        self.u_leaf = np.zeros(max(self.n_leaf, 1))
+        self.s_out = 0.4 * d
+        self.phi = 0.0
+        self.omega_in = sense * opts.sim_speed_m_s / ri
+        self.slot_seg = np.full((n, 2, 2), -1, np.int64)
+        self.slot_xi = np.zeros((n, 2, 2))
+        m_eff = 0.5 * self.mass.min()
+        self.dt = opts.dt_fraction * np.pi * np.sqrt(m_eff / opts.kn_n_per_m)
+        lr = np.log(opts.restitution)
+        self.gn_c = 2.0 * -lr / np.sqrt(np.pi**2 + lr**2)
+        self.pi = np.zeros(0, np.int64)
+        self.pj = np.zeros(0, np.int64)
+        self.pxi = np.zeros(0)
+        cap = 8 * n + 64
+        self.rec = [np.zeros(cap, np.int64), np.zeros(cap, np.int64)] + [np.zeros(cap)
+                                                                         for _ in range(4)]
+        self.wall_out = np.zeros(2 + max(self.n_leaf, 1))
+        self.rec_x, self.rec_y = np.zeros(n), np.zeros(n)
+        self.time = 0.0
+        self.history: list[tuple[float, float, float]] = []
+
+    def advance(self, nsteps: int, record: bool = False, control: bool = True) -> int:
+        """Run ``nsteps`` (in chunks), with pressure and leaf control between chunks."""
+        o, nrec = self.o, 0
+        done = 0
+        while done < nsteps:
+            k = min(o.chunk, nsteps - done)
+            self.pi, self.pj, self.pxi = build_pairs(
+                self.x, self.y, self.rad, o.skin_d * self.cell.mean_diameter_m,
+                self.pi, self.pj, self.pxi, self.pi.size)
+            rec = record and done + k == nsteps
+            nrec, self.phi = run_steps(
+                k, self.dt, self.x, self.y, self.vx, self.vy, self.w, self.rad, self.mass,
+                self.inertia, self.pi, self.pj, self.pxi, self.wbx, self.wby, self.wlim, self.wleaf,
+                self.phi, self.omega_in, self.s_out, self.u_leaf, self.slot_seg, self.slot_xi,
+                o.kn_n_per_m, o.kt_over_kn * o.kn_n_per_m, self.gn_c, self.gn_c, o.mu,
+                o.mu_wall, o.basal_mu * 9.81, 0.01 * o.sim_speed_m_s, rec, *self.rec,
+                self.rec_x, self.rec_y, self.wall_out)
+            done += k
+            self.time += k * self.dt
+            if control:
+                self._control(k * self.dt)
+        return nrec
+
+    def outer_pressure(self) -> float:
+        return float(self.wall_out[0] / (2 * np.pi * (self.cell.outer_radius_m + self.s_out)))
+
+    def _control(self, h: float) -> None:
+        d = self.cell.mean_diameter_m
+        p = self.outer_pressure()
+        # overdamped wall: ds/dt = (P - P0) / (tau * dP/ds), dP/ds ~ kn / (layers * d)
+        layers = (self.cell.outer_radius_m - self.cell.inner_radius_m) / d
+        stiff = self.o.kn_n_per_m / (layers * d)
+        ds = (p - self.pressure) / (self.o.barostat_time_s * stiff) * h
+        self.s_out += float(np.clip(ds, -0.01 * d, 0.01 * d))
+        if self.n_leaf:
+            k = self.cell.outer.spring_constant_n_per_m or 400.0
+            f = self.wall_out[2:2 + self.n_leaf]
+            self.u_leaf += (f - k * self.u_leaf) / k * min(h / self.o.leaf_time_s, 1.0)
+            np.maximum(self.u_leaf, 0.0, out=self.u_leaf)
+        self.history.append((self.time, p, self.s_out))
+
+    def contacts(self, nrec: int, scale: float = 1.0) -> pd.DataFrame:
+        i, j, fx, fy, xc, yc = (a[:nrec].copy() for a in self.rec)
+        return pd.DataFrame({"i": i, "j": j, "fx": fx, "fy": fy, "x_c": xc, "y_c": yc})
+
+
+def dem_motion(cell: Cell, frames: int, interval_s: float, rng: np.random.Generator,
+               pressure: float, sense: float, options: dict) -> tuple[Motion, Cell]:
+    """Settle, shear to steady state, then record ``frames`` frames ``interval_s`` apart
+    (in the rescaled time of the real drive speed). Returns the motion and the cell with
+    the outer radius the pressure control settled on."""
+    o = DemOptions(**options)
+    st = DemState(cell, rng, o, pressure, sense)
+    d = cell.mean_diameter_m
+    scale = o.sim_speed_m_s / cell.inner_wall_speed_m_s  # sim speed / real speed
+    omega = st.omega_in
+    st.omega_in = 0.0
+    for _ in range(200):  # compress without shear until the pressure is reached
+        st.advance(20 * o.chunk)
+        if abs(st.outer_pressure() / pressure - 1.0) < 0.2:
+            break
+    st.omega_in = omega
+    settle = o.settle_strain_d * d / o.sim_speed_m_s
+    st.advance(int(settle / st.dt))
+    steps = max(int(round(interval_s / scale / st.dt)), 1)
+    n = st.rad.size
+    X, Y, VX, VY, W = (np.empty((frames, n)) for _ in range(5))
+    contacts, s_hist, p_hist = [], [], []
+    for k in range(frames):
+        nrec = st.advance(steps, record=True)
+        X[k], Y[k] = st.rec_x, st.rec_y
+        VX[k], VY[k], W[k] = st.vx / scale, st.vy / scale, st.w / scale
+        contacts.append(st.contacts(nrec))
+        s_hist.append(st.s_out)
+        p_hist.append(st.outer_pressure())
+    ro = cell.outer_radius_m + float(np.mean(s_hist))
+    new_cell = dataclasses.replace(cell, outer=cell.outer.model_copy(update={"radius_m": ro}),
+                                   notes=[*cell.notes, (
+                                       f"DEM: outer wall settled {np.mean(s_hist) * 1e3:.2f} mm "
+                                       f"outside its nominal radius under the pressure control")])
+    rho_a = cell.areal_density_kg_m2
+    inertial = (o.sim_speed_m_s / (3 * d)) * d / np.sqrt(pressure / rho_a)
+    extra = {"mode": "dem", "dem": dataclasses.asdict(o), "dt_s": st.dt,
+             "steps_per_frame": steps, "time_scale": scale,
+             "n_leaves": st.n_leaf, "figures": {
+                 "outer_pressure_n_per_m": float(np.mean(p_hist)),
+                 "outer_wall_shift_m": float(np.mean(s_hist)),
+                 "inertial_number_wall": float(inertial),
+                 "leaf_deflection_mean_m": float(st.u_leaf[:st.n_leaf].mean())
+                 if st.n_leaf else 0.0}}
+    return Motion(X, Y, VX, VY, W, st.rad, contacts, interval_s, extra), new_cell

@@ -1,0 +1,101 @@
+"""The demo set: six walls in the mini cell, and the pipeline configs that analyse it.
+
+Each wall is one experiment of ``frames`` frames at one interval (the inner wall moves
+``step_d`` diameters per frame): fast enough to track, long enough for stress and
+fluctuation statistics (docs/twin.md gives the reasoning and the measured figures).
+The set is cached under ``work_dir`` by a hash of its generator parameters.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import yaml
+
+from .cell import OUTER_WALLS
+
+FULL = {"walls": list(OUTER_WALLS), "frames": 60, "px_per_d": 40.0, "step_d": 0.15}
+QUICK = {"walls": ["SI", "smooth", "leafspring"], "frames": 16, "px_per_d": 40.0,
+         "step_d": 0.15}
+
+
+def demo_parameters(quick: bool, seed: int = 0) -> dict:
+    from .synth import F_SIGMA_N_PER_M, PRESSURE_N_PER_M
+
+    p = dict(QUICK if quick else FULL)
+    p.update(cell="mini", mode="dem", seed=seed, pressure_n_per_m=PRESSURE_N_PER_M,
+             f_sigma_n_per_m=F_SIGMA_N_PER_M, generator_version=1)
+    return p
+
+
+def _hash(params: dict) -> str:
+    return hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def _one(args):
+    from .cell import make_cell
+    from .synth import default_interval, synth
+
+    wall, out, p = args
+    dt = default_interval(make_cell(p["cell"], wall), p["step_d"])
+    synth(out, wall=wall, cell=p["cell"], frames=p["frames"], interval_s=dt,
+          px_per_d=p["px_per_d"], seed=p["seed"], mode=p["mode"], name=wall,
+          dem=p.get("dem"))
+    return wall
+
+
+def synth_demo(out_dir: str | Path, quick: bool = False, seed: int = 0,
+               processes: int = 2) -> Path:
+    """Generate (or reuse) the demo set in ``out_dir``; returns the image config path."""
+    out = Path(out_dir)
+    p = demo_parameters(quick, seed)
+    key = _hash(p)
+    stamp = out / "demo.json"
+    if not (stamp.exists() and json.loads(stamp.read_text()).get("hash") == key):
+        out.mkdir(parents=True, exist_ok=True)
+        jobs = [(w, out / w, p) for w in p["walls"]]
+        if processes > 1 and len(jobs) > 2:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(min(processes, len(jobs))) as pool:
+                list(pool.imap(_one, jobs))
+        else:
+            for j in jobs:
+                _one(j)
+        figures = {}
+        for w in p["walls"]:
+            t = json.loads((out / w / "truth" / "truth.json").read_text())
+            figures[w] = t["figures"]
+        stamp.write_text(json.dumps({"hash": key, "parameters": p, "figures": figures},
+                                    indent=1, sort_keys=True))
+    return write_configs(out, p)
+
+
+def write_configs(out: Path, p: dict) -> Path:
+    """config.yaml (from images) and truth_config.yaml (from the truth tables)."""
+    models = ["nonlocal-kk", "local", "kim-kamrin", "bouzid"]
+    img = {"experiments": [{"name": w, "path": str((out / w).resolve())} for w in p["walls"]],
+           "stages": {}, "models": models}
+    for w in p["walls"]:
+        d = out / w
+        data = yaml.safe_load((d / "experiment.yaml").read_text())
+        data["tables"] = {
+            "trajectories": {"path": "truth/particles.parquet", "format": "granlab-truth"},
+            "contacts": {"path": "truth/contacts.parquet", "format": "granlab-truth-contacts"},
+        }
+        data["frames"] = {"path": "frames", "reader": "auto"}
+        (d / "experiment_truth.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    truth = {"experiments": [{"name": w, "path": str((out / w / "experiment_truth.yaml")
+                                                       .resolve())} for w in p["walls"]],
+             "stages": {}, "models": models}
+    cfg = out / "config.yaml"
+    cfg.write_text(yaml.safe_dump(img, sort_keys=False))
+    (out / "truth_config.yaml").write_text(yaml.safe_dump(truth, sort_keys=False))
+    return cfg
+
+
+def demo_pipeline_config(work_dir, quick: bool) -> Path:
+    """The ``demo_config`` hook: the set lives in ``work_dir/twin-demo[-quick]``."""
+    return synth_demo(Path(work_dir) / ("twin-demo-quick" if quick else "twin-demo"), quick)

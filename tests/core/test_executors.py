@@ -1,0 +1,54 @@
+"""Serial, process-pool and dask executors give identical tables."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+from _coreplugins import PairSolver, test_registry, write_config, write_experiment
+
+import granlab
+from granlab.core.errors import ConfigError, DataError
+from granlab.core.executors import ChunkTask, DaskExecutor, make_executor, run_chunk
+from granlab.core.stages import StageContext
+
+
+def test_serial_processes_dask_identical(tmp_path):
+    exps = [write_experiment(tmp_path / "data", name=n, n_frames=7, n_disks=6, seed=s)
+            for s, n in enumerate(["a", "b"])]
+    cfg = write_config(tmp_path, exps)
+    runs = {"serial": granlab.analyze(cfg, tmp_path / "serial", until="stress",
+                                      registry=test_registry())}
+    runs["processes"] = granlab.analyze(cfg, tmp_path / "proc", until="stress",
+                                        executor="processes", workers=2,
+                                        registry=test_registry())
+    with DaskExecutor(workers=2, processes=False) as ex:
+        runs["dask"] = granlab.analyze(cfg, tmp_path / "dask", until="stress", executor=ex,
+                                       registry=test_registry())
+    assert runs["processes"].manifest["executor"] == {"executor": "processes", "workers": 2}
+    assert runs["dask"].manifest["executor"]["executor"] == "dask"
+    for name in ("a", "b"):
+        for table in ("contacts", "stress_profile"):
+            ref = runs["serial"].table(name, table)
+            assert len(ref) > 0
+            for kind in ("processes", "dask"):
+                pd.testing.assert_frame_equal(runs[kind].table(name, table), ref, check_exact=True)
+
+
+def test_run_chunk_names_the_frame_and_skips_bad_frames(tmp_path):
+    exp_dir = write_experiment(tmp_path, n_frames=3, n_disks=4)
+    exp = granlab.load_experiment(exp_dir)
+    traj = pd.read_parquet(exp_dir / "trajectories.parquet")
+    stage = PairSolver({"bad_frames": [1]})
+    task = ChunkTask(stage, StageContext(exp), [0, 1, 2], {"trajectories": traj})
+    with pytest.raises(DataError) as info:
+        run_chunk(task)
+    assert info.value.frame == 1
+    task.skip_bad_frames = True
+    res = run_chunk(task)
+    assert [b["frame"] for b in res.bad_frames] == [1]
+    assert sorted(res.table["frame"].unique()) == [0, 2]
+
+
+def test_unknown_executor():
+    with pytest.raises(ConfigError, match="choose one of serial, processes, dask"):
+        make_executor("threads")

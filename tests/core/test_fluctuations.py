@@ -1,0 +1,184 @@
+"""Fluctuation profile: streamed ring statistics against an in-memory reference, fit, MAE."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granlab.core.errors import ConfigError, DataError
+from granlab.core.experiment import Experiment
+from granlab.core.fluctuations import FluctuationOptions, FluctuationStage, fluctuation_fit
+from granlab.core.kernels import fluctuations as KF
+from granlab.core.schemas import validate_table
+from granlab.core.stages import FrameData, StageContext
+
+PX = 5e-4  # m / px
+RI, RO, D = 0.03, 0.08, 0.005  # 60 px .. 160 px, disks of 10 px
+
+
+def experiment():
+    return Experiment.model_validate({
+        "name": "fluct",
+        "geometry": {"kind": "annulus", "inner_radius_m": RI, "outer_radius_m": RO,
+                     "centre_px": [170.3, 168.8]},
+        "particles": {"diameters_m": [D]},
+        "optics": {"pixel_size_m": PX, "particle_channel": "red",
+                   "fringe_channel": "green"},
+        "timing": {"frame_interval_s": 0.1},
+    })
+
+
+def disks(rng, n=400):
+    r = np.sqrt(rng.uniform((RI + D / 2) ** 2, (RO - D / 2) ** 2, n))
+    th = rng.uniform(0, 2 * np.pi, n)
+    x_px = 170.3 + r * np.cos(th) / PX
+    y_px = 168.8 - r * np.sin(th) / PX
+    return x_px, y_px, np.full(n, D / 2 / PX * 0.9)
+
+
+def frames(rng, n_frames=6, shape=(340, 345)):
+    """Images: red disks on a dark background; green noise whose std grows near the
+    outer wall (like a rough wall) on top of a linear decrease from the inner wall."""
+    x_px, y_px, rad = disks(rng)
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    r = np.hypot(xx - 170.3, -(yy - 168.8)) * PX
+    dr_d = (r - RI) / D
+    sd = 0.2 - 0.01 * dr_d + 0.15 * np.exp(-(RO - r) / (1.5 * D))
+    mask = KF.disk_mask(shape, x_px, y_px, rad, margin_px=0.0).astype(bool)
+    out = []
+    for _ in range(n_frames):
+        img = np.zeros(shape + (3,), np.float32)
+        img[..., 0] = np.where(mask, 0.8, 0.05) + rng.normal(0, 0.02, shape)
+        img[..., 1] = np.where(mask, 0.4 + np.clip(sd, 0, None) * rng.normal(size=shape),
+                               0.0)
+        out.append(img)
+    return out, mask, (x_px, y_px, rad)
+
+
+def run(stage, imgs, exp, tables=None):
+    ctx = StageContext(experiment=exp)
+    stage.prepare(ctx)
+    parts = [stage.process_frame(FrameData(frame=k, image=im, tables=tables or {}), ctx)
+             for k, im in enumerate(imgs)]
+    return parts, stage.conclude(stage.merge(parts), ctx), ctx
+
+
+def reference(imgs, mask, exp, width_d=0.57):
+    """Direct computation with the whole (small) stack in memory."""
+    h, w = mask.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    r = np.hypot(xx - 170.3, yy - 168.8) * PX
+    edges = RI + width_d * D * np.arange(int(np.floor((RO - RI) / (width_d * D) + 1e-9)) + 1)
+    ring = np.searchsorted(edges, r, side="right") - 1
+    stack = np.stack([im[..., 1] for im in imgs])
+    sel = mask & (ring >= 0) & (ring < len(edges) - 1)
+    F = np.array([stack[:, sel & (ring == k)].astype(float).std(ddof=1)
+                  for k in range(len(edges) - 1)])
+    mean_all = stack[:, sel].astype(float).mean()
+    return F, F / mean_all
+
+
+def test_streamed_profile_equals_in_memory_reference():
+    rng = np.random.default_rng(0)
+    exp = experiment()
+    imgs, mask, _ = frames(rng)
+    parts, prof, _ = run(FluctuationStage({"particle_threshold": 0.4}), imgs, exp)
+    validate_table(prof, "fluctuation_profile")
+    F, Fn = reference(imgs, mask, exp)
+    assert len(prof) == len(F)
+    assert np.allclose(prof["F"], F, rtol=1e-9)
+    assert np.allclose(prof["F_norm"], Fn, rtol=1e-9)
+    assert np.allclose(prof["dr"], (np.arange(len(F)) + 0.5) * 0.57 * D)
+    assert (prof["n_frames"] == len(imgs)).all()
+    # the merge is associative: chunks merged, then merged again, give the same profile
+    st = FluctuationStage({"particle_threshold": 0.4})
+    ctx = StageContext(experiment=exp)
+    chunked = st.conclude(st.merge([st.merge(parts[:2]), st.merge(parts[2:])]), ctx)
+    assert np.allclose(chunked["F"], prof["F"], rtol=1e-12)
+
+
+def test_otsu_and_disk_masks_select_the_particles():
+    rng = np.random.default_rng(1)
+    exp = experiment()
+    imgs, mask, (x, y, rad) = frames(rng, n_frames=3)
+    F, _ = reference(imgs, mask, exp)
+    _, otsu, _ = run(FluctuationStage(), imgs, exp)
+    assert np.allclose(otsu["F"], F, rtol=1e-3)
+    traj = pd.DataFrame({"frame": 0, "particle": np.arange(len(x)), "x_px": x, "y_px": y,
+                         "radius_px": rad})
+    st = FluctuationStage({"particle_mask": "disks", "disk_margin_px": 0.0})
+    assert st.input_tables == ("trajectories",)
+    _, dprof, _ = run(st, imgs, exp, {"trajectories": traj})
+    assert np.allclose(dprof["F"], F, rtol=1e-3)
+    with pytest.raises(DataError):
+        run(st, imgs[:1], exp)
+
+
+def test_ring_sums_kernel_counts_and_channels():
+    img = np.zeros((20, 20, 3), np.float32)
+    img[..., 0] = 1.0
+    img[..., 1] = np.arange(400, dtype=np.float32).reshape(20, 20) / 400
+    rmap = np.full((20, 20), -1, np.int16)
+    rmap[5:10, :] = 0
+    rmap[10:12, 3:6] = 1
+    n, s1, s2 = KF.ring_sums(img, 1, 0, rmap, 0, 0, 2, 0.5)
+    assert n.tolist() == [100, 6]
+    assert np.isclose(s1[0], img[5:10, :, 1].sum()) and np.isclose(s2[1], (img[10:12, 3:6, 1]
+                                                                            ** 2).sum())
+    n0, _, _ = KF.ring_sums(img, 1, 0, rmap, 0, 0, 2, 1.5)  # nothing above the threshold
+    assert n0.sum() == 0
+
+
+def test_fit_recovers_line_and_excess():
+    exp = experiment()
+    gap_d = (RO - RI) / D  # 10 d
+    dr_d = np.arange(0.25, gap_d, 0.5)
+    line = 0.5 - 0.02 * dr_d
+    excess = np.where(dr_d > gap_d - 3, 0.1, 0.0)
+    prof = pd.DataFrame({"dr": dr_d * D, "F": line + excess, "F_norm": line + excess,
+                         "n_pixels": 100})
+    opt = FluctuationOptions(fit_start_d=1.0, fit_stop_from_outer_d=4.0,
+                             excess_from_outer_d=4.0)
+    fit = fluctuation_fit(prof, exp, opt)
+    assert np.isclose(fit["slope_per_d"], -0.02) and np.isclose(fit["intercept"], 0.5)
+    assert np.isclose(fit["slope"], -0.02 / D)
+    in_exc = dr_d >= gap_d - 4
+    assert np.isclose(fit["mae"], excess[in_exc].mean())
+    assert fit["inner_region_d"] == [1.0, 6.0] and fit["outer_region_d"] == [6.0, 10.0]
+    flat = fluctuation_fit(prof.assign(F_norm=line), exp, opt)
+    assert flat["mae"] < 1e-12
+    with pytest.raises(ConfigError):
+        fluctuation_fit(prof, exp, FluctuationOptions(fit_start_d=5.9,
+                                                      fit_stop_from_outer_d=4.0))
+
+
+def test_rough_wall_gives_larger_mae_than_smooth():
+    """End to end on synthetic images: an excess of near-wall noise raises the MAE."""
+    rng = np.random.default_rng(2)
+    exp = experiment()
+    imgs, mask, _ = frames(rng, n_frames=3)
+    _, rough, _ = run(FluctuationStage(), imgs, exp)
+    smooth_imgs = []
+    yy, xx = np.mgrid[0:mask.shape[0], 0:mask.shape[1]]
+    r = np.hypot(xx - 170.3, yy - 168.8) * PX
+    sd = 0.2 - 0.01 * (r - RI) / D
+    for im in imgs:
+        s = im.copy()
+        s[..., 1] = np.where(mask, 0.4 + np.clip(sd, 0, None) * rng.normal(size=mask.shape),
+                             0.0)
+        smooth_imgs.append(s)
+    _, smooth, _ = run(FluctuationStage(), smooth_imgs, exp)
+    opt = FluctuationOptions(fit_stop_from_outer_d=3.0, excess_from_outer_d=3.0)
+    m_rough = fluctuation_fit(rough, exp, opt)["mae"]
+    m_smooth = fluctuation_fit(smooth, exp, opt)["mae"]
+    assert m_rough > 5 * m_smooth
+
+
+def test_bad_image_is_a_data_error():
+    st = FluctuationStage()
+    ctx = StageContext(experiment=experiment())
+    with pytest.raises(DataError):
+        st.process_frame(FrameData(frame=3, image=np.zeros((10, 10), np.float32)), ctx)
+    with pytest.raises(ConfigError):
+        FluctuationStage({"ring_width": 1})

@@ -1,0 +1,147 @@
+"""The analyze engine: steps, skipping provided tables, caching, bad frames, the lock."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+import yaml
+from _coreplugins import test_registry, write_config, write_experiment
+
+import granlab
+from granlab.core.errors import ConfigError, DataError, RunLockedError, StageError
+from granlab.core.pipeline import need
+from granlab.core.runstore import RunLock, read_table_meta
+
+
+@pytest.fixture()
+def setup(tmp_path):
+    exp = write_experiment(tmp_path / "data", n_frames=10, n_disks=8)
+    return tmp_path, exp
+
+
+def _run(cfg, out, **kw):
+    return granlab.analyze(cfg, out, until="stress", registry=test_registry(), **kw)
+
+
+def test_run_writes_layout_manifest_and_reuses_results(setup):
+    root, exp = setup
+    cfg = write_config(root, [exp])
+    run = _run(cfg, root / "run")
+    st = run.step_status()
+    assert st["detection"] == st["tracking"] == st["kinematics"] == "skipped"
+    assert st["forces"] == "done" and st["stress"] == "done"
+    assert st["report"] == "not run (until)"
+    contacts = run.table("e1", "contacts")
+    assert sorted(contacts["frame"].unique()) == list(range(10))
+    assert len(contacts) == 10 * 8
+    stress = run.table("e1", "stress_profile")
+    assert stress["n_frames"].tolist() == [10] * len(stress)
+    meta = run.table_meta("e1", "contacts")
+    assert meta["plugin"] == "pair-test" and meta["stage"] == "forces"
+    assert meta["options"]["scale"] == 1.0 and meta["granlab_version"] == granlab.__version__
+    man = run.manifest
+    assert man["status"] == "done" and man["inputs"]["e1"]["files"]
+    assert "trajectories.parquet" in man["inputs"]["e1"]["files"]
+    assert man["stages"]["force_solver"] == {"plugin": "pair-test", "version": "1",
+                                             "options": run.config["stages"]["force_solver"]
+                                             ["options"]}
+    assert man["steps"]["forces"]["seconds"] >= 0
+    assert run.config["experiments"][0]["path"] == str(exp.resolve())
+    assert run.experiment("e1").directory == exp.resolve()
+    assert not (run.dir / "cache" / "chunks").exists() or not any(
+        (run.dir / "cache" / "chunks").iterdir())
+
+    again = _run(cfg, root / "run")
+    assert again.step_status()["forces"] == "cached" and again.step_status()["stress"] == "cached"
+    pd.testing.assert_frame_equal(again.table("e1", "contacts"), contacts)
+
+    cfg2 = write_config(root, [exp], scale=2.0)
+    third = _run(cfg2, root / "run")
+    assert third.step_status()["forces"] == "done"
+    assert third.step_status()["stress"] == "done"  # its input changed
+    assert third.table("e1", "contacts")["f"].sum() == pytest.approx(2 * contacts["f"].sum())
+
+
+def test_changed_input_file_invalidates(setup):
+    root, exp = setup
+    cfg = write_config(root, [exp])
+    _run(cfg, root / "run")
+    traj = pd.read_parquet(exp / "trajectories.parquet")
+    traj = traj[traj["frame"] < 5]
+    traj.to_parquet(exp / "trajectories.parquet")
+    run = _run(cfg, root / "run")
+    assert run.step_status()["forces"] == "done"
+    assert run.table("e1", "contacts")["frame"].max() == 4
+
+
+def test_bad_frame_stops_keeps_finished_chunks_or_is_skipped(setup):
+    root, exp = setup
+    cfg = write_config(root, [exp], bad_frames=[4])
+    with pytest.raises(DataError) as info:
+        _run(cfg, root / "run")
+    assert info.value.frame == 4 and "frame 4" in info.value.path
+    man = json.loads((root / "run" / "manifest.json").read_text())
+    assert man["status"] == "failed" and man["steps"]["forces"]["status"] == "failed"
+    assert "frame 4 is corrupt" in man["error"]
+    chunks = list((root / "run" / "cache" / "chunks").glob("*/chunk_*.parquet"))
+    assert [c.name for c in chunks] == ["chunk_000000_000003.parquet"]  # frames 0-2 kept
+
+    run = _run(cfg, root / "run", skip_bad_frames=True)
+    assert run.manifest["bad_frames"]["e1"]["forces"][0]["frame"] == 4
+    assert "corrupt" in run.manifest["bad_frames"]["e1"]["forces"][0]["error"]
+    assert 4 not in set(run.table("e1", "contacts")["frame"])
+    assert len(set(run.table("e1", "contacts")["frame"])) == 9
+
+
+def test_provided_tables_through_a_table_reader(setup):
+    root, exp = setup
+    traj = pd.read_parquet(exp / "trajectories.parquet")
+    traj.to_csv(exp / "tracks.csv", index=False)
+    meta = yaml.safe_load((exp / "experiment.yaml").read_text())
+    meta["tables"]["trajectories"] = {"path": "tracks.csv"}
+    (exp / "experiment.yaml").write_text(yaml.safe_dump(meta))
+    run = _run(write_config(root, [exp]), root / "run")
+    assert read_table_meta(run.dir / "experiments/e1/trajectories.parquet")["plugin"] == (
+        "csv-trajectories-test")
+    pd.testing.assert_frame_equal(run.table("e1", "trajectories")[traj.columns], traj,
+                                  check_dtype=False)
+    meta["tables"]["trajectories"] = {"path": "tracks.csv", "format": "nope"}
+    (exp / "experiment.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(ConfigError, match="readers: csv-trajectories-test"):
+        _run(write_config(root, [exp]), root / "run2")
+
+
+def test_run_directory_in_use_is_refused(setup):
+    root, exp = setup
+    with RunLock(root / "run"):
+        with pytest.raises(RunLockedError, match="in use"):
+            _run(write_config(root, [exp]), root / "run")
+
+
+def test_until_and_missing_implementations(setup):
+    root, exp = setup
+    with pytest.raises(ConfigError, match="unknown step 'forcez'"):
+        granlab.analyze(write_config(root, [exp]), root / "r", until="forcez",
+                        registry=test_registry())
+    with pytest.raises(StageError, match="step 'slip' needs granlab.core.no_such.run_slip"):
+        need("granlab.core.no_such", "run_slip", "slip")
+    with pytest.raises(StageError, match="does not provide"):
+        need("granlab.core.errors", "nothing_here", "report")
+
+
+def test_config_as_a_dict_and_plugin_error_of_a_missing_default(setup):
+    root, exp = setup
+    cfg = {"experiments": [{"name": "e1", "path": str(exp)}], "models": []}
+    meta = yaml.safe_load((exp / "experiment.yaml").read_text())
+    del meta["tables"]["velocity_profile"]
+    meta["tables"] = {"particles": {"path": "trajectories.parquet"}}
+    (exp / "experiment.yaml").write_text(yaml.safe_dump(meta))
+    # tracking is needed and its default plugin is not installed in this registry
+    with pytest.raises(Exception, match="unknown tracker plugin 'trackpy'; registered: copy-test"):
+        granlab.analyze(cfg, root / "r", until="tracking", registry=test_registry())
+    cfg["stages"] = {"tracker": {"plugin": "copy-test"}}
+    run = granlab.analyze(cfg, root / "r", until="tracking", registry=test_registry())
+    assert run.step_status()["tracking"] == "done"
+    assert run.table("e1", "trajectories")["particle"].max() == 7

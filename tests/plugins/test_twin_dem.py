@@ -1,0 +1,113 @@
+"""Digital twin, DEM mode: jammed quasi-static truth, wall-dependent slip, the demo set."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from granlab.core.experiment import load_experiment
+from granlab.core.kernels.photoelastic import force_directions
+from granlab.core.schemas import validate_table
+from granlab.plugins.twin import demo as demo_mod
+from granlab.plugins.twin import synth
+from granlab.plugins.twin.cell import make_cell
+from granlab.plugins.twin.dem import dem_motion
+from granlab.plugins.twin.synth import _bin_profile, default_interval, slip_of
+
+FAST = {"settle_strain_d": 3.0}
+
+
+@pytest.fixture(scope="module")
+def dem_dir(tmp_path_factory):
+    return synth(tmp_path_factory.mktemp("dem") / "si", wall="SI", cell="mini", frames=2,
+                 seed=3, mode="dem", px_per_d=12, dem=FAST)
+
+
+def test_dem_truth_balance_and_jamming(dem_dir):
+    c = validate_table(pd.read_parquet(dem_dir / "truth" / "contacts.parquet"), "contacts")
+    p = pd.read_parquet(dem_dir / "truth" / "particles.parquet")
+    assert set(c.j[c.j < 0].unique()) == {-1, -2}
+    assert (c.f > 0).all() and (np.abs(c.alpha) <= np.arctan(0.5) + 1e-9).all()  # Coulomb
+    vec = force_directions(c.beta.to_numpy(), c.alpha.to_numpy()) * c.f.to_numpy()[:, None]
+    c = c.assign(fx=vec[:, 0], fy=vec[:, 1])
+    # exact action-reaction between the two sides of every disk pair
+    pairs = c[c.j >= 0].set_index(["frame", "i", "j"]).sort_index()
+    mirror = c[c.j >= 0].rename(columns={"i": "j", "j": "i"}).set_index(
+        ["frame", "i", "j"]).sort_index()
+    assert pairs.index.equals(mirror.index)
+    assert np.allclose(pairs[["fx", "fy"]].to_numpy(), -mirror[["fx", "fy"]].to_numpy(),
+                       atol=1e-12)
+    g = c.groupby(["frame", "i"]).agg(fx=("fx", "sum"), fy=("fy", "sum"), s=("f", "sum"),
+                                      n=("f", "size"))
+    g = g[g.n >= 2]
+    assert np.median(np.hypot(g.fx, g.fy) / g.s) <= 0.05
+    # jammed: most disks carry at least two contacts in every frame
+    per_frame = g.groupby(level="frame").size()
+    n = p.groupby("frame").size()
+    assert (per_frame / n).min() > 0.8
+    t = json.loads((dem_dir / "truth" / "truth.json").read_text())
+    assert abs(t["figures"]["outer_pressure_n_per_m"] / 40.0 - 1) < 0.2
+    exp = load_experiment(dem_dir)
+    assert abs(exp.geometry.outer_radius_m - 0.12) < 0.01
+
+
+def test_dem_same_seed_same_truth(dem_dir, tmp_path):
+    again = synth(tmp_path / "si", wall="SI", cell="mini", frames=2, seed=3, mode="dem",
+                  px_per_d=12, dem=FAST)
+    for name in ("truth/particles.parquet", "truth/contacts.parquet",
+                 "frames/frame_00001.png", "experiment.yaml"):
+        assert (again / name).read_bytes() == (dem_dir / name).read_bytes()
+
+
+def _slip(wall: str) -> tuple[float, dict]:
+    cell = make_cell("mini", wall)
+    m, c = dem_motion(cell, 12, default_interval(cell, 0.3), np.random.default_rng(5), 40.0,
+                      1.0, {"settle_strain_d": 8.0})
+    prof = _bin_profile(m, c)
+    v = prof.v_theta.to_numpy()
+    # a shear band: fast at the inner wall, roughly exponential fall-off
+    assert v[0] > 0.5 * cell.inner_wall_speed_m_s and v[4] < 0.5 * v[0]
+    return slip_of(prof), m.extra
+
+
+def test_smooth_slips_more_than_si():
+    s_smooth, _ = _slip("smooth")
+    s_si, _ = _slip("SI")
+    assert s_smooth > 0 and s_smooth >= 2 * max(s_si, 0.0)
+
+
+def test_leafspring_leaves_deflect():
+    cell = make_cell("mini", "leafspring")
+    m, c = dem_motion(cell, 1, 0.1, np.random.default_rng(2), 40.0, 1.0, FAST)
+    assert m.extra["n_leaves"] == cell.outer.feature.count
+    assert m.extra["figures"]["leaf_deflection_mean_m"] > 1e-4
+
+
+def test_demo_config_and_reuse(tmp_path, monkeypatch):
+    monkeypatch.setattr(demo_mod, "QUICK", {"walls": ["smooth"], "frames": 2,
+                                            "px_per_d": 12.0, "step_d": 0.15})
+    monkeypatch.setattr(demo_mod, "demo_parameters", _small_params(demo_mod.demo_parameters))
+    cfg = demo_mod.demo_pipeline_config(tmp_path, True)
+    stamp = tmp_path / "twin-demo-quick" / "demo.json"
+    first = stamp.stat().st_mtime_ns
+    data = yaml.safe_load(cfg.read_text())
+    assert [e["name"] for e in data["experiments"]] == ["smooth"]
+    assert load_experiment(data["experiments"][0]["path"]).name == "smooth"
+    truth = yaml.safe_load((cfg.parent / "truth_config.yaml").read_text())
+    exp = load_experiment(truth["experiments"][0]["path"])
+    assert set(exp.tables) == {"trajectories", "contacts"}
+    assert exp.resolve(exp.tables["contacts"].path).is_file()
+    assert demo_mod.demo_pipeline_config(tmp_path, True) == cfg
+    assert stamp.stat().st_mtime_ns == first  # reused, not regenerated
+
+
+def _small_params(orig):
+    def f(quick, seed=0):
+        p = orig(quick, seed)
+        p["dem"] = FAST
+        return p
+    return f
