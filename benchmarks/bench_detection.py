@@ -42,12 +42,18 @@ from granlab.plugins.detection.trackpy_locate import TrackpyLocateDetector  # no
 from granlab.plugins.tracking.trackpy_tracker import TrackpyTracker  # noqa: E402
 
 
+CPU: list[float] = []  # CPU seconds of the last timed() call (robust on a shared machine)
+
+
 def timed(fn, repeat=3):
-    ts, out = [], None
+    """Median wall time and result; the median CPU time goes to CPU[-1]."""
+    ts, cs, out = [], [], None
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         ts.append(time.perf_counter() - t)
+        cs.append(time.process_time() - c)
+    CPU.append(statistics.median(cs))
     return statistics.median(ts), out
 
 
@@ -67,9 +73,12 @@ def detection_bench(frames, repeat):
     for exp, img, (x, y, r) in frames:
         ch = img[:, :, 0]
         th, dh = timed(lambda: hough.detect_arrays(ch, exp), repeat)
+        ch_cpu = CPU[-1]
         tt, dt = timed(lambda: tpl.detect_arrays(ch, exp), max(1, repeat - 1))
         rows.append({"disks": len(x), "shape": list(ch.shape), "hough_s": th,
-                     "trackpy_locate_s": tt, "ratio_trackpy_over_hough": tt / th,
+                     "hough_cpu_s": ch_cpu, "trackpy_locate_s": tt,
+                     "trackpy_locate_cpu_s": CPU[-1], "ratio_trackpy_over_hough": tt / th,
+                     "ratio_cpu": CPU[-1] / ch_cpu,
                      "hough": accuracy(dh, x, y, r), "trackpy": accuracy(dt, x, y, r)})
     return rows
 
@@ -114,18 +123,20 @@ def twin_frames(n, tmp):
 
 
 def linking_bench(n_frames, tmp):
-    exp = annulus_experiment(Path(tmp) / "link", 2900, (1450.0, 1450.0), 750.0, 1400.0, 2e-4,
+    exp = annulus_experiment(Path(tmp) / "link", 2900, (1450.0, 1450.0), 232.0, 1427.0, 2e-4,
                              [45, 55], frame_interval_s=0.1)
     df, _ = sheared_frames(exp, n_frames, np.random.default_rng(1), n_target=1750,
                            v_wall_d=0.3, jitter_d=0.02, drop=0.001, gap=0.2)
     per = df.groupby("frame").size().mean()
     tr = TrackpyTracker({})
     t_link, traj = timed(lambda: tr.track(df, StageContext(exp)), 1)
+    c_link = CPU[-1]
     right, n = link_accuracy(traj)
     t_kin, _ = timed(lambda: velocity_profile(traj, exp), 3)
     return {"disks_per_frame": float(per), "frames": n_frames,
-            "link_s_per_frame": t_link / n_frames, "links_right": right, "links": n,
-            "kinematics_s_per_frame": t_kin / n_frames}
+            "link_s_per_frame": t_link / n_frames, "link_cpu_s_per_frame": c_link / n_frames,
+            "links_right": right, "links": n, "kinematics_s_per_frame": t_kin / n_frames,
+            "kinematics_cpu_s_per_frame": CPU[-1] / n_frames}
 
 
 def read_bench(img, tmp):
@@ -133,9 +144,9 @@ def read_bench(img, tmp):
     cv2.imwrite(str(p), (img * 255).astype(np.uint8))
     exp = annulus_experiment(Path(tmp) / "rd", 2900, (1450.0, 1450.0), 750, 1400, 2e-4,
                              [45, 55])
-    t, _ = timed(lambda: prepare_image(cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB),
-                                       exp), 3)
-    return t
+    timed(lambda: prepare_image(cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB),
+                                exp), 3)
+    return CPU[-1]
 
 
 def executor_bench(exp, n_frames):
@@ -179,11 +190,15 @@ def main() -> None:
             if not a.no_executors:
                 res["executors"] = executor_bench(texp, len(tw))
         res["linking"] = linking_bench(6 if a.quick else 12, tmp)
-        res["read_prepare_s"] = read_bench(syn[0][1], tmp)
-    det = statistics.mean(r["hough_s"] for r in res["synthetic"])
-    per = det + res["linking"]["link_s_per_frame"] + res["linking"]["kinematics_s_per_frame"]
-    per += res["read_prepare_s"]
+        res["read_prepare_cpu_s"] = read_bench(syn[0][1], tmp)
+    det = statistics.mean(r["hough_cpu_s"] for r in res["synthetic"])
+    lk = res["linking"]
+    per = det + lk["link_cpu_s_per_frame"] + lk["kinematics_cpu_s_per_frame"]
+    per += res["read_prepare_cpu_s"]
+    res["per_frame_cpu_s"] = per
     res["estimate_1e4_frames_one_core_s"] = per * 1e4
+    res["estimate_1e4_frames_two_workers_s"] = (per - lk["link_cpu_s_per_frame"]) * 1e4 / 2 + \
+        lk["link_cpu_s_per_frame"] * 1e4  # linking is sequential in frames
     print(json.dumps(res, indent=1))
 
 

@@ -46,16 +46,18 @@ def main() -> None:
         t = time.perf_counter()
         run_slip(open_run(run_dir), reg, SlipOptions(model="toy-decay"))
         t_slip = time.perf_counter() - t
-        times, peers = [], []
+        times, cpus, peers = [], [], []
         for _ in range(args.repeat):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             build_report(run_dir, reg)
             times.append(time.perf_counter() - t)
+            cpus.append(time.process_time() - c)
             peers.append(peer())
     best, best_peer = min(times), min(peers)
     print(f"run_slip (6 walls, LOO with toy model): {t_slip:.2f} s")
     print(f"build_report: best {best:.2f} s of {args.repeat} (all: "
           + ", ".join(f"{x:.2f}" for x in times) + ")")
+    print(f"build_report CPU time: best {min(cpus):.2f} s")
     print(f"peer (8 bare 2x3 figures to PNG): {best_peer:.2f} s; ratio {best / best_peer:.2f}")
 
 

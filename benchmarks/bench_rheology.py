@@ -103,7 +103,8 @@ def six_walls() -> None:
             lo, hi = res.ci[name]
             parts.append(f"{name} = {res.params[name]:.4f} [{lo:.4f}, {hi:.4f}] "
                          f"({100 * (res.params[name] / v - 1):+.1f} %)")
-        print(f"six-wall nonlocal-kk fit, CI {method}: {dt:.1f} s wall, {dc:.1f} s CPU, {res.nfev} evaluations, "
+        print(f"six-wall nonlocal-kk fit, CI {method}: {dt:.1f} s wall, {dc:.1f} s CPU, "
+              f"{res.nfev} evaluations, "
               f"N = {res.N}, chi2_red = {res.chi2_red:.2f}, RMSE ln v = {res.rmse_log_v:.3f}"
               f"; " + "; ".join(parts))
     loc = fit_model(LocalRheology(), profiles, FitOptions(ci_method="none"))

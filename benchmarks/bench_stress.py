@@ -8,6 +8,8 @@
 2. ``FluctuationStage`` on 2900 x 2900 px RGB float32 frames: time per frame (measured on
    ``--fluct-frames`` frames, extrapolated to 2000) and the peak memory of the stage beyond
    the frame itself. Target: 2000 frames <= 60 s on one core, bounded memory.
+Times are CPU seconds of the process (``time.process_time``) unless ``--wall``: on a
+shared machine they approximate one dedicated core. Run with ``OPENBLAS_NUM_THREADS=1``.
 Peer in the same run: ``numpy.bincount`` ring sums over the same pixels (the obvious
 vectorised implementation), to give a machine-independent ratio.
 """
@@ -28,6 +30,10 @@ from granlab.core.stages import FrameData, StageContext
 from granlab.plugins.stress.weinhart import WeinhartCoarseGrainer, coarse_grain_frames
 
 RI, RO, D = 0.15, 0.28, 0.01
+
+#: CPU time of this process (the machine is shared: wall time counts the other jobs);
+#: ``--wall`` switches to wall-clock time
+_clock = time.process_time
 
 
 def experiment(px=1e-4, centre=1450.0):
@@ -61,26 +67,26 @@ def bench_profiles(n_frames: int) -> dict:
     exp = experiment()
     stage = WeinhartCoarseGrainer()
     ctx = StageContext(experiment=exp)
-    t0 = time.perf_counter()
+    t0 = _clock()
     stage.prepare(ctx)
-    t_table = time.perf_counter() - t0
+    t_table = _clock() - t0
     t_batch = t_gen = 0.0
     chunk = 250
     for a in range(0, n_frames, chunk):
-        t0 = time.perf_counter()
+        t0 = _clock()
         c = contacts_frames(rng, min(chunk, n_frames - a), first=a)
-        t_gen += time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t_gen += _clock() - t0
+        t0 = _clock()
         coarse_grain_frames(c, None, exp, stage.options, stage._table(exp))
-        t_batch += time.perf_counter() - t0
+        t_batch += _clock() - t0
     n_loop = min(n_frames, 200)
     c = contacts_frames(rng, n_loop)
     per = [c[c.frame == f] for f in range(n_loop)]
-    t0 = time.perf_counter()
+    t0 = _clock()
     rows = [stage.process_frame(FrameData(frame=f, tables={"contacts": p}), ctx)
             for f, p in enumerate(per)]
     prof = stage.conclude(stage.merge(rows), ctx)
-    t_loop = (time.perf_counter() - t0) * n_frames / n_loop
+    t_loop = (_clock() - t0) * n_frames / n_loop
     return {"frames": n_frames, "table_s": t_table, "batch_s": t_batch,
             "stage_loop_s_extrapolated": t_loop, "stage_loop_frames_measured": n_loop,
             "bins": len(prof)}
@@ -98,15 +104,15 @@ def bench_fluct(n_frames: int) -> dict:
     ctx = StageContext(experiment=exp)
     stage.process_frame(FrameData(frame=0, image=img), ctx)  # compile + ring map
     tracemalloc.start()
-    t0 = time.perf_counter()
+    t0 = _clock()
     parts = [stage.process_frame(FrameData(frame=k, image=img), ctx) for k in range(n_frames)]
     prof = stage.conclude(stage.merge(parts), ctx)
-    dt = time.perf_counter() - t0
+    dt = _clock() - t0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     (rmap, row0, col0), _ = stage._ring_map(img.shape[:2], exp)
     # peer: numpy bincount over the same pixels with the same threshold
-    t0 = time.perf_counter()
+    t0 = _clock()
     for _ in range(min(n_frames, 5)):
         box = img[row0:row0 + rmap.shape[0], col0:col0 + rmap.shape[1]]
         sel = (rmap >= 0) & (box[..., 0] > 0.5)
@@ -114,7 +120,7 @@ def bench_fluct(n_frames: int) -> dict:
         np.bincount(k, minlength=len(prof))
         np.bincount(k, weights=g, minlength=len(prof))
         np.bincount(k, weights=g * g, minlength=len(prof))
-    t_peer = (time.perf_counter() - t0) / min(n_frames, 5)
+    t_peer = (_clock() - t0) / min(n_frames, 5)
     return {"frames_measured": n_frames, "s_per_frame": dt / n_frames,
             "extrapolated_2000_s": dt / n_frames * 2000, "peer_numpy_s_per_frame": t_peer,
             "stage_peak_mb_beyond_frame": peak / 1e6, "ring_map_mb": rmap.nbytes / 1e6,
@@ -125,7 +131,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--fluct-frames", type=int, default=20)
+    ap.add_argument("--wall", action="store_true", help="wall-clock instead of CPU time")
     a = ap.parse_args()
+    global _clock
+    if a.wall:
+        _clock = time.perf_counter
+    print("clock:", "wall" if a.wall else "process CPU time", "| load average:",
+          open("/proc/loadavg").read().split()[:3])
     print("profiles:", bench_profiles(a.frames))
     print("fluctuations:", bench_fluct(a.fluct_frames))
     print("max RSS of the process (MB):",

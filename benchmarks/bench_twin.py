@@ -97,10 +97,75 @@ def bench_demo(quick: bool) -> float:
         return time.perf_counter() - t
 
 
+def demo_figures(demo_dir: str, png: str) -> str:
+    """v(Δr)/V of every wall of a demo set on a log axis (PNG) and a Markdown table of
+    slip and near-wall force fluctuations, from the truth tables."""
+    import json
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from granlab.core.experiment import load_experiment
+    from granlab.plugins.twin.kinematic import Motion
+    from granlab.plugins.twin.synth import _bin_profile, force_fluctuations, slip_of
+
+    demo = Path(demo_dir)
+    params = json.loads((demo / "demo.json").read_text())["parameters"]
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    rows = ["| wall | v_slip / V | v(first bin) / V | F_outer | F_bulk | F_inner |",
+            "|---|---|---|---|---|---|"]
+    for w in params["walls"]:
+        exp = load_experiment(demo / w)
+        p = pd.read_parquet(demo / w / "truth" / "particles.parquet")
+        c = pd.read_parquet(demo / w / "truth" / "contacts.parquet")
+        nf = int(p.frame.max()) + 1
+        shape = (nf, int(p.particle.max()) + 1)
+        arr = {k: p[k].to_numpy().reshape(shape) for k in ("x", "y", "vx", "vy")}
+        vec_x = c.f * np.cos(c.beta + np.pi + c.alpha)
+        vec_y = c.f * np.sin(c.beta + np.pi + c.alpha)
+        side = c.assign(fx=vec_x, fy=vec_y)
+        side = side[(side.j < 0) | (side.i < side.j)]
+        pairs = [g for _, g in side.groupby("frame")]
+        m = Motion(arr["x"], arr["y"], arr["vx"], arr["vy"], np.zeros(shape),
+                   p.radius.to_numpy()[:shape[1]], pairs, exp.timing.frame_interval_s, {})
+        from granlab.plugins.twin.cell import make_cell
+
+        cell = make_cell("mini", w)
+        import dataclasses
+
+        cell = dataclasses.replace(cell, outer=cell.outer.model_copy(
+            update={"radius_m": exp.geometry.outer_radius_m}))
+        prof = _bin_profile(m, cell)
+        ff = force_fluctuations(m, cell)
+        V = exp.drive.inner_wall_speed_m_s
+        d = exp.mean_diameter_m
+        ok = (prof.n > 0) & (prof.v_theta > 0)
+        ax.semilogy(prof.dr[ok] / d, prof.v_theta[ok] / V, "o-", ms=3, label=w)
+        rows.append(f"| {w} | {slip_of(prof) / V:.4f} | {prof.v_theta.iloc[0] / V:.3f} | "
+                    f"{ff['force_fluct_outer']:.3f} | {ff['force_fluct_bulk']:.3f} | "
+                    f"{ff['force_fluct_inner']:.3f} |")
+    ax.set_xlabel("Δr / d")
+    ax.set_ylabel("v / V_wall")
+    ax.set_title("digital twin, mini cell, DEM truth")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--demo", action="store_true")
+    ap.add_argument("--figure", metavar="DEMO_DIR", help="plot v(dr) of a demo set")
+    ap.add_argument("--png", default="docs/img/twin_speed.png")
     args = ap.parse_args()
+    if args.figure:
+        print(demo_figures(args.figure, args.png))
+        return
     print(f"## twin\n\nMachine: {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores shared with other agents (timings noisy), "
           f"{time.strftime('%Y-%m-%d')}.\n")

@@ -158,8 +158,14 @@ def make_cli() -> click.Group:
         result = check(run_dir, thresholds)
         if as_json:
             click.echo(json.dumps(result, indent=2, default=str))
-        else:
-            click.echo("all thresholds met")
+            return
+        import granlab.core.check as checks
+
+        fmt = getattr(checks, "format_results", None)
+        if fmt is not None and isinstance(result, list):
+            click.echo(fmt(result))
+        click.echo(f"all {len(result) if isinstance(result, list) else ''} thresholds met"
+                   .replace("all  ", "all "))
 
     return cli
 

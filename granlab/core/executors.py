@@ -211,6 +211,7 @@ class DaskExecutor(Executor):
         self._cluster = None
         if scheduler:
             self.client = Client(scheduler)
+            self.workers = len(self.client.scheduler_info().get("workers", {})) or self.workers
         else:
             self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                          processes=processes, dashboard_address=None)

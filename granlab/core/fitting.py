@@ -57,7 +57,7 @@ class FitOptions(StageOptions):
                                 ge=0)
     mu_floor: float = option(0.005, "absolute error added in quadrature to mu_sem", "", ge=0)
     v_pred_floor_fraction: float = option(
-        1e-9, "predicted speeds <= 0 are floored at this fraction of the largest measured "
+        1e-4, "predicted speeds <= 0 are floored at this fraction of the largest measured "
         "speed before taking the log", "", gt=0)
     exclude_wall_d: float = option(0.0, "leave out bins closer than this to either wall", "d",
                                    ge=0)
@@ -71,6 +71,9 @@ class FitOptions(StageOptions):
     loss: Literal["linear", "soft_l1", "huber"] = option(
         "linear", "least_squares loss (robust losses change the meaning of chi2)")
     max_nfev: int = option(400, "maximum residual evaluations of the main fit", "", ge=10)
+    n_starts: int = option(
+        8, "starting points of the main fit: the defaults plus n_starts - 1 Latin-hypercube "
+        "points within the bounds (optimiser coordinates); the best is polished", "", ge=1)
 
 
 # -- observations ---------------------------------------------------------------------
@@ -363,6 +366,24 @@ def _minimise(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, fu
                          max_nfev=max_nfev)
 
 
+def _multistart(prob: _Problem, x0: np.ndarray):
+    """Best of the default start and ``n_starts - 1`` Latin-hypercube starts, polished."""
+    o, sp = prob.o, prob.space
+    if o.n_starts == 1:
+        return _minimise(prob, x0, sp.lo, sp.hi, prob.residuals, o.max_nfev)
+    rng = np.random.default_rng(o.seed)
+    m, k = o.n_starts - 1, len(x0)
+    u = (np.argsort(rng.random((m, k)), axis=0) + rng.random((m, k))) / m
+    starts = [x0] + list(sp.lo + u * (sp.hi - sp.lo))
+    best = None
+    for xs in starts:
+        sol = _minimise(prob, xs, sp.lo, sp.hi, prob.residuals, max(o.max_nfev // 4, 20),
+                        tight=False)
+        if best is None or sol.cost < best.cost:
+            best = sol
+    return _minimise(prob, best.x, sp.lo, sp.hi, prob.residuals, o.max_nfev)
+
+
 def _wald(jac: np.ndarray, scale: float) -> np.ndarray:
     """Covariance (optimiser coordinates) from the Jacobian of the weighted residuals."""
     jtj = jac.T @ jac
@@ -406,8 +427,8 @@ def _profile_bound(prob: _Problem, x_best: np.ndarray, chi2_min: float, j: int, 
         if at_limit:
             return float(limit), True
         inside, step = t, step * 2
-    else:
-        return float(t), True
+    else:  # never rose by delta: the data do not bound the parameter on this side
+        return float(limit), True
     warm["x"] = x_best[others].copy()
     lo_t, hi_t = sorted((inside, t))
     try:
@@ -431,7 +452,7 @@ def _profile_ci(prob, x_best, chi2_min, cov, delta):
     for j in range(len(x_best)):
         se = math.sqrt(max(cov[j, j], 0.0))
         width = prob.space.hi[j] - prob.space.lo[j]
-        step0 = min(max(se * math.sqrt(delta), 1e-6 * width), 0.25 * width)
+        step0 = min(max(se * math.sqrt(delta), 1e-4 * width), 0.25 * width)
         lo, lo_b = _profile_bound(prob, x_best, chi2_min, j, -1.0, delta, step0)
         hi, hi_b = _profile_bound(prob, x_best, chi2_min, j, +1.0, delta, step0)
         ci.append((lo, hi))
@@ -516,12 +537,14 @@ def fit_model(model: RheologyModel, data: Sequence[ExperimentProfiles],
         raise DataError(f"model {model.name!r}: {prob.n} data rows for {k} free parameters",
                         stage="fit", plugin=model.name)
     x0 = sp.x0
-    if not np.all(prob.residuals(x0) < _PENALTY):
-        warnings.warn(f"{model.name}: the starting point gives failed or non-finite "
-                      "predictions", RuntimeWarning, stacklevel=2)
+    with np.errstate(all="ignore"):
+        start = prob.blocks(sp.params(x0))  # a model that fails here raises, unmasked
+    if not all(np.all(np.isfinite(np.concatenate(b))) for b in start):
+        warnings.warn(f"{model.name}: the starting point gives non-finite predictions",
+                      RuntimeWarning, stacklevel=2)
     success, message, x, cov = True, "no free parameters", x0, np.zeros((0, 0))
     if k:
-        sol = _minimise(prob, x0, sp.lo, sp.hi, prob.residuals, o.max_nfev)
+        sol = _multistart(prob, x0)
         x, success, message = sol.x, bool(sol.success), str(sol.message)
     params = sp.params(x)
     params = {p.name: params[p.name] for p in model.parameters}  # declaration order

@@ -19,7 +19,7 @@ from .errors import ConfigError, DataError
 from .experiment import Experiment
 from .geometry import cell_to_px, ring_edges
 from .kernels import fluctuations as KF
-from .options import StageOptions, option
+from .options import StageOptions, option, validate_options
 from .schemas import validate_table
 from .stages import FrameData, PerFrameStage, StageContext
 
@@ -33,14 +33,17 @@ class FluctuationOptions(StageOptions):
         "threshold", "particle pixels: particle-channel threshold, or inside the detected "
         "disks of the frame (needs trajectories)")
     particle_threshold: float | None = option(
-        None, "particle-channel threshold in [0, 1]; None: Otsu per frame (256 bins, annulus pixels)", unit="")
+        None, "particle-channel threshold in [0, 1]; None: Otsu per frame (256 bins over "
+        "the annulus pixels)", unit="")
     disk_margin_px: float = option(1.5, "disks mode: shrink each disk by this", unit="px")
     fit_column: Literal["F_norm", "F"] = option("F_norm", "column the linear fit uses")
     fit_start_d: float = option(1.0, "inner fit region starts at this Δr", unit="d", ge=0)
-    fit_stop_from_outer_d: float = option(
-        5.0, "inner fit region ends this far from the outer wall", unit="d", ge=0)
-    excess_from_outer_d: float = option(
-        5.0, "excess (MAE) region starts this far from the outer wall", unit="d", gt=0)
+    fit_stop_from_outer_d: float | None = option(
+        None, "inner fit region ends this far from the outer wall; None: where the excess "
+        "region starts", unit="d", ge=0)
+    excess_from_outer_d: float | None = option(
+        None, "excess (MAE) region starts this far from the outer wall; None: "
+        "min(5 d, 0.4 x gap) (the paper sees wall effects up to ~5 d)", unit="d", gt=0)
     excess_stop_from_outer_d: float = option(
         0.0, "excess region ends this far from the outer wall", unit="d", ge=0)
 
@@ -66,6 +69,9 @@ class FluctuationStage(PerFrameStage):
     Options = FluctuationOptions
 
     def __init__(self, options: Any = None) -> None:
+        if options is not None and not isinstance(options, StageOptions):
+            options = validate_options(FluctuationOptions, dict(options),
+                                       "stages.fluctuations.options", self.name)
         super().__init__(options)
         if self.options.particle_mask == "disks":
             self.input_tables = ("trajectories",)
@@ -174,8 +180,12 @@ def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
     x = profile["dr"].to_numpy(float) / d
     y = profile[col].to_numpy(float)
     ok = np.isfinite(x) & np.isfinite(y)
-    inner = (opt.fit_start_d, gap_d - opt.fit_stop_from_outer_d)
-    outer = (gap_d - opt.excess_from_outer_d, gap_d - opt.excess_stop_from_outer_d)
+    excess_d = opt.excess_from_outer_d
+    if excess_d is None:
+        excess_d = min(5.0, 0.4 * gap_d)
+    stop_d = excess_d if opt.fit_stop_from_outer_d is None else opt.fit_stop_from_outer_d
+    inner = (opt.fit_start_d, gap_d - stop_d)
+    outer = (gap_d - excess_d, gap_d - opt.excess_stop_from_outer_d)
     fit = ok & (x >= inner[0]) & (x <= inner[1])
     exc = ok & (x >= outer[0]) & (x <= outer[1])
     if fit.sum() < 2:

@@ -168,6 +168,8 @@ def _summary(prof: pd.DataFrame, opts: KinematicsOptions, exp: Experiment, width
     out: dict[str, Any] = {
         "v_slip_m_s": v_slip, "v_slip_sem_m_s": v_slip_sem,
         "v_slip_dr_m": [float(x) for x in last["dr"]],
+        "v_slip_wall_gap_d": float((exp.geometry.outer_radius_m - last["r"].max())
+                                   / exp.mean_diameter_m) if len(last) else float("nan"),
         "n_samples": int(n_samples), "n_rings": int(len(prof)),
         "ring_width_m": float(width), "frame_step": opts.frame_step,
         "inner_radius_m": float(exp.geometry.inner_radius_m),

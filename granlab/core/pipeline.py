@@ -236,7 +236,7 @@ class Engine:
             stage, ctx, step=step, table=table, frames=frames, tables=tables, key=key,
             store=self.store, executor=self.executor, registry=self.registry,
             chunk_size=self.cfg.chunk_size, skip_bad_frames=self.cfg.skip_bad_frames,
-            progress=self.progress, label=f"{step} {st.name}",
+            progress=self.progress, label=f"{step} [{stage.name}] {st.name}",
         )
         st.experiment = ctx.experiment  # a stage may resolve e.g. the centre in prepare()
         if out.bad_frames:

@@ -63,7 +63,8 @@ class Run:
         ref = next(e for e in self.config["experiments"] if e["name"] == name)
         resolved = self._store.path("experiments", name, "experiment.yaml")
         exp = load_experiment(resolved if resolved.is_file() else ref["path"])
-        return exp.model_copy(update={"directory": Path(ref["path"]).resolve()})
+        origin = Path(ref["path"]).resolve()
+        return exp.model_copy(update={"directory": origin if origin.is_dir() else origin.parent})
 
     def table(self, exp: str, name: str) -> pd.DataFrame | None:
         """Table ``name`` (``particles``, ``velocity_profile`` …) of ``exp``, or None."""

@@ -199,7 +199,7 @@ def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
                                                                  errors="ignore"),
                            on="experiment", how="left")
     profiles = None
-    if opts.loo and len(table) >= 3:
+    if opts.loo:
         per_wall = per_wall.merge(_loo_slip(predictor, table), on="experiment", how="left")
         per_wall["slip_ratio"] = per_wall["v_slip_loo"] / per_wall["v_slip"]
         per_wall["slip_factor"] = np.exp(np.abs(np.log(per_wall["slip_ratio"])))
@@ -209,8 +209,6 @@ def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
             result["model"] = {"name": model_name, **notes}
             errs = profile_errors(profiles, opts.outer_bins, opts.v_floor_fraction)
             per_wall = per_wall.merge(errs, on="experiment", how="left")
-    elif opts.loo:
-        result["loo_skipped"] = "leave-one-out needs at least 3 walls"
     result.update(fit=fitted, curve=_curve(predictor, fitted, table, opts.curve_points),
                   walls=per_wall.to_dict(orient="records"), summary=summarize(per_wall))
     result = to_jsonable(result)

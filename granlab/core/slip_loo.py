@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .errors import GranlabError
 from .stages import ExperimentProfiles
 
 PROFILE_COLUMNS = ["experiment", "dr", "r", "v_measured", "v_sem", "v_loo", "v_ref"]
@@ -144,12 +145,17 @@ def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any
             p = _refit(run, registry, model, [o for o in others if o is not None])
         vel = d_ref.velocity.sort_values("r")
         r = vel["r"].to_numpy(float)
+        try:
+            v_loo = _on_radii(predict_profile(model, p, d_loo), r)
+            v_ref = _on_radii(predict_profile(model, p, d_ref), r)
+        except GranlabError as exc:  # one wall's failure is a result, not the step's
+            notes["skipped_walls"][exp] = f"model prediction failed: {exc}"
+            continue
         rows.append(pd.DataFrame({
             "experiment": exp, "dr": vel["dr"].to_numpy(float), "r": r,
             "v_measured": vel["v_theta"].to_numpy(float),
             "v_sem": vel["v_sem"].to_numpy(float) if "v_sem" in vel else np.nan,
-            "v_loo": _on_radii(predict_profile(model, p, d_loo), r),
-            "v_ref": _on_radii(predict_profile(model, p, d_ref), r),
+            "v_loo": v_loo, "v_ref": v_ref,
         }))
     table = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(
         columns=PROFILE_COLUMNS)

@@ -21,11 +21,17 @@ def test_serial_processes_dask_identical(tmp_path):
     runs["processes"] = granlab.analyze(cfg, tmp_path / "proc", until="stress",
                                         executor="processes", workers=2,
                                         registry=test_registry())
-    with DaskExecutor(workers=2, processes=False) as ex:
-        runs["dask"] = granlab.analyze(cfg, tmp_path / "dask", until="stress", executor=ex,
-                                       registry=test_registry())
+    from distributed import LocalCluster
+
+    # a dask LocalCluster of 2 workers, joined by address as `--scheduler ADDRESS` does
+    with LocalCluster(n_workers=2, processes=False, dashboard_address=None) as cluster:
+        with make_executor("serial", scheduler=cluster.scheduler_address) as ex:
+            assert isinstance(ex, DaskExecutor)
+            runs["dask"] = granlab.analyze(cfg, tmp_path / "dask", until="stress",
+                                           executor=ex, registry=test_registry())
     assert runs["processes"].manifest["executor"] == {"executor": "processes", "workers": 2}
-    assert runs["dask"].manifest["executor"]["executor"] == "dask"
+    assert runs["dask"].manifest["executor"] == {"executor": "dask", "workers": 2,
+                                                 "scheduler": cluster.scheduler_address}
     for name in ("a", "b"):
         for table in ("contacts", "stress_profile"):
             ref = runs["serial"].table(name, table)

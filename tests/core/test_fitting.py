@@ -160,3 +160,28 @@ def test_third_party_model_registered_through_a_plugin_is_fittable():
     assert res.success and res.targets == ("mu",)
     assert abs(res.params["mu_s"] - 0.35) < 0.01 and abs(res.params["n"] - 0.6) < 0.06
     assert math.isnan(res.rmse_log_v) and res.rmse_mu < 0.01
+
+
+class Broken(ExpDecay):
+    name = "broken"
+
+    def predict(self, params, data):
+        raise RuntimeError("solver blew up")
+
+
+def test_a_failing_model_is_reported_not_raised():
+    data = _decay_data()
+    res = fit_models([Broken(), ExpDecay()], data, FitOptions(ci_method="none"))
+    assert res["broken"].success is False and "solver blew up" in res["broken"].message
+    assert res["exp-decay"].success
+    json.dumps(res["broken"].to_json())
+
+
+def test_unidentified_parameter_gets_an_open_interval():
+    class Flat(ExpDecay):
+        name = "flat"
+        parameters = ExpDecay.parameters + (Parameter("unused", 1.0, 0.0, 2.0),)
+
+    res = fit_model(Flat(), _decay_data(), FitOptions(log_v_floor=0.0))
+    assert res.ci["unused"] == (0.0, 2.0) and res.ci_at_bound["unused"] == (True, True)
+    assert res.ci_at_bound["lam"] == (False, False)

@@ -182,3 +182,52 @@ def test_bad_image_is_a_data_error():
         st.process_frame(FrameData(frame=3, image=np.zeros((10, 10), np.float32)), ctx)
     with pytest.raises(ConfigError):
         FluctuationStage({"ring_width": 1})
+
+
+@pytest.fixture(scope="module")
+def twin_frames(tmp_path_factory):
+    from granlab.plugins.twin import synth
+
+    return synth(tmp_path_factory.mktemp("twinfl") / "SI", wall="SI", cell="mini", frames=3,
+                 px_per_d=30, seed=1)
+
+
+def test_twin_frames_streamed_equals_reference(twin_frames):
+    """On rendered twin frames read through the reader and prepare_image."""
+    from granlab.core.experiment import load_experiment
+    from granlab.core.frames import open_frames, prepare_image
+    from granlab.core.plugins import Registry, make_plugin_manager
+
+    exp = load_experiment(twin_frames)
+    src = open_frames(exp, Registry(make_plugin_manager(load_entry_points=False)))
+    imgs = [prepare_image(src.read(k), exp) for k in range(len(src))]
+    st = FluctuationStage({"particle_threshold": 0.4})
+    _, prof, _ = run(st, imgs, exp)
+    # in-memory reference with the same particle test
+    h, w = imgs[0].shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w]
+    cx, cy = exp.centre_px()
+    r = np.hypot(xx - cx, yy - cy) * exp.optics.pixel_size_m
+    r_in = exp.geometry.inner_radius_m
+    width = 0.57 * exp.mean_diameter_m
+    n = int(np.floor((exp.geometry.outer_radius_m - r_in) / width + 1e-9))
+    edges = r_in + width * np.arange(n + 1)
+    ring = np.searchsorted(edges, r, side="right") - 1
+    red = np.stack([im[..., 0] for im in imgs])
+    green = np.stack([im[..., 1] for im in imgs]).astype(float)
+    sel = (red > 0.4) & ((ring >= 0) & (ring < n))[None]
+    F = np.array([green[sel & (ring == k)[None]].std(ddof=1) if (sel & (ring == k)[None])
+                  .sum() > 1 else np.nan for k in range(n)])
+    ok = np.isfinite(F)
+    assert ok.sum() >= n - 2
+    assert np.allclose(prof["F"].to_numpy()[ok], F[ok], rtol=1e-6)
+    assert np.allclose(prof["F_norm"].to_numpy()[ok], F[ok] / green[sel].mean(), rtol=1e-6)
+    # disks from the truth particles give nearly the same profile
+    t = pd.read_parquet(twin_frames / "truth" / "particles.parquet")
+    dst = FluctuationStage({"particle_mask": "disks"})
+    ctx = StageContext(experiment=exp)
+    parts = [dst.process_frame(FrameData(frame=k, image=im, tables={
+        "trajectories": t[t["frame"] == k]}), ctx) for k, im in enumerate(imgs)]
+    dprof = dst.conclude(dst.merge(parts), ctx)
+    both = ok & np.isfinite(dprof["F"].to_numpy())
+    assert np.allclose(dprof["F"].to_numpy()[both], F[both], rtol=0.2)

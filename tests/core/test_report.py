@@ -193,3 +193,31 @@ def test_comparison_with_reference_run(built, tmp_path):
     assert "Comparison with the reference run" in (out / "report.html").read_text()
     with pytest.warns(RuntimeWarning):
         build_report(run_dir, reg)  # leave the shared fixture as it was
+
+
+def test_small_run_without_models(tmp_path):
+    """Two walls and no fitted model: the slip step is skipped, the report still builds."""
+    run_dir = make_run(tmp_path / "small", n_walls=2, with_model=False)
+    reg = _registry()
+    run_slip(open_run(run_dir), reg, None)
+    with pytest.warns(RuntimeWarning, match="broken"):
+        out = build_report(run_dir, reg)
+    doc = json.loads((out / "report.json").read_text())
+    assert "models" not in doc["sections"] and doc["sections"]["slip"]["data"]["status"] == (
+        "skipped")
+    assert "Slip prediction skipped" in (out / "report.md").read_text()
+    assert set(doc["errors"]) == {"broken"}
+
+
+def test_aic_compared_only_within_same_targets():
+    from granlab.plugins.report.fits import comparison_matrix
+
+    def fit(aic, targets):
+        return {"aic": aic, "targets": targets, "per_experiment": {"w": {"aic": aic}}}
+
+    fits = {"a": fit(10.0, ["v_theta"]), "b": fit(14.0, ["v_theta"]), "m": fit(1.0, ["mu"])}
+    mat = comparison_matrix(fits, ["w"])
+    assert fits["a"]["delta_aic"] == 0 and fits["b"]["delta_aic"] == pytest.approx(4.0)
+    assert fits["m"]["delta_aic"] == 0 and fits["m"]["weight"] == 1.0
+    assert mat["weight"]["a"]["w"] == pytest.approx(1 / (1 + np.exp(-2.0)))
+    assert mat["groups"] == {"mu": ["m"], "v_theta": ["a", "b"]}

@@ -188,3 +188,29 @@ def test_profile_errors_floor_stopped_flow():
     assert e["rmse_log_v_loo"] == pytest.approx(expected)
     assert e["n_floored_loo"] == 2 and e["rmse_log_v_ref"] == 0
     assert e["v_outer_factor_loo"] == pytest.approx(np.mean(meas[2:]) / floor)
+
+
+def test_model_failure_on_one_wall_is_recorded(tmp_path):
+    from _runfixture import ToyDecay
+
+    from granlab.core.errors import DataError
+
+    class Fragile(ToyDecay):
+        def predict(self, params, data):
+            if data.name == "LO":
+                raise DataError("no solution for LO")
+            return super().predict(params, data)
+
+    class _FragilePlugin:
+        @hookimpl
+        def register_rheology_models(self, register):
+            register(Fragile, name="toy-decay")
+
+    pm = make_plugin_manager(load_entry_points=False, default_plugins=("granlab.plugins.slip",),
+                             extra_plugins=[_FragilePlugin()])
+    run = open_run(make_run(tmp_path))
+    result = run_slip(run, Registry(pm), SlipOptions(model="toy-decay"))
+    assert "no solution for LO" in result["model"]["skipped_walls"]["LO"]
+    walls = {w["experiment"]: w for w in result["walls"]}
+    assert walls["LO"].get("rmse_log_v_loo") is None and walls["SI"]["rmse_log_v_loo"] > 0
+    assert walls["LO"]["v_slip_loo"] > 0

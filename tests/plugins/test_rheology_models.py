@@ -166,3 +166,31 @@ def test_assumed_stress_end_to_end():
     data = experiment_profiles("trk", exp, vel, None, meas, float(v[-3:].mean()))
     res = fit_model(NonlocalKK(), [data], FitOptions(ci_method="none"))
     assert res.success and res.rmse_log_v < 0.2
+
+
+def test_example_third_party_plugin_is_fitted_like_the_builtins(monkeypatch):
+    import sys
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[2] / "examples" / "granlab-example-plugin" / "src"
+    monkeypatch.syspath_prepend(str(src))
+    sys.modules.pop("granlab_herschel_bulkley.model", None)
+    from granlab_herschel_bulkley.model import HerschelBulkley
+
+    truth = {"mu_s": 0.38, "b": 1.5, "n": 1.5}
+    profiles, _ = synthetic_walls(TRUTH, seed=5)
+    rng = np.random.default_rng(5)
+    data = []
+    for d in profiles:
+        v = HerschelBulkley().predict(truth, d)["v_theta"].to_numpy()
+        v = v * np.exp(0.03 * rng.standard_normal(len(v)))
+        vel = d.velocity.assign(v_theta=v, v_sem=0.03 * v)
+        data.append(ExperimentProfiles(d.name, vel, d.measured, None, d.inner_radius_m,
+                                       d.outer_radius_m, d.diameter_m, d.areal_density_kg_m2,
+                                       d.v_slip_m_s, 0.011))
+    res = fit_models([HerschelBulkley(), NonlocalKK()], data, FitOptions(ci_method="wald"))
+    hb = res["herschel-bulkley"]
+    assert hb.success and hb.N == res["nonlocal-kk"].N
+    for name, value in truth.items():
+        assert abs(hb.params[name] / value - 1) < 0.05, (name, hb.params[name])
+    assert hb.aic < res["nonlocal-kk"].aic  # the true law wins on its own data

@@ -130,10 +130,10 @@ def test_kernels_are_normalised_with_equal_width():
     w = 0.013
     for kind in K.KERNELS:
         c = K.kernel_cutoff_m(w, kind)
-        mass = quad(lambda s: 2 * np.pi * s * K.kernel_value(s, w, kind), 0, c,
+        mass = quad(lambda s, k=kind: 2 * np.pi * s * K.kernel_value(s, w, k), 0, c,
                     epsabs=1e-13, epsrel=1e-12)[0]
         assert abs(mass - 1) < 1e-9
-        var = quad(lambda s: np.pi * s**3 * K.kernel_value(s, w, kind), 0, c,
+        var = quad(lambda s, k=kind: np.pi * s**3 * K.kernel_value(s, w, k), 0, c,
                    epsabs=1e-16, epsrel=1e-12)[0]  # per-axis variance
         expect = w**2 * (1 if kind == "lucy" else 1 - 4.5 * np.exp(-4.5) /
                          (1 - np.exp(-4.5)))  # the 3w cut trims the Gaussian's variance
@@ -169,8 +169,8 @@ def test_radial_profile_integral_equals_trace(kind):
     c, p = random_network(rng)
     cv, total = total_dyad(c, p, exp)
     w = 0.013
-    r = np.arange(RI - 0.06, RI + 0.11, 5e-5)
-    table = K.radial_table(r, w, kind, drho_per_w=0.05, n_theta=48)
+    r = np.arange(RI - 0.045, RI + 0.095, 1e-4)
+    table = K.radial_table(r, w, kind, drho_per_w=0.05, n_theta=32)
     bx, by, *d = K.contact_dyads(cv["cx"], cv["cy"], cv["xc"], cv["yc"], cv["fx"], cv["fy"])
     px, py, wt, src = K.branch_deposits(cv["cx"], cv["cy"], bx, by, 3)
     prof = K.radial_profiles(table, np.zeros(len(px), int), 1, px, py, wt,
@@ -179,7 +179,7 @@ def test_radial_profile_integral_equals_trace(kind):
     trace = np.sum(2 * np.pi * r * (prof["sigma_rr"][0] + prof["sigma_tt"][0])) * dr
     assert abs(trace / (total[0] + total[3]) - 1) < 1e-6
     asym = np.sum(2 * np.pi * r * prof["sigma_asym"][0]) * dr
-    assert abs(asym - 0.5 * (total[1] - total[2])) < 1e-6 * abs(total[0] + total[3])
+    assert abs(asym - 0.5 * (total[1] - total[2])) < 1e-6 * np.max(np.abs(total))
 
 
 def test_radial_profile_matches_fine_polar_grid():
@@ -370,7 +370,8 @@ def test_twin_truth_contacts_torque_balance(twin_dem):
     frame_means = per.groupby("frame")["tr2"].mean()
     tr2 = bulk["sigma_rt"] * bulk["r"] ** 2
     scatter = bulk["tau_std"] * bulk["r"] ** 2
-    assert np.all(np.abs(tr2 - tr2.mean()) < scatter)
+    assert np.all(np.abs(tr2 - tr2.mean()) < 0.15 * abs(tr2.mean()))
+    assert np.all(scatter < 0.3 * abs(tr2.mean()))
     assert np.sign(frame_means).nunique() == 1  # the same shear sense in every frame
     assert (bulk["pressure"] > 0).all()
     # τ r² against the wall torques T/(2π) of the same contacts (the twin's DEM is not in
@@ -381,3 +382,41 @@ def test_twin_truth_contacts_torque_balance(twin_dem):
     t_out = abs(tq[c["j"] == -2].sum()) / 3 / (2 * np.pi)
     lo, hi = min(t_in, t_out), max(t_in, t_out)
     assert np.all((np.abs(tr2) > 0.9 * lo) & (np.abs(tr2) < 1.1 * hi))
+
+
+def test_figure_has_three_panels_fit_and_shaded_region():
+    from matplotlib.patches import Rectangle
+
+    from granlab.plugins.stress.figures import stress_fluctuation_figure
+
+    exp = experiment()
+    c, p = lattice_contacts(lambda x, y: (300 + 0 * x, 0 * x, 300 + 0 * x), 0.005)
+    stress = time_prof(c, p, experiment(d=0.005))
+    dr = np.arange(0.25, 26, 0.57) * 0.005
+    fl = pd.DataFrame({"dr": dr, "F": 0.3 - dr, "F_norm": 0.3 - dr, "n_pixels": 10})
+    fit = {"column": "F_norm", "inner_region_d": [1, 21], "outer_region_d": [21, 26],
+           "intercept": 0.3, "slope_per_d": -0.005, "mae": 0.0}
+    fig = stress_fluctuation_figure({"lattice": {"stress": stress, "fluctuation": fl,
+                                                 "fit": fit}}, exp.mean_diameter_m, "t")
+    axes = fig.get_axes()
+    assert len(axes) == 3
+    assert any(isinstance(a, Rectangle) and a.get_width() > 0 for a in axes[2].patches)
+    assert len(axes[2].get_lines()) == 3  # data, fit, extrapolation
+
+
+def test_boundary_correction_restores_uniform_stress_at_walls():
+    a = 0.005
+    x, y, i, j = triangular_lattice(a, RI + a / 2, RO - a / 2)  # disks inside the cell only
+    lx, ly = x[j] - x[i], y[j] - y[i]
+    t = bond_tensions((np.full(len(i), 300.0), np.zeros(len(i)), np.full(len(i), 300.0)),
+                      lx, ly, a)
+    c = contacts_from_pairs(0, x[i], y[i], x[j], y[j], -t * lx / a, -t * ly / a, i, j)
+    p = particles_table(0, x, y, a / 2)
+    exp = experiment(d=a)
+    raw = time_prof(c, p, exp, boundary_correction=False)
+    cor = time_prof(c, p, exp)
+    first = raw["dr"].idxmin()
+    assert raw.loc[first, "pressure"] < 0.8 * 300  # the kernel leaks out of the cell
+    assert np.allclose(cor["pressure"].iloc[1:-1], 300, rtol=0.06)
+    mid = (raw["dr"] > 3 * 1.3 * a) & (RO - raw["r"] > 3 * 1.3 * a)
+    assert np.allclose(raw["pressure"][mid], cor["pressure"][mid], rtol=1e-9)

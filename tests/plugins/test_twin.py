@@ -194,3 +194,18 @@ def test_registered_readers_and_hooks():
 def test_render_options_roundtrip():
     o = dataclasses.replace(RenderOptions(), noise_sigma=0.0)
     assert RenderOptions(**o.to_dict()) == o
+
+
+def test_kinematic_velocity_from_registered_model(tmp_path):
+    from granlab.plugins.twin.synth import KINEMATIC_PHI, model_velocity
+
+    spec = {"model": "nonlocal-kk", "params": {"A": 0.5, "b": 1.9, "mu_s": 0.38},
+            "v_slip_m_s": 2e-4}
+    d = synth(tmp_path / "m", wall="SI", frames=2, mode="kinematic", velocity=spec, dv=0.0,
+              px_per_d=10)
+    vfun = model_velocity(spec, make_cell("mini", "SI", phi=KINEMATIC_PHI), 40.0, 0.45)
+    p = pd.read_parquet(d / "truth" / "particles.parquet")
+    r = np.hypot(p.x, p.y)
+    vt = (-p.vx * p.y + p.vy * p.x) / r
+    assert np.allclose(vt, vfun(r - 0.05), rtol=0.01)
+    assert vt.min() > 0 and vt.max() > 5 * vt.min() and np.corrcoef(r, vt)[0, 1] < 0

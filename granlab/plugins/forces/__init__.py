@@ -120,15 +120,14 @@ class PhotoelasticSolver(_ForceSolver):
         balance_weight: float = option(3.0, "weight of the force/torque balance rows", "")
         max_iter: int = option(40, "LM iterations per start", "")
         restarts: int = option(3, "extra starts when the fit is poor", "")
-        restart_residual: float = option(0.1, "relative residual above which to restart", "")
-        max_residual: float = option(0.3, "relative residual above which a disk is flagged "
+        restart_residual: float = option(0.45, "relative residual above which to restart", "")
+        max_residual: float = option(0.55, "relative residual above which a disk is flagged "
                                      "converged = false", "")
         alpha_max: float = option(1.2, "bound on |alpha|", "rad")
         fit_intensity: bool = option(True, "fit a per-disk intensity scale and offset", "")
         reconcile_balance: float = option(1.0, "weight of disk balance in the third-law "
                                           "reconciliation", "")
         fringe_constant_n_per_m: float | None = option(None, "override f_sigma", "N/m")
-        threads: int = option(1, "numba threads inside one frame", "")
 
     def prepare(self, ctx: StageContext) -> None:
         fringe_constant(ctx.experiment, self.options.fringe_constant_n_per_m)
@@ -141,8 +140,6 @@ class PhotoelasticSolver(_ForceSolver):
                               restart_residual=o.restart_residual, n_restarts=o.restarts)
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
-        import numba
-
         disks, fringe = _frame_inputs(frame, ctx, self.name)
         if disks.empty:
             return validate_table(pd.DataFrame(columns=["frame", "i", "j", "beta", "alpha", "f",
@@ -152,7 +149,6 @@ class PhotoelasticSolver(_ForceSolver):
         unit = fringe_constant(exp, self.options.fringe_constant_n_per_m) * exp.optics.pixel_size_m
         cal = load_calibration(exp)
         o = self.options
-        numba.set_num_threads(max(1, min(o.threads, numba.config.NUMBA_NUM_THREADS)))
         res = solve_frame(fringe, disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
                           disks["radius_px"].to_numpy(), _geometry(exp, disks), unit,
                           self.settings(exp), o.contact_tolerance, o.spot_fraction,

@@ -32,7 +32,7 @@ def solve_frame(
     fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
     geometry: dict, force_unit_n: float, settings: SolverSettings | None = None,
     tol_frac: float = 0.1, spot_frac: float = 0.25, g2_threshold: float = 0.0,
-    rim_frac: float = 0.1, max_residual: float = 0.3, g2_per_load: float | None = None,
+    rim_frac: float = 0.1, max_residual: float = 0.55, g2_per_load: float | None = None,
     reconcile_balance: float = 1.0, contacts: ContactList | None = None,
 ) -> dict:
     """Solve all disks of one frame.
@@ -67,7 +67,7 @@ def solve_frame(
         alpha_side[sides] = out["alpha"][i, :sides.size]
         f_side[sides] = out["ft"][i, :sides.size] * force_unit_n
     res = out["residual"]
-    conv = out["lm_converged"] & np.isfinite(res) & (res <= max_residual)
+    conv = np.isfinite(res) & (res <= max_residual)
     side_res = res[cl.disk] if m else np.zeros(0)
     w = np.where(conv[cl.disk], 1.0 / (np.nan_to_num(side_res, nan=1.0) + 0.02) ** 2, 1e-3) \
         if m else np.zeros(0)

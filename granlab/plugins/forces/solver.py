@@ -3,7 +3,8 @@
 Each disk's residual vector is the masked image minus the model of
 :func:`granlab.core.kernels.photoelastic.grid_model` (offset + scale * fringe), plus
 three weighted rows of force and torque balance; the Jacobian is analytic. Disks
-are solved in one compiled call over a packed batch (``prange`` over disks).
+are solved in one compiled call over a packed batch (no Python per disk); frames run
+in parallel through the pipeline's executors.
 
 Units inside: pixels and the reduced force ``ft = f / (f_sigma * pixel_size)``.
 """
@@ -61,7 +62,7 @@ class SolverSettings:
     balance_weight: float = 3.0
     max_iter: int = 40
     alpha_max: float = 1.2
-    restart_residual: float = 0.25
+    restart_residual: float = 0.45
     n_restarts: int = 4
     scan_points: int = 20
     scan_lo: float = 0.05
@@ -180,8 +181,22 @@ def _lm(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_iter, amax
             for p in range(n + 3):
                 jt[2 * k, p] = 0.0
                 jt[2 * k + 1, p] = 0.0
-        h = jt @ jt.T
-        g = jt @ res
+        h = np.zeros((npar, npar))
+        g = np.zeros(npar)
+        row = np.empty(npar)
+        for p in range(n + 3):
+            for c in range(npar):
+                row[c] = jt[c, p]
+            rp = res[p]
+            for c in range(npar):
+                rc = row[c]
+                if rc != 0.0:
+                    g[c] += rc * rp
+                    for e in range(c, npar):
+                        h[c, e] += rc * row[e]
+        for c in range(npar):
+            for e in range(c):
+                h[c, e] = h[e, c]
         improved = False
         for _ in range(8):
             hd = h.copy()
@@ -209,7 +224,7 @@ def _lm(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_iter, amax
                 ss = nss
                 lam = max(lam / 5.0, 1e-7)
                 improved = True
-                if rel < tol:
+                if rel < tol or ss < 1e-20 * n:
                     conv = True
                 break
             lam *= 8.0
@@ -276,8 +291,8 @@ def _local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq,
     for sweep in range(n_sweep):
         last = sweep == n_sweep - 1
         span = 2.5 if sweep == 0 else (1.2 if last else 1.6)
-        n_f = 21 if sweep == 0 else (9 if last else 13)
-        n_a = 9 if sweep == 0 else (5 if last else 7)
+        n_f = 21 if sweep == 0 else (7 if last else 11)
+        n_a = 9 if sweep == 0 else (3 if last else 5)
         a_half = 0.6 if sweep == 0 else (0.1 if last else 0.3)
         for m in range(k):
             f_c = max(ft[m], 0.02 * radius)
@@ -446,7 +461,7 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
     return best_ft, best_al, best_a, best_b, np.sqrt(best_ss), best_conv, total_it, n_lm
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True)
 def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wbal, dark,
                  fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo,
                  scan_hi, stride):
@@ -460,7 +475,7 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
     conv = np.zeros(n, dtype=np.bool_)
     iters = np.zeros(n, dtype=np.int64)
     starts = np.zeros(n, dtype=np.int64)
-    for i in nb.prange(n):
+    for i in range(n):
         k = ncontact[i]
         lo = offsets[i]
         hi = offsets[i + 1]

@@ -52,6 +52,8 @@ def param_rows(fit: Mapping[str, Any]) -> list[dict[str, Any]]:
                              None)
             row["unit"] = str(val.get("unit", ""))
             row["fixed"] = bool(val.get("fixed", False))
+            if "ci_at_bound" in val:
+                row["ci_at_bound"] = [bool(b) for b in val["ci_at_bound"] or []]
         else:
             row["value"] = _num(val)
         rows.append(row)
@@ -81,6 +83,9 @@ def model_stats(fit: Mapping[str, Any], preds: Mapping[str, Any],
         "chi2_red": _num(_stat(fit, "chi2_red", "chi2_reduced")),
         "rmse_log_v": _num(_stat(fit, "rmse_log_v", "rmse_ln_v")),
         "aic": _num(_stat(fit, "aic", "AIC")), "bic": _num(_stat(fit, "bic", "BIC")),
+        "success": fit.get("success"), "message": fit.get("message"),
+        "targets": [str(t) for t in fit.get("targets") or ["v_theta"]],
+        "ci_method": fit.get("ci_method"), "ci_level": fit.get("ci_level"),
     }
     given = _per_experiment(fit)
     per: dict[str, dict[str, Any]] = {}
@@ -118,7 +123,12 @@ def predictions_by_experiment(pred: Any, d_of: Mapping[str, float]) -> dict[str,
 def comparison_matrix(fits: dict[str, dict[str, Any]], experiments: list[str]
                       ) -> dict[str, Any]:
     """Models × experiments: rmse_log_v, chi2_red, aic, delta_aic, weight. Also sets the
-    overall ``delta_aic`` and ``weight`` of every fit."""
+    overall ``delta_aic`` and ``weight`` of every fit.
+
+    AIC is only comparable between models fitted to the same data, so ΔAIC and Akaike
+    weights are computed within groups of models with the same ``targets`` (e.g. the
+    speed-profile models apart from a model fitted to μ(I) only); ``groups`` lists them.
+    """
     models = sorted(fits)
     mat: dict[str, Any] = {"experiments": list(experiments), "models": models}
     for key in ("rmse_log_v", "chi2_red", "aic"):
@@ -126,14 +136,21 @@ def comparison_matrix(fits: dict[str, dict[str, Any]], experiments: list[str]
                     for m in models}
     mat["delta_aic"] = {m: {} for m in models}
     mat["weight"] = {m: {} for m in models}
-    for e in experiments:
-        a = np.array([np.nan if mat["aic"][m][e] is None else mat["aic"][m][e] for m in models])
-        _fill(mat, models, e, a)
-    a = np.array([np.nan if fits[m].get("aic") is None else fits[m]["aic"] for m in models])
-    w = akaike_weights(np.where(np.isfinite(a), a, np.inf))
-    for m, ai, wi in zip(models, a, w):
-        fits[m]["delta_aic"] = float(ai - np.nanmin(a)) if np.isfinite(ai) else None
-        fits[m]["weight"] = float(wi) if np.isfinite(ai) else None
+    groups: dict[str, list[str]] = {}
+    for m in models:
+        groups.setdefault("+".join(fits[m].get("targets") or ["v_theta"]), []).append(m)
+    mat["groups"] = groups
+    for members in groups.values():
+        for e in experiments:
+            a = np.array([np.nan if mat["aic"][m][e] is None else mat["aic"][m][e]
+                          for m in members])
+            _fill(mat, members, e, a)
+        a = np.array([np.nan if fits[m].get("aic") is None else fits[m]["aic"]
+                      for m in members])
+        w = akaike_weights(np.where(np.isfinite(a), a, np.inf))
+        for m, ai, wi in zip(members, a, w):
+            fits[m]["delta_aic"] = float(ai - np.nanmin(a)) if np.isfinite(ai) else None
+            fits[m]["weight"] = float(wi) if np.isfinite(ai) else None
     return mat
 
 

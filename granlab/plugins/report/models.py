@@ -52,11 +52,13 @@ class ModelsSection(ReportSection):
             preds[m] = predictions_by_experiment(entry.get("predictions"), d_of)
             fits[m] = {"params": param_rows(fit), **model_stats(fit, preds[m], measured)}
         matrix = comparison_matrix(fits, [e["name"] for e in measured])
-        best = min((m for m in fits if fits[m].get("aic") is not None),
+        speed = [m for m in fits if "v_theta" in (fits[m].get("targets") or [])]
+        best = min((m for m in speed if fits[m].get("aic") is not None),
                    key=lambda m: fits[m]["aic"], default=None)
-        summary = {"best_model_aic": best, "models": {
+        summary = {"best_model_aic": best, "models": {  # best: among speed-profile models
             m: {k: f.get(k) for k in ("chi2_red", "rmse_log_v", "aic", "bic", "delta_aic",
-                                      "weight")} | {p["name"]: p["value"] for p in f["params"]}
+                                      "weight", "success")}
+            | {p["name"]: p["value"] for p in f["params"]}
             for m, f in fits.items()}}
         return {"measured": measured, "fits": fits, "predictions": preds, "matrix": matrix,
                 "summary": summary}
@@ -111,16 +113,26 @@ class ModelsSection(ReportSection):
 
     def markdown(self, data: Mapping[str, Any]) -> str:
         fits = data["fits"]
-        prow = [(m, p["name"], p["value"], p.get("lo"), p.get("hi"), p.get("unit", ""))
+        prow = [(m, p["name"], p["value"], p.get("lo"), p.get("hi"), p.get("unit", ""),
+                 "fixed" if p.get("fixed") else ("at bound" if any(p.get("ci_at_bound") or [])
+                                                 else ""))
                 for m, f in fits.items() for p in f["params"]]
         srow = [(m, f.get("N"), f.get("k"), f.get("chi2_red"), f.get("rmse_log_v"),
-                 f.get("aic"), f.get("delta_aic"), f.get("weight"), f.get("bic"))
+                 f.get("aic"), f.get("delta_aic"), f.get("weight"), f.get("bic"),
+                 "yes" if f.get("success") in (True, None) else f"no: {f.get('message')}")
                 for m, f in fits.items()]
-        parts = ["### Parameters (confidence intervals from the fit)",
-                 md_table(["model", "parameter", "value", "CI low", "CI high", "unit"], prow),
+        levels = sorted({str(f.get("ci_level")) for f in fits.values() if f.get("ci_level")})
+        methods = sorted({str(f.get("ci_method")) for f in fits.values() if f.get("ci_method")})
+        ci = f" ({', '.join(methods)}, level {', '.join(levels)})" if levels else ""
+        parts = [f"### Parameters with confidence intervals{ci}",
+                 md_table(["model", "parameter", "value", "CI low", "CI high", "unit", "note"],
+                          prow),
                  "### Fit statistics (all walls together)",
+                 "ΔAIC and Akaike weights compare models fitted to the same targets: "
+                 + "; ".join(f"{g}: {', '.join(ms)}" for g, ms in
+                             sorted(data["matrix"].get("groups", {}).items())) + ".",
                  md_table(["model", "N", "k", "χ²_red", "RMSE ln v", "AIC", "ΔAIC",
-                           "Akaike weight", "BIC"], srow)]
+                           "Akaike weight", "BIC", "converged"], srow)]
         mat = data["matrix"]
         for key, label in (("rmse_log_v", "RMSE of ln v"), ("chi2_red", "χ²_red"),
                            ("aic", "AIC"), ("delta_aic", "ΔAIC"), ("weight", "Akaike weight")):

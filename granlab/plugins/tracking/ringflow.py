@@ -110,23 +110,23 @@ class RingFlowPredict(NullPredict):
         self.omega = fill_profile(np.asarray(omega0, float), self.centres)
         self.alpha = float(memory_weight)
         self.pos_columns = list(pos_columns)
-        self._prev: pd.DataFrame | None = None
+        self._prev: tuple | None = None
         self.history: list[np.ndarray] = []
 
     def observe(self, frame: pd.DataFrame) -> None:
-        cur = frame[["particle", *self.pos_columns, self.t_column]].set_index("particle")
+        pid = frame["particle"].to_numpy()
+        xy = frame[self.pos_columns].to_numpy(float)
+        t = frame[self.t_column].to_numpy(float)
         prev = self._prev
-        self._prev = cur
+        self._prev = (pid, xy, t)
         if prev is None:
             return
-        common = cur.index.intersection(prev.index)
-        if len(common) < 3:
+        _, ia, ib = np.intersect1d(prev[0], pid, assume_unique=True, return_indices=True)
+        if len(ia) < 3:
             return
-        a = prev.loc[common]
-        b = cur.loc[common]
-        dt = (b[self.t_column].to_numpy(float) - a[self.t_column].to_numpy(float))
-        r0, th0 = _polar(a[self.pos_columns].to_numpy(float), self.centre)
-        _, th1 = _polar(b[self.pos_columns].to_numpy(float), self.centre)
+        dt = t[ib] - prev[2][ia]
+        r0, th0 = _polar(prev[1][ia], self.centre)
+        _, th1 = _polar(xy[ib], self.centre)
         w = np.angle(np.exp(1j * (th1 - th0))) / np.maximum(dt, 1)
         ring = np.searchsorted(self.edges, r0, side="right") - 1
         ok = (ring >= 0) & (ring < len(self.centres))

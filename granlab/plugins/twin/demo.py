@@ -16,9 +16,9 @@ import yaml
 
 from .cell import OUTER_WALLS
 
-FULL = {"walls": list(OUTER_WALLS), "frames": 60, "px_per_d": 40.0, "step_d": 0.15}
-QUICK = {"walls": ["SI", "smooth", "leafspring"], "frames": 16, "px_per_d": 40.0,
-         "step_d": 0.15}
+FULL = {"walls": list(OUTER_WALLS), "frames": 40, "px_per_d": 40.0, "step_d": 0.2}
+QUICK = {"walls": ["SI", "smooth", "leafspring"], "frames": 12, "px_per_d": 40.0,
+         "step_d": 0.2}
 
 
 def demo_parameters(quick: bool, seed: int = 0) -> dict:
@@ -26,7 +26,7 @@ def demo_parameters(quick: bool, seed: int = 0) -> dict:
 
     p = dict(QUICK if quick else FULL)
     p.update(cell="mini", mode="dem", seed=seed, pressure_n_per_m=PRESSURE_N_PER_M,
-             f_sigma_n_per_m=F_SIGMA_N_PER_M, generator_version=1)
+             f_sigma_n_per_m=F_SIGMA_N_PER_M, generator_version=2)
     return p
 
 

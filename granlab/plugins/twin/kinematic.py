@@ -190,8 +190,9 @@ def kinematic_motion(
     Disks sit in concentric lanes that turn rigidly at Omega = v(Δr_lane)/r_lane, so
     no two disks ever overlap and every disk moves at exactly the prescribed v of
     its radius; the lanes sweep outward together (0.01 d per frame at most, up to one
-    lane spacing, from a random start) so that every radius gets sampled. ``dv``: standard deviation (m/s) of each
-    velocity component, constant or callable of Δr (default 0.15 v(Δr) + 0.002 V),
+    lane spacing, from a random start) so that every radius gets sampled.
+    ``dv``: standard deviation (m/s) of each velocity component, constant or callable
+    of Δr (default 0.15 v(Δr) + 0.002 V),
     realised as independent per-frame position jitter u of std dv * interval / sqrt(2)
     (forward differences then have variance dv^2); the jitter is clipped to a third of
     the gap between disks, which is widened for it.
@@ -211,7 +212,6 @@ def kinematic_motion(
     su_max = float(np.max(dvfun(grid))) * interval_s / np.sqrt(2.0)
     margin = max(0.03 * d, 7.0 * su_max)
     lane, ang, rad, n_lanes, w, a, sweep = _lane_layout(cell, margin, rng)
-    n = rad.size
     # sweep at most 0.01 d per frame (v changes by < 0.5 % over a frame), from a random start
     total = min(sweep, 0.01 * d * frames)
     shift = rng.uniform(0.0, sweep - total) + total * np.arange(frames + 1) / max(frames, 1)

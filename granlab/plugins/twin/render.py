@@ -134,7 +134,7 @@ def render_frame(
         cv2.GaussianBlur(red, (0, 0), opts.blur_sigma_px, dst=red)
         cv2.GaussianBlur(green, (0, 0), opts.blur_sigma_px, dst=green)
     out = np.empty((h, w, 3), np.uint8)
-    _quantize(red, green, out, opts.noise_sigma, int(rng.integers(0, 2**31 - 1)))
+    _quantize(red, green, out, opts.noise_sigma, rng)
     return out
 
 
@@ -171,16 +171,16 @@ def _mix(red, green, light, leak_g2r, leak_r2g):
 
 
 @njit(cache=True)
-def _quantize(red, green, out, sigma, seed):
+def _quantize(red, green, out, sigma, gen):
     """Add noise of standard deviation ``sigma`` (fraction of full scale) and write 8-bit
-    RGB (blue = 0). The noise is triangular (sum of two uniforms, a cheap near-Gaussian)."""
-    np.random.seed(seed)
+    RGB (blue = 0). The noise is triangular (sum of two uniforms, a cheap near-Gaussian);
+    ``gen`` is a numpy Generator."""
     h, w = red.shape
     s = sigma * np.sqrt(6.0)
     for a in range(h):
         for b in range(w):
-            nr = s * (np.random.random() + np.random.random() - 1.0)
-            ng = s * (np.random.random() + np.random.random() - 1.0)
+            nr = s * (gen.random() + gen.random() - 1.0)
+            ng = s * (gen.random() + gen.random() - 1.0)
             r = (red[a, b] + nr) * 255.0 + 0.5
             g = (green[a, b] + ng) * 255.0 + 0.5
             out[a, b, 0] = np.uint8(min(max(r, 0.0), 255.0))

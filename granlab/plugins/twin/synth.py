@@ -89,6 +89,30 @@ def _bin_profile(motion: Motion, cell: Cell, width_d: float = 0.65) -> pd.DataFr
                          "dv2": var, "n": n})
 
 
+def force_fluctuations(motion: Motion, cell: Cell, band_d: float = 2.0) -> dict:
+    """Truth force-fluctuation figures: coefficient of variation of the per-disk force
+    sum S = sum |f| over disks and frames, near the outer wall (within ``band_d`` d),
+    near the inner wall and in between, each normalised by the mean S of all disks."""
+    d = cell.mean_diameter_m
+    n = motion.radius.size
+    sums, radii = [], []
+    for k, c in enumerate(motion.contacts):
+        f = np.hypot(c["fx"].to_numpy(), c["fy"].to_numpy())
+        i, j = c["i"].to_numpy(), c["j"].to_numpy()
+        s = np.bincount(i, f, minlength=n) + np.bincount(j[j >= 0], f[j >= 0], minlength=n)
+        sums.append(s)
+        radii.append(np.hypot(motion.x[k], motion.y[k]))
+    s, r = np.concatenate(sums), np.concatenate(radii)
+    mean = float(s.mean())
+    zones = {"outer": r > cell.outer_radius_m - band_d * d,
+             "inner": r < cell.inner_radius_m + band_d * d}
+    zones["bulk"] = ~(zones["outer"] | zones["inner"])
+    out = {"force_sum_mean_n": mean}
+    for name, sel in zones.items():
+        out[f"force_fluct_{name}"] = float(s[sel].std() / mean) if sel.any() else float("nan")
+    return out
+
+
 def slip_of(profile: pd.DataFrame) -> float:
     """Mean v_theta of the 3 non-empty bins nearest the outer wall (DESIGN.md §5)."""
     p = profile[profile["n"] > 0]
@@ -158,7 +182,7 @@ def synth(
         "figures": {"v_slip_m_s": slip_of(profile),
                     "v_slip_over_v_wall": slip_of(profile) / c.inner_wall_speed_m_s,
                     "v_inner_bin_m_s": float(profile["v_theta"].iloc[0]),
-                    **motion.extra.get("figures", {})},
+                    **force_fluctuations(motion, c), **motion.extra.get("figures", {})},
         "velocity_profile": {k: profile[k].tolist() for k in ("dr", "v_theta", "dv2", "n")},
     }
     write_experiment(out, name or f"{wall}-{cell}-{mode}", c, motion, px_per_d, ropts, int(seed),

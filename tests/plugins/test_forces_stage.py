@@ -1,0 +1,66 @@
+"""The ``photoelastic`` and ``gsquared`` ForceSolver plugins on a rendered frame."""
+
+import numpy as np
+import pytest
+
+from granlab.core.plugins import Registry, make_plugin_manager
+from granlab.core.schemas import CONTACTS
+from granlab.core.stages import FrameData, StageContext
+
+from ._forces_frame import chain_frame, render_frame, trajectories
+
+
+@pytest.fixture(scope="module")
+def chain():
+    exp, disks, contacts = chain_frame()
+    img = render_frame((80, 140), disks, contacts)
+    frame = FrameData(frame=3, image=img, tables={"trajectories": trajectories(disks, exp, 3)})
+    return exp, frame
+
+
+def test_plugins_are_registered():
+    reg = Registry(make_plugin_manager())
+    assert {"photoelastic", "gsquared"} <= set(reg.names("force_solver"))
+    assert reg.get("force_solver", "photoelastic").name == "photoelastic"
+
+
+def test_photoelastic_solves_the_chain(chain):
+    exp, frame = chain
+    reg = Registry(make_plugin_manager())
+    stage = reg.get("force_solver", "photoelastic")({})
+    ctx = StageContext(experiment=exp)
+    stage.prepare(ctx)
+    out = stage.process_frame(frame, ctx)
+    assert set(CONTACTS.names) <= set(out.columns)
+    pairs = set(zip(out["i"], out["j"]))
+    # the disk pair appears from both sides, plus one wall each (left -3, right -4)
+    assert {(10, 11), (11, 10), (10, -3), (11, -4)} == pairs
+    np.testing.assert_allclose(out["f"], 0.06, rtol=0.02)
+    assert np.all(np.abs(out["alpha"]) < 0.03)
+    assert out["converged"].all() and (out["frame"] == 3).all()
+    # the pair's sides are reconciled: equal f and alpha
+    a = out[(out.i == 10) & (out.j == 11)].iloc[0]
+    b = out[(out.i == 11) & (out.j == 10)].iloc[0]
+    assert a.f == pytest.approx(b.f, rel=1e-9) and a.alpha == pytest.approx(b.alpha, abs=1e-9)
+    # contact point of disk 10 with 11 lies on its right rim (cell frame, m)
+    assert a.x_c == pytest.approx(frame.tables["trajectories"].x.iloc[0] + 25 * 2e-4)
+
+
+def test_gsquared_estimates_the_chain(chain):
+    exp, frame = chain
+    stage = Registry(make_plugin_manager()).get("force_solver", "gsquared")({})
+    out = stage.process_frame(frame, StageContext(experiment=exp))
+    assert len(out) == 4
+    np.testing.assert_allclose(out["f"], 0.06, rtol=0.5)
+    assert (out["alpha"] == 0).all()
+
+
+def test_missing_fringe_constant_is_a_config_error(chain):
+    from granlab.core.errors import ConfigError
+
+    exp, frame = chain
+    bad = exp.model_copy(update={"optics": exp.optics.model_copy(
+        update={"fringe_constant_n_per_m": None})})
+    stage = Registry(make_plugin_manager()).get("force_solver", "photoelastic")({})
+    with pytest.raises(ConfigError, match="fringe constant"):
+        stage.prepare(StageContext(experiment=bad))
