@@ -37,24 +37,25 @@ def bench_render(px_per_d: float = 50.0, repeats: int = 3) -> dict:
                          c.f.to_numpy())
     opts = RenderOptions(f_sigma_n_per_m=100.0)
     render_frame(shape, xp, yp, rad / pix, pix, per, opts, rng)  # warm-up (numba, buffers)
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c0 = time.perf_counter(), time.process_time()
         render_frame(shape, xp, yp, rad / pix, pix, per, opts, rng)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c0)
     return {"disks": int(rad.size), "shape": shape, "contacts_per_disk": len(c) / rad.size,
-            "median_s": float(np.median(times)), "min_s": float(np.min(times))}
+            "median_s": float(np.median(times)), "cpu_s": float(np.median(cpu))}
 
 
 def bench_dem(cell_name: str, steps: int = 2000) -> dict:
     cell = make_cell(cell_name, "SI")
     st = DemState(cell, np.random.default_rng(0), DemOptions(), 40.0, 1.0)
     st.advance(4000)  # compress to contact
-    t = time.perf_counter()
+    t, c0 = time.perf_counter(), time.process_time()
     st.advance(steps)
-    el = time.perf_counter() - t
-    return {"disks": int(st.rad.size), "steps_per_s": steps / el, "dt_s": st.dt,
-            "pressure": st.outer_pressure()}
+    el, cpu = time.perf_counter() - t, time.process_time() - c0
+    return {"disks": int(st.rad.size), "steps_per_s": steps / el, "cpu_steps_per_s": steps / cpu,
+            "dt_s": st.dt, "pressure": st.outer_pressure()}
 
 
 def bench_pymunk(n: int, steps: int = 1000) -> dict | None:
@@ -82,10 +83,11 @@ def bench_pymunk(n: int, steps: int = 1000) -> dict | None:
         space.add(body, shape)
     for _ in range(100):
         space.step(3e-5)
-    t = time.perf_counter()
+    t, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         space.step(3e-5)
-    return {"disks": n, "steps_per_s": steps / (time.perf_counter() - t)}
+    return {"disks": n, "steps_per_s": steps / (time.perf_counter() - t),
+            "cpu_steps_per_s": steps / (time.process_time() - c0)}
 
 
 def bench_demo(quick: bool) -> float:
@@ -171,15 +173,17 @@ def main() -> None:
           f"{time.strftime('%Y-%m-%d')}.\n")
     r = bench_render()
     print(f"- render one paper-scale frame ({r['disks']} disks, {r['shape'][1]}x{r['shape'][0]} "
-          f"px, 50 px/d, {r['contacts_per_disk']:.1f} contact rows/disk): median "
-          f"{r['median_s']:.2f} s, best {r['min_s']:.2f} s (one core)")
+          f"px, 50 px/d, {r['contacts_per_disk']:.1f} contact rows/disk): CPU "
+          f"{r['cpu_s']:.2f} s, wall {r['median_s']:.2f} s (one core, median of 3)")
     for name in ("mini", "paper"):
         d = bench_dem(name)
         p = bench_pymunk(d["disks"])
-        peer = (f"; pymunk (Chipmunk2D, same disk count, box, 10 iterations) "
-                f"{p['steps_per_s']:.0f} steps/s" if p else "")
+        peer = (f"; peer pymunk (Chipmunk2D, same disk count in a box, 10 iterations) "
+                f"{p['cpu_steps_per_s']:.0f} steps/s per CPU s ({p['steps_per_s']:.0f} wall)"
+                if p else "")
         print(f"- DEM {name} cell ({d['disks']} disks, dt {d['dt_s']:.2e} s): "
-              f"{d['steps_per_s']:.0f} steps/s{peer}")
+              f"{d['cpu_steps_per_s']:.0f} steps/s per CPU s ({d['steps_per_s']:.0f} wall)"
+              f"{peer}")
     if args.demo:
         print(f"- demo set, quick: {bench_demo(True):.0f} s; full: {bench_demo(False):.0f} s "
               f"(2 worker processes)")

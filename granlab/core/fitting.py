@@ -6,7 +6,7 @@ Residuals (DESIGN.md §5, issue 7):
   σ_ln v = √((v_sem/v)² + f²), ``f = log_v_floor``; bins with v ≤ 0 are left out (the
   log is undefined) for every model alike, so N is the same for all speed models;
   with ``min_v_over_sem`` noise-dominated bins are left out too; a predicted v ≤ 0
-  is floored at ``v_pred_floor_fraction`` × max v_meas;
+  is floored at ``v_pred_floor_fraction`` × the smallest positive v_meas;
 - μ targets (``"mu"``): (μ_pred − μ_meas)/√(μ_sem² + mu_floor²).
 
 Each experiment keeps its own boundary data (slip, wall values) inside the model's
@@ -57,13 +57,13 @@ class FitOptions(StageOptions):
                                 ge=0)
     mu_floor: float = option(0.005, "absolute error added in quadrature to mu_sem", "", ge=0)
     v_pred_floor_fraction: float = option(
-        1e-4, "predicted speeds <= 0 are floored at this fraction of the largest measured "
-        "speed before taking the log", "", gt=0)
+        1e-3, "predicted speeds below this fraction of the smallest positive measured speed "
+        "of the experiment (e.g. v <= 0) are floored there before taking the log", "", gt=0)
     exclude_wall_d: float = option(0.0, "leave out bins closer than this to either wall", "d",
                                    ge=0)
     min_v_over_sem: float = option(
-        0.0, "leave out speed bins with v < min_v_over_sem * v_sem (noise-dominated bins, "
-        "whose log is biased by keeping only positive values)", "", ge=0)
+        1.0, "leave out speed bins with v < min_v_over_sem * v_sem (noise-dominated bins: "
+        "their log is meaningless and biased by keeping only positive values)", "", ge=0)
     fixed: dict[str, float] = option(
         {}, "fixed parameters: {'param': value} for every model that has it, or "
         "{'model.param': value} for one model")
@@ -123,7 +123,7 @@ def _observations(data: ExperimentProfiles, targets: Sequence[str], o: FitOption
         v_idx = np.flatnonzero(ok)
         log_v = np.log(v[ok])
         sig_v = np.sqrt((sem[ok] / v[ok]) ** 2 + o.log_v_floor**2)
-        v_floor = o.v_pred_floor_fraction * (float(v[ok].max()) if ok.any() else 1.0)
+        v_floor = o.v_pred_floor_fraction * (float(v[ok].min()) if ok.any() else 1.0)
     mu_idx, mu, sig_mu = empty
     if "mu" in targets:
         mu_all = m["mu"].to_numpy(float)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 
 from .errors import ConfigError, DataError
@@ -89,20 +90,27 @@ def prepare_image(raw: np.ndarray, experiment: Experiment) -> np.ndarray:
         img = np.repeat(img[:, :, None], 3, axis=2)
     if img.ndim != 3 or img.shape[2] not in (3, 4):
         raise DataError(f"a frame must be (H, W), (H, W, 3) or (H, W, 4), got {img.shape}")
-    img = img[:, :, :3]
+    img = np.ascontiguousarray(img[:, :, :3])
     if img.dtype == np.uint8:
-        out = img.astype(np.float32) * np.float32(1 / 255)
+        scale = 1.0 / 255.0
     elif img.dtype == np.uint16:
-        out = img.astype(np.float32) * np.float32(1 / 65535)
+        scale = 1.0 / 65535.0
     elif img.dtype.kind == "f":
-        out = img.astype(np.float32, copy=True)
+        scale = 1.0
     else:
         raise DataError(f"unsupported frame dtype {img.dtype}")
     opt = experiment.optics
-    if opt.leak_green_into_red or opt.leak_red_into_green:
-        r, g = unmix_leak(out[:, :, 0], out[:, :, 1], opt.leak_green_into_red,
-                          opt.leak_red_into_green)
-        out[:, :, 0] = r
-        out[:, :, 1] = g
+    a, b = float(opt.leak_green_into_red), float(opt.leak_red_into_green)
+    out = img.astype(np.float32)
+    if a or b:
+        det = 1.0 - a * b
+        if det <= 0:
+            raise ConfigError("leak fractions make the channel mixing singular",
+                              field="optics.leak_red_into_green")
+        # one pass over the pixels: [r, g, b_] = M @ [R, G, B] (see unmix_leak)
+        m = np.array([[1 / det, -a / det, 0], [-b / det, 1 / det, 0], [0, 0, 1]], np.float32)
+        out = cv2.transform(out, m * np.float32(scale))
+    elif scale != 1.0:
+        out *= np.float32(scale)
     np.clip(out, 0.0, 1.0, out=out)
     return out

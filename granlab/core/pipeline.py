@@ -225,6 +225,7 @@ class Engine:
             raise
         rec["seconds"] = round(time.perf_counter() - t0, 3)
         statuses = [e.get("status", "") for e in rec["experiments"].values()]
+        statuses += list(rec.get("models", {}).values())
         if rec["status"] == "running":
             rec["status"] = _summary(statuses)
         self.write_manifest()

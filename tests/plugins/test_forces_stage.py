@@ -64,3 +64,12 @@ def test_missing_fringe_constant_is_a_config_error(chain):
     stage = Registry(make_plugin_manager()).get("force_solver", "photoelastic")({})
     with pytest.raises(ConfigError, match="fringe constant"):
         stage.prepare(StageContext(experiment=bad))
+
+
+def test_force_network_figure_is_written(chain, tmp_path):
+    exp, frame = chain
+    stage = Registry(make_plugin_manager()).get("force_solver", "photoelastic")(
+        {"figure_frame": 3, "restarts": 0})
+    out = stage.process_frame(frame, StageContext(experiment=exp, run_dir=tmp_path))
+    png = tmp_path / "experiments" / exp.name / "figures" / "forces_frame_00003.png"
+    assert len(out) == 4 and png.exists() and png.stat().st_size > 1000

@@ -96,7 +96,8 @@ def _bouzid_walls(seed=0):
 
 def test_bouzid_recovers_its_own_parameters():
     data, truth = _bouzid_walls()
-    res = fit_model(BouzidGradient({"n_nodes": 401}), data, FitOptions(ci_method="none"))
+    res = fit_model(BouzidGradient({"n_nodes": 401}), data,
+                    FitOptions(ci_method="none", n_starts=1))
     assert res.success
     for name, value in truth.items():
         assert abs(res.params[name] / value - 1) < 0.1, (name, res.params[name])
@@ -121,14 +122,15 @@ def _theta_walls(p=0.125, a=0.9, n=0.12, seed=0):
 
 def test_kim_kamrin_recovers_p_and_measures_the_collapse():
     data = _theta_walls()
-    res = fit_model(KimKamrin(), data, FitOptions(mu_floor=0.0))
+    res = fit_model(KimKamrin(), data, FitOptions(mu_floor=0.0, n_starts=1))
     assert abs(res.params["p"] - 0.125) < 0.01
     lo, hi = res.ci["p"]
     assert lo < 0.125 < hi
     c = res.extra
     assert c["rms_after"] < 0.3 * c["rms_before"]
     assert c["between_walls_after"] < 0.2 * c["between_walls_before"]
-    fixed = fit_models([KimKamrin({"p": 0.125})], data, FitOptions(mu_floor=0.0))["kim-kamrin"]
+    fixed = fit_models([KimKamrin({"p": 0.125})], data,
+                       FitOptions(mu_floor=0.0, n_starts=1))["kim-kamrin"]
     assert fixed.k == 2 and fixed.params["p"] == 0.125
 
 
@@ -164,7 +166,7 @@ def test_assumed_stress_end_to_end():
                            assumed_mu_inner=0.42)
     meas = measure_rheology(vel, None, exp, opts)
     data = experiment_profiles("trk", exp, vel, None, meas, float(v[-3:].mean()))
-    res = fit_model(NonlocalKK(), [data], FitOptions(ci_method="none"))
+    res = fit_model(NonlocalKK(), [data], FitOptions(ci_method="none", n_starts=1))
     assert res.success and res.rmse_log_v < 0.2
 
 
@@ -188,7 +190,8 @@ def test_example_third_party_plugin_is_fitted_like_the_builtins(monkeypatch):
         data.append(ExperimentProfiles(d.name, vel, d.measured, None, d.inner_radius_m,
                                        d.outer_radius_m, d.diameter_m, d.areal_density_kg_m2,
                                        d.v_slip_m_s, 0.011))
-    res = fit_models([HerschelBulkley(), NonlocalKK()], data, FitOptions(ci_method="wald"))
+    res = fit_models([HerschelBulkley(), NonlocalKK()], data,
+                     FitOptions(ci_method="wald", n_starts=2))
     hb = res["herschel-bulkley"]
     assert hb.success and hb.N == res["nonlocal-kk"].N
     for name, value in truth.items():

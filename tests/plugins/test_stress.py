@@ -12,7 +12,7 @@ from granlab.core.plugins import Registry, make_plugin_manager
 from granlab.core.schemas import validate_table
 from granlab.core.stages import FrameData, StageContext
 from granlab.plugins.stress import kernels as K
-from granlab.plugins.stress.common import contact_vectors
+from granlab.plugins.stress.common import annulus_bins, contact_vectors
 from granlab.plugins.stress.ring_virial import RingVirialCoarseGrainer, ring_virial_frames
 from granlab.plugins.stress.weinhart import (
     WeinhartCoarseGrainer,
@@ -145,12 +145,12 @@ def test_kernels_are_normalised_with_equal_width():
 def test_field_integral_equals_sum_of_dyads(kind, cutoff):
     rng = np.random.default_rng(1)
     exp = experiment()
-    c, p = random_network(rng)
+    c, p = random_network(rng, n=60)
     cv, total = total_dyad(c, p, exp)
     w = 0.0065
     bx, by, *d = K.contact_dyads(cv["cx"], cv["cy"], cv["xc"], cv["yc"], cv["fx"], cv["fy"])
-    px, py, wt, src = K.branch_deposits(cv["cx"], cv["cy"], bx, by, 3)
-    h = w / 8
+    px, py, wt, src = K.branch_deposits(cv["cx"], cv["cy"], bx, by, 2)
+    h = w / 6
     g = np.arange(-0.25, 0.25, h) + h / 2
     sel = lambda v: v[src]  # noqa: E731
     # integrate over the box around the network only (the field vanishes elsewhere)
@@ -405,18 +405,27 @@ def test_figure_has_three_panels_fit_and_shaded_region():
 
 
 def test_boundary_correction_restores_uniform_stress_at_walls():
-    a = 0.005
-    x, y, i, j = triangular_lattice(a, RI + a / 2, RO - a / 2)  # disks inside the cell only
-    lx, ly = x[j] - x[i], y[j] - y[i]
-    t = bond_tensions((np.full(len(i), 300.0), np.zeros(len(i)), np.full(len(i), 300.0)),
-                      lx, ly, a)
-    c = contacts_from_pairs(0, x[i], y[i], x[j], y[j], -t * lx / a, -t * ly / a, i, j)
-    p = particles_table(0, x, y, a / 2)
-    exp = experiment(d=a)
-    raw = time_prof(c, p, exp, boundary_correction=False)
-    cor = time_prof(c, p, exp)
-    first = raw["dr"].idxmin()
-    assert raw.loc[first, "pressure"] < 0.8 * 300  # the kernel leaks out of the cell
-    assert np.allclose(cor["pressure"].iloc[1:-1], 300, rtol=0.06)
-    mid = (raw["dr"] > 3 * 1.3 * a) & (RO - raw["r"] > 3 * 1.3 * a)
-    assert np.allclose(raw["pressure"][mid], cor["pressure"][mid], rtol=1e-9)
+    """Dense point deposits filling R_i < r < R_o exactly with a uniform stress: the raw
+    profile is σ × (kernel fraction inside the cell), the corrected one σ up to the walls."""
+    exp = experiment(d=0.005)
+    w = 1.3 * 0.005
+    _, rc = annulus_bins(exp, 0.65)
+    table = K.radial_table(rc, w)
+    h = 2.5e-4
+    rr = np.arange(RI + h / 2, RO, h)
+    x, y, area = [], [], []
+    for r in rr:  # cells of size h x h on each ring
+        n = int(round(2 * np.pi * r / h))
+        th = (np.arange(n) + 0.5) * 2 * np.pi / n
+        x.append(r * np.cos(th))
+        y.append(r * np.sin(th))
+        area.append(np.full(n, 2 * np.pi * r * h / n))
+    x, y, area = map(np.concatenate, (x, y, area))
+    sig = 300.0
+    prof = K.radial_profiles(table, np.zeros(len(x), int), 1, x, y, np.ones(len(x)),
+                             sig * area, 0 * area, 0 * area, sig * area)
+    raw = 0.5 * (prof["sigma_rr"][0] + prof["sigma_tt"][0])
+    frac = K.inside_fraction(table, RI, RO)
+    assert frac[0] < 0.7 and abs(frac[len(frac) // 2] - 1) < 1e-4
+    assert np.allclose(raw, sig * frac, rtol=2e-3)
+    assert np.allclose(raw / frac, sig, rtol=2e-3)

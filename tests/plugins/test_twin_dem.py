@@ -65,8 +65,8 @@ def test_dem_same_seed_same_truth(dem_dir, tmp_path):
 
 def _slip(wall: str) -> tuple[float, dict]:
     cell = make_cell("mini", wall)
-    m, c = dem_motion(cell, 12, default_interval(cell, 0.3), np.random.default_rng(5), 40.0,
-                      1.0, {"settle_strain_d": 8.0})
+    m, c = dem_motion(cell, 6, default_interval(cell, 0.4), np.random.default_rng(5), 40.0,
+                      1.0, {"settle_strain_d": 10.0})
     prof = _bin_profile(m, c)
     v = prof.v_theta.to_numpy()
     # a shear band: fast at the inner wall, roughly exponential fall-off

@@ -109,7 +109,7 @@ class HoughDetector(Detector):
             "Hough image", gt=0, le=1)
         per_class: bool = option(True, "one Hough pass per size class (False: one pass "
                                  "over all radii)")
-        n_rays: int = option(48, "rays of the edge-profile refinement", ge=12)
+        n_rays: int = option(32, "rays of the edge-profile refinement", ge=12)
         refine_iterations: int = option(3, "refinement iterations (0: raw Hough)", ge=0)
         min_quality: float = option(0.4, "minimum fraction of rays with a consistent edge",
                                     ge=0, le=1)
@@ -134,6 +134,12 @@ class HoughDetector(Detector):
             c = K.hough_candidates(img8, lo, hi, 0.7 * lo, o.canny_high, acc, scale)
             cands.append(c)
         c = np.concatenate(cands) if cands else np.empty((0, 4))
+        if len(cands) > 1 and len(c):
+            # passes of neighbouring classes find the same disks: keep one seed per disk
+            # (the refinement finds the radius, hence the class, by itself)
+            seed = K.suppress_duplicates(c[:, 0], c[:, 1], np.full(len(c), radii.min()),
+                                         -c[:, 3], o.duplicate_overlap)
+            c = c[seed]
         if o.refine_iterations > 0 and len(c):
             ref = K.refine_circles(channel, c[:, 0], c[:, 1], c[:, 2], n_rays=o.n_rays,
                                    iterations=o.refine_iterations)

@@ -135,7 +135,7 @@ def fit_ray_circles(phi: np.ndarray, rho: np.ndarray, w: np.ndarray
 
 
 def refine_circles(img: np.ndarray, x: np.ndarray, y: np.ndarray, r: np.ndarray,
-                   n_rays: int = 48, inner: float = 0.6, outer: float = 1.35,
+                   n_rays: int = 32, inner: float = 0.7, outer: float = 1.3,
                    step_px: float = 0.5, iterations: int = 3, min_strength: float = 0.25
                    ) -> dict[str, np.ndarray]:
     """Sub-pixel centres and radii of bright disks (see the module docstring).
@@ -202,25 +202,27 @@ def refine_circles(img: np.ndarray, x: np.ndarray, y: np.ndarray, r: np.ndarray,
 
 def suppress_duplicates(x: np.ndarray, y: np.ndarray, r: np.ndarray, score: np.ndarray,
                         overlap: float = 0.5) -> np.ndarray:
-    """Indices kept: a disk whose centre lies within ``overlap`` × the smaller radius
-    of a better-scored disk is a duplicate. Greedy by descending score."""
+    """Sorted indices kept: of two disks whose centres are closer than ``overlap`` × the
+    smaller radius, the lower-scored one (the later one on ties) is a duplicate."""
     from scipy.spatial import cKDTree
 
-    order = np.argsort(-score, kind="stable")
-    if len(order) == 0:
-        return order
+    n = len(x)
+    if n < 2:
+        return np.arange(n)
     tree = cKDTree(np.column_stack([x, y]))
-    removed = np.zeros(len(x), bool)
-    keep = []
-    rmax = float(np.max(r))
-    for i in order:
-        if removed[i]:
-            continue
-        keep.append(i)
-        for j in tree.query_ball_point((x[i], y[i]), overlap * rmax):
-            if j != i and np.hypot(x[j] - x[i], y[j] - y[i]) < overlap * min(r[i], r[j]):
-                removed[j] = True
-    return np.sort(np.asarray(keep, int))
+    pairs = tree.query_pairs(overlap * float(np.max(r)), output_type="ndarray")
+    if len(pairs) == 0:
+        return np.arange(n)
+    i, j = pairs[:, 0], pairs[:, 1]
+    close = np.hypot(x[i] - x[j], y[i] - y[j]) < overlap * np.minimum(r[i], r[j])
+    i, j = i[close], j[close]
+    # rank: higher score first, then lower index
+    rank = np.empty(n, int)
+    rank[np.lexsort((np.arange(n), -score))] = np.arange(n)
+    loser = np.where(rank[i] < rank[j], j, i)
+    keep = np.ones(n, bool)
+    keep[loser] = False
+    return np.flatnonzero(keep)
 
 
 def annulus_mask(shape: tuple[int, int], centre_px: tuple[float, float], r_in_px: float,

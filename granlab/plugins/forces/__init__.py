@@ -7,6 +7,8 @@ frame and this frame's disks (``FrameData.tables["trajectories"]``) and write th
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 
@@ -128,6 +130,8 @@ class PhotoelasticSolver(_ForceSolver):
         reconcile_balance: float = option(1.0, "weight of disk balance in the third-law "
                                           "reconciliation", "")
         fringe_constant_n_per_m: float | None = option(None, "override f_sigma", "N/m")
+        figure_frame: int = option(0, "frame whose force-network figure is written to "
+                                   "RUN_DIR/experiments/<name>/figures (-1: none)", "")
 
     def prepare(self, ctx: StageContext) -> None:
         fringe_constant(ctx.experiment, self.options.fringe_constant_n_per_m)
@@ -154,7 +158,14 @@ class PhotoelasticSolver(_ForceSolver):
                           self.settings(exp), o.contact_tolerance, o.spot_fraction,
                           o.g2_threshold, o.rim_fraction, o.max_residual,
                           cal.get("g2_per_load"), o.reconcile_balance)
-        return contacts_table(frame.frame, disks, res, exp)
+        table = contacts_table(frame.frame, disks, res, exp)
+        if ctx.run_dir is not None and frame.frame == o.figure_frame:
+            from .figure import draw_force_network
+
+            out = Path(ctx.run_dir) / "experiments" / exp.name / "figures"
+            draw_force_network(fringe, disks, table, out / f"forces_frame_{frame.frame:05d}.png",
+                               exp.optics.pixel_size_m, f"{exp.name} frame {frame.frame}")
+        return table
 
 
 class GSquaredSolver(_ForceSolver):

@@ -131,7 +131,7 @@ def detect_contacts(
         other.append(code)
         beta.append(b)
         sg.append(s)
-    beta = np.mod(np.asarray(beta, float) + np.pi, 2 * np.pi) - np.pi
+    beta = np.pi - np.mod(np.pi - np.asarray(beta, float), 2 * np.pi)  # (-pi, pi]
     order = np.lexsort((beta, np.asarray(disk))) if disk else np.zeros(0, int)
     return ContactList(np.asarray(disk, int)[order], np.asarray(other, int)[order],
                        beta[order], np.asarray(sg, float)[order])

@@ -433,18 +433,16 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
             f_init = base * totals[order[min(s, npts - 1)]] if s % 2 == 1 else best_ft.copy()
         f_init, a_init = _local_scans(xs, ys, data, radius, beta, f_init, a_init, a0, b0,
                                       dark, 0.6, nyquist, amax, stride, 3)
-        for _rep in range(2):
+        for rep in range(2):
             sel = _resolved(xs, ys, radius, beta, f_init, nyquist)
             lx = xs[sel]
             ly = ys[sel]
             ld = data[sel]
+            # first pass with the data's own intensity, then (new mask) intensity refitted
+            free = fit_int and rep == 1
             ft, al, a, b, cost, ss, it, conv = _lm(lx, ly, ld, radius, beta, f_init, a_init,
-                                                   wb, dark, False, max_iter, amax, tol, a0, b0)
+                                                   wb, dark, free, max_iter, amax, tol, a0, b0)
             total_it += it
-            if fit_int:
-                ft, al, a, b, cost, ss, it2, conv = _lm(lx, ly, ld, radius, beta, ft, al, wb,
-                                                        dark, True, max_iter, amax, tol, a0, b0)
-                total_it += it2
             f_init = ft
             a_init = al
         var = max(((ld - ld.mean()) ** 2).sum(), 1e-12)

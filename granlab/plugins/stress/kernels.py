@@ -144,14 +144,29 @@ class RadialTable:
 
 def radial_table(
     r_m: np.ndarray, width_m: float, kind: str = "gaussian", cutoff_w: float = 3.0,
-    drho_per_w: float = 0.01, n_theta: int = 96,
+    drho_per_w: float = 0.01, n_theta: int = 64,
 ) -> RadialTable:
     """Tabulate ``K_n(r, ρ) = (1/2π) ∫ φ(|r e(θ) - ρ e(0)|) cos(nθ) dθ`` for n = 0, 2.
+
+    Memoised: the same arguments return the same (read-only) table.
 
     The θ integral runs over the kernel's support only (``|x - p| < cutoff``) with
     ``n_theta`` Gauss–Legendre nodes, so it is exact to rounding for smooth kernels.
     """
-    r = np.asarray(r_m, float)
+    key = (np.asarray(r_m, float).tobytes(), float(width_m), kind, float(cutoff_w),
+           float(drho_per_w), int(n_theta))
+    if key not in _TABLES:
+        if len(_TABLES) >= 16:
+            _TABLES.pop(next(iter(_TABLES)))
+        _TABLES[key] = _radial_table(np.array(r_m, float), width_m, kind, cutoff_w,
+                                     drho_per_w, n_theta)
+    return _TABLES[key]
+
+
+_TABLES: dict = {}
+
+
+def _radial_table(r, width_m, kind, cutoff_w, drho_per_w, n_theta) -> RadialTable:
     c = kernel_cutoff_m(width_m, kind, cutoff_w)
     h = drho_per_w * width_m
     lo = max(float(r.min()) - c - h, 0.0)
@@ -164,6 +179,8 @@ def radial_table(
     for a in range(0, len(r), step):
         k0[a:a + step], k2[a:a + step] = _angular_moments(
             r[a:a + step], rho, c, xg, wg, width_m, kind, cutoff_w)
+    for arr in (r, rho, k0, k2):  # shared through the memo: read-only
+        arr.flags.writeable = False
     return RadialTable(r, rho, h, k0, k2)
 
 

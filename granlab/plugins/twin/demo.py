@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import shutil
 from pathlib import Path
 
 import yaml
@@ -52,10 +54,13 @@ def synth_demo(out_dir: str | Path, quick: bool = False, seed: int = 0,
     out = Path(out_dir)
     p = demo_parameters(quick, seed)
     key = _hash(p)
-    stamp = out / "demo.json"
-    if not (stamp.exists() and json.loads(stamp.read_text()).get("hash") == key):
-        out.mkdir(parents=True, exist_ok=True)
-        jobs = [(w, out / w, p) for w in p["walls"]]
+    if not _valid(out, key):
+        # build beside the target and swap it in, so that a reader (or a second
+        # generator running at the same time) never sees a half-written set
+        tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        jobs = [(w, tmp / w, p) for w in p["walls"]]
         if processes > 1 and len(jobs) > 2:
             import multiprocessing as mp
 
@@ -66,11 +71,25 @@ def synth_demo(out_dir: str | Path, quick: bool = False, seed: int = 0,
                 _one(j)
         figures = {}
         for w in p["walls"]:
-            t = json.loads((out / w / "truth" / "truth.json").read_text())
+            t = json.loads((tmp / w / "truth" / "truth.json").read_text())
             figures[w] = t["figures"]
-        stamp.write_text(json.dumps({"hash": key, "parameters": p, "figures": figures},
-                                    indent=1, sort_keys=True))
+        (tmp / "demo.json").write_text(json.dumps({"hash": key, "parameters": p,
+                                                   "figures": figures}, indent=1,
+                                                  sort_keys=True))
+        if _valid(out, key):  # another process finished first
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            shutil.rmtree(out, ignore_errors=True)
+            os.replace(tmp, out)
     return write_configs(out, p)
+
+
+def _valid(out: Path, key: str) -> bool:
+    stamp = out / "demo.json"
+    try:
+        return json.loads(stamp.read_text()).get("hash") == key
+    except (OSError, ValueError):
+        return False
 
 
 def write_configs(out: Path, p: dict) -> Path:

@@ -1,0 +1,180 @@
+"""Benchmark of the photoelastic force solver (issue 5).
+
+Kernel-rendered disks at 50 px per diameter, 2–6 contacts, |alpha| <= 0.4 rad, forces
+in balance; noise-free and with the twin's default optics (blur 0.8 px, noise 0.015).
+Measures granlab's `photoelastic` solver (one core), the `gsquared` estimate, and
+pepe-granular on the same disks in the same run (pepe lives in its own virtual
+environment, default /work/venv-pepe, pinned pepe-granular==1.2.9).
+
+    python benchmarks/bench_forces.py [--n 60] [--n-pepe 10] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from granlab.plugins.forces.gsq import g2_initial_guess
+from granlab.plugins.forces.solver import SolverSettings, pack_batch, solve_batch
+from granlab.plugins.forces.synthetic import synthetic_disks
+
+S, FS = 2e-4, 250.0
+PEPE_PY = os.environ.get("PEPE_PYTHON", "/work/venv-pepe/bin/python")
+
+PEPE_WORKER = r'''
+import sys, time, numpy as np
+from pepe.analysis import forceOptimize
+d = np.load(sys.argv[1], allow_pickle=True)
+out_f, out_a, times = [], [], []
+for i in range(len(d["crops"])):
+    img = d["crops"][i]; r = float(d["radius"][i]); fx, fy = d["frac"][i]
+    h = (img.shape[0] - 1) / 2
+    beta_p = d["beta"][i] + np.pi / 2          # granlab beta -> pepe beta
+    f0 = d["guess"][i]
+    t = time.perf_counter()
+    f, b, a, res = forceOptimize(f0, beta_p, np.zeros_like(f0), r, np.array([h + fy, h + fx]),
+                                 img, float(d["fs"]), 1.0 / float(d["s"]), False,
+                                 parametersToFit=["f", "a"], allowAddForces=False,
+                                 allowRemoveForces=False)
+    times.append(time.perf_counter() - t)
+    out_f.append(np.asarray(f, float)); out_a.append(-np.asarray(a, float))
+np.savez(sys.argv[2], f=np.array(out_f, dtype=object), a=np.array(out_a, dtype=object),
+         t=np.array(times))
+'''
+
+
+def _arrays(disks):
+    crops = [d["image"] for d in disks]
+    radii = np.array([d["radius_px"] for d in disks])
+    fracs = np.array([[d["x0_frac"], d["y0_frac"]] for d in disks])
+    betas = [d["beta"] for d in disks]
+    return crops, radii, fracs, betas
+
+
+def errors(disks, f_list, a_list):
+    fe, ae = [], []
+    for d, f, a in zip(disks, f_list, a_list):
+        fe += list(np.abs(np.asarray(f) - d["f"]) / d["f"])
+        ae += list(np.abs(np.asarray(a) - d["alpha"]))
+    return float(np.median(fe)), float(np.median(ae))
+
+
+def run_granlab(disks):
+    crops, radii, fracs, betas = _arrays(disks)
+    t0 = time.perf_counter()
+    guess = g2_initial_guess(crops, radii, fracs, betas)[0]
+    t_g2 = time.perf_counter() - t0
+    batch = pack_batch(crops, radii, fracs, betas, 0.1, guess)
+    t1 = time.perf_counter()
+    out = solve_batch(batch, SolverSettings())
+    t_solve = time.perf_counter() - t1
+    k = [len(b) for b in betas]
+    f = [out["ft"][i, :k[i]] * FS * S for i in range(len(disks))]
+    a = [out["alpha"][i, :k[i]] for i in range(len(disks))]
+    g2f = [g * FS * S for g in guess]
+    return {"f": f, "a": a, "g2_f": g2f, "t_total": t_g2 + (t1 - t0 - t_g2) + t_solve,
+            "t_g2": t_g2, "t_solve": t_solve, "residual": out["residual"]}
+
+
+def _solve_chunk(seed_n):
+    seed, n = seed_n
+    disks = synthetic_disks(n, seed=seed, pixel_size_m=S, f_sigma_n_per_m=FS)
+    t = time.perf_counter()
+    run_granlab(disks)
+    return time.perf_counter() - t
+
+
+def run_pepe(disks, guesses):
+    crops, radii, fracs, betas = _arrays(disks)
+    with tempfile.TemporaryDirectory() as tmp:
+        inp, outp, worker = (Path(tmp) / n for n in ("in.npz", "out.npz", "w.py"))
+        worker.write_text(PEPE_WORKER)
+        np.savez(inp, crops=np.array(crops, dtype=object), radius=radii, frac=fracs,
+                 beta=np.array(betas, dtype=object), guess=np.array(guesses, dtype=object),
+                 fs=FS, s=S)
+        subprocess.run([PEPE_PY, str(worker), str(inp), str(outp)], check=True)
+        r = np.load(outp, allow_pickle=True)
+        return list(r["f"]), list(r["a"]), r["t"]
+
+
+def compare_pepe(args) -> dict:
+    """pepe-granular and granlab on the same disks with the same G^2 initial guesses."""
+    disks = synthetic_disks(args.n, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS)[: args.n_pepe]
+    g = run_granlab(disks)
+    guesses = [np.asarray(x) for x in g["g2_f"]]
+    try:
+        pf, pa, pt = run_pepe(disks, guesses)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        return {"error": str(exc)}
+    pfe, pae = errors(disks, pf, pa)
+    gfe, gae = errors(disks, g["f"], g["a"])
+    return {"version": "pepe-granular 1.2.9", "n_disks": len(disks),
+            "pepe_s_per_disk": float(np.mean(pt)),
+            "granlab_s_per_disk": g["t_total"] / len(disks),
+            "speed_ratio": float(np.mean(pt)) / (g["t_total"] / len(disks)),
+            "pepe_force_err_median": pfe, "pepe_alpha_err_median": pae,
+            "granlab_force_err_median": gfe, "granlab_alpha_err_median": gae}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=60)
+    ap.add_argument("--n-pepe", type=int, default=10)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--pepe-only", action="store_true", help="only the pepe comparison")
+    args = ap.parse_args(argv)
+    res = {}
+    run_granlab(synthetic_disks(2, seed=99, pixel_size_m=S, f_sigma_n_per_m=FS))  # compile
+    if args.pepe_only:
+        res["pepe"] = compare_pepe(args)
+        print(json.dumps(res, indent=2))
+        return res
+    for label, kw in (("noise_free", {}), ("noisy", {"noise": 0.015, "blur_px": 0.8})):
+        disks = synthetic_disks(args.n, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS, **kw)
+        g = run_granlab(disks)
+        fe, ae = errors(disks, g["f"], g["a"])
+        gfe, _ = errors(disks, g["g2_f"], [np.zeros_like(d["alpha"]) for d in disks])
+        res[label] = {"n_disks": args.n, "force_err_median": fe, "alpha_err_median": ae,
+                      "converged_fraction": float(np.mean(g["residual"] <= 0.55)),
+                      "exact_fraction": float(np.mean(g["residual"] <= 0.05)),
+                      "ms_per_disk": 1e3 * g["t_total"] / args.n,
+                      "gsquared_force_err_median": gfe,
+                      "gsquared_ms_per_disk": 1e3 * g["t_g2"] / args.n}
+        print(label, json.dumps(res[label]))
+    # z = 4 timing
+    d4 = [d for d in synthetic_disks(3 * args.n, seed=7, pixel_size_m=S, f_sigma_n_per_m=FS)
+          if len(d["beta"]) == 4][: max(args.n // 2, 5)]
+    g4 = run_granlab(d4)
+    res["z4_ms_per_disk"] = 1e3 * g4["t_total"] / len(d4)
+    res["frame_1700_s_estimate"] = res["z4_ms_per_disk"] * 1.7
+    # two processes on two cores vs one
+    n2 = max(args.n // 2, 8)
+    t_one = sum(_solve_chunk((s, n2)) for s in (21, 22))
+    with ProcessPoolExecutor(2) as ex:
+        list(ex.map(_solve_chunk, [(99, 2), (98, 2)]))  # warm the workers
+        t = time.perf_counter()
+        list(ex.map(_solve_chunk, [(21, n2), (22, n2)]))
+        t_two = time.perf_counter() - t
+    res["speedup_2_processes"] = t_one / t_two
+    res["pepe"] = compare_pepe(args)
+    s_disk = res["z4_ms_per_disk"] / 1e3
+    res["paper_scale"] = {"cpu_hours": s_disk * 1700 * 2000 / 3600,
+                          "dask_wall_hours": {str(n): s_disk * 1700 * 2000 / 3600 / n
+                                              for n in (16, 64, 256)}}
+    print(json.dumps(res, indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+    return res
+
+
+if __name__ == "__main__":
+    sys.exit(0 if main() else 1)
