@@ -41,7 +41,6 @@ from granlab.plugins.detection.hough import HoughDetector  # noqa: E402
 from granlab.plugins.detection.trackpy_locate import TrackpyLocateDetector  # noqa: E402
 from granlab.plugins.tracking.trackpy_tracker import TrackpyTracker  # noqa: E402
 
-
 CPU: list[float] = []  # CPU seconds of the last timed() call (robust on a shared machine)
 
 
@@ -72,9 +71,9 @@ def detection_bench(frames, repeat):
     rows = []
     for exp, img, (x, y, r) in frames:
         ch = img[:, :, 0]
-        th, dh = timed(lambda: hough.detect_arrays(ch, exp), repeat)
+        th, dh = timed(lambda ch=ch, exp=exp: hough.detect_arrays(ch, exp), repeat)
         ch_cpu = CPU[-1]
-        tt, dt = timed(lambda: tpl.detect_arrays(ch, exp), max(1, repeat - 1))
+        tt, dt = timed(lambda ch=ch, exp=exp: tpl.detect_arrays(ch, exp), max(1, repeat - 1))
         rows.append({"disks": len(x), "shape": list(ch.shape), "hough_s": th,
                      "hough_cpu_s": ch_cpu, "trackpy_locate_s": tt,
                      "trackpy_locate_cpu_s": CPU[-1], "ratio_trackpy_over_hough": tt / th,

@@ -35,7 +35,7 @@ import sys, time, numpy as np
 from pepe.analysis import forceOptimize
 d = np.load(sys.argv[1], allow_pickle=True)
 out_f, out_a, times = [], [], []
-for i in range(len(d["crops"])):
+for i in [0] + list(range(len(d["crops"]))):  # the first call compiles pepe's numba code
     img = d["crops"][i]; r = float(d["radius"][i]); fx, fy = d["frac"][i]
     h = (img.shape[0] - 1) / 2
     beta_p = d["beta"][i] + np.pi / 2          # granlab beta -> pepe beta
@@ -46,9 +46,11 @@ for i in range(len(d["crops"])):
                                  parametersToFit=["f", "a"], allowAddForces=False,
                                  allowRemoveForces=False)
     times.append(time.perf_counter() - t)
+    if len(times) == 1:
+        continue
     out_f.append(np.asarray(f, float)); out_a.append(-np.asarray(a, float))
 np.savez(sys.argv[2], f=np.array(out_f, dtype=object), a=np.array(out_a, dtype=object),
-         t=np.array(times))
+         t=np.array(times[1:]))
 '''
 
 

@@ -66,7 +66,7 @@ def main(frames=(11, 12, 13)):
         k = leak_fraction(im, x, y, r)
         green = np.clip(im[:, :, 1] - k * im[:, :, 0], 0.0, None)
         t = time.perf_counter()
-        res = solve_frame(green, x, y, r, box_from_disks(x, y, r), 1.0, tol_frac=0.08)
+        res = solve_frame(green, x, y, r, box_from_disks(x, y, r), 1.0)
         dt = time.perf_counter() - t
         bal = []
         for i in range(len(x)):

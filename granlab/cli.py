@@ -8,6 +8,7 @@ threshold. Plugins add commands through the ``register_commands`` hook.
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -174,10 +175,20 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
+class Terminated(SystemExit):
+    """SIGTERM as an exception, so a run records its state before it ends."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise Terminated(128 + signum)
+
+
 def main(argv: Sequence[str] | None = None,
          registry_factory: Callable[[], Any] | None = None) -> int:
     """Entry point of the console script; returns the exit code (also for tests)."""
     args = list(sys.argv[1:] if argv is None else argv)
+    if argv is None:  # the console script: SIGTERM unwinds (manifest says "failed")
+        signal.signal(signal.SIGTERM, _on_sigterm)
     debug = "--debug" in args
     cli = make_cli()
     state = State(registry_factory)
@@ -196,6 +207,9 @@ def main(argv: Sequence[str] | None = None,
     except click.exceptions.Abort:
         click.echo("Aborted!", err=True)
         return EXIT_ERROR
+    except Terminated as exc:
+        click.echo("Error: terminated by SIGTERM", err=True)
+        return int(exc.code)
     except GranlabError as exc:
         if debug:
             traceback.print_exc()

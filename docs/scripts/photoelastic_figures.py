@@ -71,7 +71,7 @@ def real(out=IMG / "photoelastic_real.png"):
     from granlab.plugins.forces.contacts import box_from_disks
     from granlab.plugins.forces.frame import solve_frame
 
-    res = solve_frame(green, x, y, r, box_from_disks(x, y, r), 1.0, tol_frac=0.08)
+    res = solve_frame(green, x, y, r, box_from_disks(x, y, r), 1.0)
     model, mask = real_square.rerender(res, x, y, r, green.shape)
     fig, axs = plt.subplots(1, 2, figsize=(11, 5))
     axs[0].imshow(np.where(mask, green, 0), cmap="gray", vmax=np.percentile(green[mask], 99.5))

@@ -72,8 +72,9 @@ class FitOptions(StageOptions):
         "linear", "least_squares loss (robust losses change the meaning of chi2)")
     max_nfev: int = option(400, "maximum residual evaluations of the main fit", "", ge=10)
     n_starts: int = option(
-        8, "starting points of the main fit: the defaults plus n_starts - 1 Latin-hypercube "
-        "points within the bounds (optimiser coordinates); the best is polished", "", ge=1)
+        4, "local fits of the main fit: from the defaults and from the n_starts - 1 best of "
+        "max(16, 8 k) Latin-hypercube points screened within the bounds; the best is "
+        "polished", "", ge=1)
 
 
 # -- observations ---------------------------------------------------------------------
@@ -367,14 +368,19 @@ def _minimise(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, fu
 
 
 def _multistart(prob: _Problem, x0: np.ndarray):
-    """Best of the default start and ``n_starts - 1`` Latin-hypercube starts, polished."""
+    """Screened multistart: the default start plus Latin-hypercube points (8 per
+    parameter, at least 16) are evaluated once; local fits start from the default and
+    the ``n_starts - 1`` best screened points; the best fit is polished."""
     o, sp = prob.o, prob.space
     if o.n_starts == 1:
         return _minimise(prob, x0, sp.lo, sp.hi, prob.residuals, o.max_nfev)
     rng = np.random.default_rng(o.seed)
-    m, k = o.n_starts - 1, len(x0)
+    k = len(x0)
+    m = max(16, 8 * k, o.n_starts)
     u = (np.argsort(rng.random((m, k)), axis=0) + rng.random((m, k))) / m
-    starts = [x0] + list(sp.lo + u * (sp.hi - sp.lo))
+    points = sp.lo + u * (sp.hi - sp.lo)
+    cost = np.array([np.sum(prob.residuals(x) ** 2) for x in points])
+    starts = [x0] + [points[i] for i in np.argsort(cost)[: o.n_starts - 1]]
     best = None
     for xs in starts:
         sol = _minimise(prob, xs, sp.lo, sp.hi, prob.residuals, max(o.max_nfev // 4, 20),

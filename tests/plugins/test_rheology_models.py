@@ -197,3 +197,21 @@ def test_example_third_party_plugin_is_fitted_like_the_builtins(monkeypatch):
     for name, value in truth.items():
         assert abs(hb.params[name] / value - 1) < 0.05, (name, hb.params[name])
     assert hb.aic < res["nonlocal-kk"].aic  # the true law wins on its own data
+
+
+def test_empty_rings_and_missing_wall_stress_are_handled(walls):
+    data = walls[0][2]
+    vel = data.velocity.copy()
+    meas = data.measured.copy()
+    vel.loc[vel.index[-2:], ["v_theta", "v_sem", "gamma_dot"]] = np.nan  # empty rings
+    meas.loc[meas.index[:2], ["mu", "tau", "pressure"]] = np.nan  # unreliable near the wall
+    holey = ExperimentProfiles(data.name, vel, meas, None, data.inner_radius_m,
+                               data.outer_radius_m, data.diameter_m,
+                               data.areal_density_kg_m2, float(vel["v_theta"].iloc[-5:-2].mean()),
+                               0.011)
+    for model in (NonlocalKK(), LocalRheology(), BouzidGradient({"n_nodes": 401})):
+        p = model.predict(TRUTH if model.name != "bouzid" else {"mu_s": 0.38, "b": 1.9,
+                                                                  "nu": 0.5}, holey)
+        v = p["v_theta"].to_numpy()[:-2]
+        assert np.all(np.isfinite(v)), model.name
+        assert np.isclose(v[-3:].mean(), holey.v_slip_m_s, rtol=1e-6), model.name
