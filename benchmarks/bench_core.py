@@ -17,8 +17,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "core"))
 
-import granlab  # noqa: E402
 from _coreplugins import test_registry, write_config, write_experiment  # noqa: E402
+
+import granlab  # noqa: E402
 from granlab.core.executors import DaskExecutor  # noqa: E402
 
 

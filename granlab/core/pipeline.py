@@ -176,7 +176,8 @@ class Engine:
         hashes = HashCache(self.store)
         for ref in self.cfg.experiments:
             exp = load_experiment(ref.path)
-            files = hash_experiment(exp, hashes)
+            yml = ref.path if ref.path.is_file() else ref.path / "experiment.yaml"
+            files = hash_experiment(exp, hashes, yml)
             key = hash_obj({"experiment": exp.model_dump(mode="json"), "files": files})
             st = ExpState(ref.name, exp, key, files, frames=has_frames(exp))
             self.exps[ref.name] = st

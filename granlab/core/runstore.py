@@ -359,13 +359,16 @@ class HashCache:
             self.dirty = False
 
 
-def hash_experiment(experiment: Any, hashes: HashCache) -> dict[str, str]:
-    """sha256 of every input file of an experiment: experiment.yaml, frames, tables."""
+def hash_experiment(experiment: Any, hashes: HashCache,
+                    yaml_file: Path | None = None) -> dict[str, str]:
+    """sha256 of every input file of an experiment: its YAML (``yaml_file``, default
+    ``experiment.yaml``), frames, tables."""
     base = experiment.directory
     out: dict[str, str] = {}
     files: list[Path] = []
-    if experiment.yaml_path is not None and experiment.yaml_path.is_file():
-        files.append(experiment.yaml_path)
+    meta = yaml_file if yaml_file is not None else experiment.yaml_path
+    if meta is not None and Path(meta).is_file():
+        files.append(Path(meta))
     if experiment.frames is not None:
         fp = experiment.resolve(experiment.frames.path)
         if fp.is_dir():

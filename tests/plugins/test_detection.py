@@ -124,7 +124,7 @@ def test_real_square_compression_detection(tmp_path):
         dist, j = cKDTree(theirs[:, :2]).query(np.column_stack([out["x_px"], out["y_px"]]))
         assert len(set(j)) == 29
         # their imfindcircles centres (integer radii) scatter by ~1 px about ours: the
-        # issue's per-disk 1.5 px is not met (max 2.6 px, see docs/real-data.md); the RMS is
+        # issue's per-disk 1.5 px is not met (max 2.4 px, see docs/real-data.md); the RMS is
         assert np.sqrt(np.mean(dist**2)) <= 1.5 and dist.max() <= 3.0
         np.testing.assert_array_equal(out["size_class"], (theirs[j, 2] > 62).astype(int))
 

@@ -91,7 +91,6 @@ def prescribed_stress(cell: Cell, pressure_n_per_m: float, mu_inner: float,
 def stress_contacts(x, y, rad, cell: Cell, pressure: float, mu_inner: float, sense: float,
                     gap: float) -> pd.DataFrame:
     """Unique touching pairs and wall contacts with forces from the prescribed stress."""
-    n = x.size
     dx = x[None, :] - x[:, None]
     dy = y[None, :] - y[:, None]
     dist = np.hypot(dx, dy)
@@ -134,7 +133,6 @@ def stress_contacts(x, y, rad, cell: Cell, pressure: float, mu_inner: float, sen
     sxy = tau * (c * c - s * s)
     fx = -w * (sxx * ux + sxy * uy)
     fy = -w * (sxy * ux + syy * uy)
-    del n
     return pd.DataFrame({"i": ii.astype(np.int64), "j": jj.astype(np.int64), "fx": fx, "fy": fy,
                          "x_c": xc, "y_c": yc})
 

@@ -1,8 +1,8 @@
 """Overlap-free disk packings in an annulus (numba kernels, SI units).
 
 :func:`relax` removes overlaps by repeated pairwise separation (a position-based,
-inertia-free relaxation), with the walls as circles ``r_min <= r <= r_max``; it is
-what keeps kinematic-mode frames free of overlaps and what seeds the DEM.
+inertia-free relaxation), with the walls as circles ``r_min <= r <= r_max``; it seeds
+the DEM (and the rendering benchmark) with an overlap-free random packing.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def _relax_kernel(x, y, rad, r_in, r_out, iters, tol, tangential):
     """In-place separation of overlapping disks; returns the worst overlap left (m).
 
     ``tangential`` in [0, 1] scales the azimuthal part of each push (1 = along the
-    centre line), so that kinematic-mode pushes bias the prescribed v_theta less.
+    centre line; smaller values favour radial pushes).
     """
     n = x.size
     worst = 0.0
