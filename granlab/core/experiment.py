@@ -134,6 +134,8 @@ class Experiment(_Strict):
     tables: dict[str, TableInput] = Field(default_factory=dict)
     notes: str = ""
     directory: Path | None = Field(None, exclude=True)
+    source_file: Path | None = Field(None, exclude=True,
+                                     description="the YAML file it was read from")
 
     # -- derived -------------------------------------------------------------
     @property
@@ -156,6 +158,10 @@ class Experiment(_Strict):
 
     @property
     def yaml_path(self) -> Path | None:
+        """The YAML file the experiment was read from (``directory/experiment.yaml``
+        unless it was loaded from another file)."""
+        if self.source_file is not None:
+            return self.source_file
         return self.directory / "experiment.yaml" if self.directory else None
 
     def resolve(self, relative: str) -> Path:
@@ -210,14 +216,15 @@ def load_experiment(path: str | Path) -> Experiment:
         err = exc.errors()[0]
         loc = ".".join(str(x) for x in err["loc"])
         raise ConfigError(f"{loc}: {err['msg']}", path=str(yml), field=loc) from None
-    return exp.model_copy(update={"directory": yml.parent.resolve()})
+    return exp.model_copy(update={"directory": yml.parent.resolve(),
+                                  "source_file": yml.resolve()})
 
 
 def save_experiment(exp: Experiment, directory: str | Path) -> Path:
     """Write ``experiment.yaml`` (stable key order) into ``directory``."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    data = exp.model_dump(mode="json", exclude={"directory"}, exclude_none=True)
+    data = exp.model_dump(mode="json", exclude={"directory", "source_file"}, exclude_none=True)
     out = d / "experiment.yaml"
     out.write_text(yaml.safe_dump(data, sort_keys=False))
     return out

@@ -176,8 +176,7 @@ class Engine:
         hashes = HashCache(self.store)
         for ref in self.cfg.experiments:
             exp = load_experiment(ref.path)
-            yml = ref.path if ref.path.is_file() else ref.path / "experiment.yaml"
-            files = hash_experiment(exp, hashes, yml)
+            files = hash_experiment(exp, hashes, exp.yaml_path)
             key = hash_obj({"experiment": exp.model_dump(mode="json"), "files": files})
             st = ExpState(ref.name, exp, key, files, frames=has_frames(exp))
             self.exps[ref.name] = st

@@ -8,6 +8,7 @@ modules behind entry points of the group ``granlab``.
 
 from __future__ import annotations
 
+import copyreg
 import importlib
 import importlib.metadata as md
 import os
@@ -113,6 +114,40 @@ def _load_entry_points(pm: pluggy.PluginManager, strict: bool) -> None:
             _sources(pm)[ep.name] = dist
 
 
+class _RenamedMeta(type):
+    """Metaclass of a class registered under another name (see :func:`renamed_class`)."""
+
+
+_RENAMED: dict[tuple[type, str], type] = {}
+
+
+def renamed_class(cls: type[Stage], name: str) -> type[Stage]:
+    """``cls`` registered as ``name``: a subclass whose ``name`` is ``name``.
+
+    The subclass is made once per (class, name) in a process and pickles as a call of
+    this function on the original class, so its instances travel to worker processes
+    (``spawn``) and come back as instances of the same subclass.
+    """
+    while isinstance(cls, _RenamedMeta):
+        cls = cls.__bases__[0]
+    key = (cls, name)
+    if key not in _RENAMED:
+        meta = type(cls)
+        meta = _RenamedMeta if meta is type else type("_Renamed" + meta.__name__,
+                                                      (_RenamedMeta, meta), {})
+        _RENAMED[key] = meta(cls.__name__, (cls,), {
+            "name": name, "__module__": cls.__module__, "__qualname__": cls.__qualname__,
+            "__doc__": cls.__doc__})
+    return _RENAMED[key]
+
+
+def _reduce_renamed(cls: type) -> tuple:
+    return renamed_class, (cls.__bases__[0], cls.name)
+
+
+copyreg.pickle(_RenamedMeta, _reduce_renamed)
+
+
 class Registry:
     """All stage classes registered through one plugin manager, by family and name."""
 
@@ -155,8 +190,7 @@ class Registry:
                 f"and by {plugin!r}", plugin=plugin,
             )
         if cls.name != reg_name:
-            cls = type(cls.__name__, (cls,), {"name": reg_name, "__module__": cls.__module__,
-                                              "__qualname__": cls.__qualname__})
+            cls = renamed_class(cls, reg_name)
         self._by_family[family][reg_name] = Registration(
             reg_name, family, cls, source, plugin, getattr(cls, "version", "0"))
 

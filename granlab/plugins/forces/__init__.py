@@ -112,7 +112,7 @@ class PhotoelasticSolver(_ForceSolver):
                    "Jacobian, balance in the solve, third-law reconciliation")
 
     class Options(StageOptions):
-        contact_tolerance: float = option(0.15, "pair gap tolerance, fraction of the pair's "
+        contact_tolerance: float = option(0.4, "pair gap tolerance, fraction of the pair's "
                                           "mean radius (walls: of the mean radius)", "")
         spot_fraction: float = option(0.25, "G2 spot radius (and depth inside the rim), "
                                       "fraction of R", "")
@@ -177,7 +177,7 @@ class GSquaredSolver(_ForceSolver):
     description = "G2-only force estimate per disk and per contact (screening)"
 
     class Options(StageOptions):
-        contact_tolerance: float = option(0.15, "pair gap tolerance, fraction of mean radius", "")
+        contact_tolerance: float = option(0.4, "pair gap tolerance, fraction of mean radius", "")
         spot_fraction: float = option(0.25, "G2 spot radius, fraction of R", "")
         g2_threshold: float = option(0.0, "minimum spot G2 to keep a contact", "1/px^2")
         rim_fraction: float = option(0.1, "rim band left out, fraction of R", "")

@@ -31,7 +31,7 @@ def crop_disk(image: np.ndarray, x_px: float, y_px: float, radius_px: float):
 def solve_frame(
     fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
     geometry: dict, force_unit_n: float, settings: SolverSettings | None = None,
-    tol_frac: float = 0.15, spot_frac: float = 0.25, g2_threshold: float = 0.0,
+    tol_frac: float = 0.4, spot_frac: float = 0.25, g2_threshold: float = 0.0,
     rim_frac: float = 0.1, max_residual: float = 0.55, g2_per_load: float | None = None,
     reconcile_balance: float = 1.0, contacts: ContactList | None = None,
 ) -> dict:

@@ -1,0 +1,41 @@
+"""Integration: the ``photoelastic`` solver on a digital-twin frame (mini cell)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granlab.core.experiment import load_experiment
+from granlab.core.frames import open_frames, prepare_image
+from granlab.core.geometry import cell_to_px
+from granlab.core.plugins import Registry, make_plugin_manager
+from granlab.core.stages import FrameData, StageContext
+
+
+@pytest.fixture(scope="module")
+def twin_frame(tmp_path_factory):
+    from granlab.plugins.twin import synth
+
+    exp = load_experiment(synth(tmp_path_factory.mktemp("twin"), cell="mini", frames=1, seed=3))
+    reg = Registry(make_plugin_manager())
+    img = prepare_image(open_frames(exp, reg).read(0), exp)
+    tp = pd.read_parquet(exp.directory / "truth" / "particles.parquet")
+    t0 = tp[tp.frame == 0].copy()
+    t0["x_px"], t0["y_px"] = cell_to_px(t0["x"], t0["y"], exp.centre_px(),
+                                        exp.optics.pixel_size_m)
+    t0["radius_px"] = t0["radius"] / exp.optics.pixel_size_m
+    truth = pd.read_parquet(exp.directory / "truth" / "contacts.parquet")
+    return exp, reg, FrameData(0, img, {"trajectories": t0}), truth[truth.frame == 0]
+
+
+def test_twin_contacts_found_and_forces_recovered(twin_frame):
+    exp, reg, frame, truth = twin_frame
+    # the twin's per-disk forces are not in torque balance (see the report): balance off
+    stage = reg.get("force_solver", "photoelastic")({"balance_weight": 0.0, "restarts": 1})
+    ctx = StageContext(experiment=exp)
+    stage.prepare(ctx)
+    out = stage.process_frame(frame, ctx)
+    m = truth.merge(out, on=["i", "j"], suffixes=("_true", ""))
+    assert len(m) == len(truth)  # every true contact side is detected
+    np.testing.assert_allclose(m["beta"], m["beta_true"], atol=1e-6)
+    assert np.median(np.abs(m["f"] - m["f_true"]) / m["f_true"]) <= 0.05
+    assert np.median(np.abs(m["alpha"] - m["alpha_true"])) <= 0.1
