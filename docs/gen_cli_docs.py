@@ -128,7 +128,7 @@ def configuration_markdown() -> str:
         "  detector: {plugin: hough, options: {}}",
         "  kinematics: {options: {}}",
         "models: [nonlocal-kk, local] # rheology models to fit (default: every registered)",
-        "run: {chunk_size: 8, skip_bad_frames: false}",
+        "run: {chunk_size: 8, skip_bad_frames: false, figures: true}",
         "```",
         "",
         "Paths of experiments are relative to the config file. Names of experiments use",
@@ -145,6 +145,9 @@ def configuration_markdown() -> str:
         f"| `skip_bad_frames` | {RUN_KEYS['skip_bad_frames'].__name__} | `false` | an "
         "undecodable or invalid frame is listed in `manifest.json` (`bad_frames`) and "
         "skipped, instead of stopping the run |",
+        f"| `figures` | {RUN_KEYS['figures'].__name__} | `true` | write each step's "
+        "figures (PNG) into `RUN_DIR/experiments/<name>/figures/` and "
+        "`RUN_DIR/models/figures/` |",
         "",
     ]
     for key, (family, default) in PLUGIN_BLOCKS.items():

@@ -110,33 +110,44 @@ def make_cli() -> click.Group:
                   help="Join an existing dask scheduler (implies --executor dask).")
     @click.option("--json", "as_json", is_flag=True,
                   help="Print a JSON summary on stdout (progress stays on stderr).")
-    @click.option("--demo", is_flag=True, help="Analyze the digital-twin demo (no CONFIG).")
+    @click.option("--demo", is_flag=True,
+                  help="Analyze the digital-twin demo (no CONFIG): from images into --out "
+                       "(default ./demo-run), from the truth tables into OUT/truth-run, and "
+                       "compare the two in the report; prints the wall time.")
     @click.option("--quick", is_flag=True, help="With --demo: the reduced (CI) demo.")
     @click.pass_context
     def analyze_cmd(ctx: click.Context, config: str | None, out: str | None, until: str,
                     executor: str, workers: int | None, scheduler: str | None, as_json: bool,
                     demo: bool, quick: bool) -> None:
         """Run the pipeline of CONFIG into a run directory."""
-        from granlab.core.api import analyze, demo_config
+        from granlab.core.api import analyze, demo as run_demo
 
         if demo == bool(config):
             raise click.UsageError("give either CONFIG or --demo")
         if quick and not demo:
             raise click.UsageError("--quick only goes with --demo")
         registry = _state(ctx).registry()
+        kw = {"executor": executor, "workers": workers, "scheduler": scheduler,
+              "progress": True}
         if demo:
-            config = str(demo_config(registry, quick=quick))
-            out = out or "demo-run"
-        run = analyze(config, out, until=until, executor=executor, workers=workers,
-                      scheduler=scheduler, registry=registry, progress=True)
+            run, truth, wall = run_demo(registry, quick=quick, out=out, until=until, **kw)
+        else:
+            run = analyze(config, out, until=until, registry=registry, **kw)
         status = run.step_status()
         if as_json:
-            click.echo(json.dumps({"run_dir": str(run.dir), "status": run.manifest.get("status"),
-                                   "steps": status}, indent=2))
+            summary = {"run_dir": str(run.dir), "status": run.manifest.get("status"),
+                       "steps": status}
+            if demo:
+                summary["demo"] = run.manifest.get("demo", {})
+            click.echo(json.dumps(summary, indent=2))
         else:
             click.echo(f"run directory: {run.dir}")
             for step, st in status.items():
                 click.echo(f"  {step:<11} {st}")
+        if demo:
+            if truth is not None:
+                click.echo(f"truth-table run: {truth.dir}", err=True)
+            click.echo(f"demo wall time: {wall:.1f} s", err=True)
 
     @cli.command("report")
     @click.argument("run_dir", type=click.Path(exists=True, file_okay=False))

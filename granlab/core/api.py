@@ -16,7 +16,11 @@ from .pipeline import analyze
 from .plugins import Registry, make_plugin_manager
 from .runstore import RunLock
 
-__all__ = ["analyze", "plugins", "walls", "report", "check", "demo_config", "default_registry"]
+__all__ = ["analyze", "plugins", "walls", "report", "check", "demo_config", "demo",
+           "default_registry"]
+
+TRUTH_CONFIG = "truth_config.yaml"  # written by the demo plugin beside its config
+TRUTH_RUN = "truth-run"
 
 
 def default_registry() -> Registry:
@@ -96,3 +100,42 @@ def demo_config(registry: Registry | None = None, quick: bool = False,
         raise PluginError("no installed plugin provides a demo (the demo_config hook)",
                           hint="the digital twin plugin granlab.plugins.twin provides it")
     return Path(path)
+
+
+def demo(registry: Registry | None = None, quick: bool = False,
+         out: str | Path | None = None, work_dir: str | Path | None = None,
+         until: str = "report", **analyze_kw: Any) -> tuple[Any, Any, float]:
+    """The demo: the image-based pipeline of the demo config into ``out`` and the same
+    pipeline from the twin's truth tables into ``out/truth-run``; the report of the
+    image run compares it with the truth run (``reference``).
+
+    Returns ``(image_run, truth_run or None, wall seconds)``; the wall time of both
+    runs together is stored in the image run's ``manifest.json`` under ``demo``.
+    """
+    import json
+    import time
+
+    from .runstore import atomic_write_json
+
+    t0 = time.perf_counter()
+    reg = registry or default_registry()
+    config = demo_config(reg, quick=quick, work_dir=work_dir)
+    out_dir = Path(out or "demo-run").resolve()
+    truth_cfg = config.parent / TRUTH_CONFIG
+    truth = None
+    if truth_cfg.is_file():
+        truth = analyze(truth_cfg, out_dir / TRUTH_RUN, until=until, registry=reg, **analyze_kw)
+    reference = truth.dir if truth is not None and until == "report" else None
+    run = analyze(config, out_dir, until=until, registry=reg, reference=reference,
+                  **analyze_kw)
+    wall = time.perf_counter() - t0
+    with RunLock(run.dir):
+        path = run.dir / "manifest.json"
+        manifest = json.loads(path.read_text())
+        manifest["demo"] = {"wall_s": round(wall, 3), "quick": bool(quick),
+                            "config": str(config),
+                            "truth_run": str(truth.dir) if truth is not None else None}
+        atomic_write_json(path, manifest)
+    from .results import Run
+
+    return Run(run.dir), truth, wall

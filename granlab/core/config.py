@@ -8,7 +8,10 @@ A config is YAML (read with the safe loader)::
       detector:       {plugin: hough, options: {min_radius: 0.4}}
       kinematics:     {options: {}}              # core option blocks: no plugin
     models: [nonlocal-kk, local]
-    run: {chunk_size: 8, skip_bad_frames: false}
+    run: {chunk_size: 8, skip_bad_frames: false, figures: true}
+
+``run.figures`` (default true) writes each step's figures (PNG) into
+``RUN_DIR/experiments/<name>/figures/`` and ``RUN_DIR/models/figures/``.
 
 Every validation error names the YAML path of the field
 (``stages.detector.options.min_radius: ...``); an unknown plugin is a
@@ -48,7 +51,7 @@ OPTION_BLOCKS: dict[str, str] = {
 }
 
 TOP_KEYS = ("experiments", "stages", "models", "run")
-RUN_KEYS = {"chunk_size": int, "skip_bad_frames": bool}
+RUN_KEYS = {"chunk_size": int, "skip_bad_frames": bool, "figures": bool}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -96,6 +99,7 @@ class PipelineConfig:
     skip_bad_frames: bool = False
     source: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict)
+    figures: bool = True
 
     def stage(self, key: str) -> StageChoice:
         return self.stages[key]
@@ -114,7 +118,8 @@ class PipelineConfig:
             "experiments": [{"name": e.name, "path": str(e.path)} for e in self.experiments],
             "stages": stages,
             "models": [{"name": m.name, "options": m.options_dict()} for m in self.models],
-            "run": {"chunk_size": self.chunk_size, "skip_bad_frames": self.skip_bad_frames},
+            "run": {"chunk_size": self.chunk_size, "skip_bad_frames": self.skip_bad_frames,
+                    "figures": self.figures},
         }
 
 
@@ -177,7 +182,7 @@ def parse_config(
     if chunk < 1:
         raise _fail("run.chunk_size", "must be >= 1", source)
     return PipelineConfig(experiments, stages, models, chunk, bool(run.get("skip_bad_frames")),
-                          source, data)
+                          source, data, bool(run.get("figures", True)))
 
 
 def _parse_experiments(raw: Any, base: Path, source: Path | None) -> list[ExperimentRef]:

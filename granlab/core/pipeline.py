@@ -43,7 +43,7 @@ from .stages import StageContext
 STEPS = ("detection", "tracking", "kinematics", "forces", "stress", "rheology", "slip", "report")
 DEPENDENCIES = ("numpy", "scipy", "pandas", "pyarrow", "pydantic", "pluggy",
                 "opencv-python-headless", "trackpy", "numba", "matplotlib", "click", "pyyaml",
-                "dask", "distributed")
+                "dask", "distributed", "pillow")
 
 
 def need(module: str, attr: str, step: str) -> Any:
@@ -90,6 +90,9 @@ class Engine:
         self.manifest: dict[str, Any] = {}
         self._tables: dict[tuple[str, str], pd.DataFrame] = {}
         self.previous = _read_json(store.path("manifest.json"))
+        self.fitted: tuple[dict, dict] = ({}, {})  # models fitted in this run, their results
+        self.reference: Path | None = None  # run directory the report compares with
+        self.manifest_extra: dict[str, Any] = {}
 
     # -- bookkeeping -----------------------------------------------------------
     def write_manifest(self) -> None:
@@ -106,8 +109,10 @@ class Engine:
             "stages": {k: {"plugin": c.plugin, "options": c.options_dict()}
                        for k, c in self.cfg.stages.items()},
             "models": [m.name for m in self.cfg.models],
-            "inputs": {}, "steps": {}, "bad_frames": {},
+            "inputs": {}, "steps": {}, "bad_frames": {}, **self.manifest_extra,
         }
+        if self.reference is not None:
+            self.manifest["reference"] = str(self.reference)
         for k, c in self.cfg.stages.items():
             fam = PLUGIN_BLOCKS.get(k, (None,))[0]
             if fam and c.plugin in self.registry.names(fam):
@@ -310,14 +315,17 @@ def analyze(
     until: str = "report", executor: str | Executor = "serial", workers: int | None = None,
     scheduler: str | None = None, registry: Any = None, plugin_manager: Any = None,
     progress: bool | None = None, skip_bad_frames: bool | None = None,
-    chunk_size: int | None = None,
+    chunk_size: int | None = None, reference: str | Path | None = None,
+    manifest_extra: dict[str, Any] | None = None,
 ) -> Any:
     """Run the pipeline of ``config`` into the run directory ``out``; returns a
     :class:`granlab.core.results.Run`.
 
     ``until`` names the last step to run. ``executor`` is ``serial``, ``processes`` or
     ``dask`` (or an :class:`~granlab.core.executors.Executor`); ``scheduler`` joins an
-    existing dask cluster. A run directory in use raises :class:`RunLockedError`.
+    existing dask cluster. ``reference``: a finished run directory (with a report)
+    the report compares this run with (the demo's truth-table run). ``manifest_extra``:
+    entries added to the manifest. A run directory in use raises :class:`RunLockedError`.
     """
     from .plugins import Registry
     from .results import Run
@@ -345,7 +353,10 @@ def analyze(
         own = not isinstance(executor, Executor)
         ex = make_executor(executor, workers, scheduler) if own else executor
         try:
-            Engine(cfg, registry, store, ex, progress, until).run()
+            eng = Engine(cfg, registry, store, ex, progress, until)
+            eng.reference = Path(reference).resolve() if reference is not None else None
+            eng.manifest_extra = dict(manifest_extra or {})
+            eng.run()
         finally:
             if own:
                 ex.close()

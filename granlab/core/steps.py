@@ -21,6 +21,7 @@ from .errors import GranlabError, StageError
 from .runstore import atomic_write_json, read_table_meta, stage_key, write_table
 from .schemas import validate_table
 from .stagerun import frames_of
+from .stepfigures import experiment_figures, model_figures
 
 if TYPE_CHECKING:
     from .pipeline import Engine, ExpState
@@ -162,6 +163,7 @@ def step_kinematics(eng: Engine, rec: dict) -> None:
                 eng.save(st.name, "velocity_profile", vel, key, "kinematics", token)
                 _save_result(eng, st.name, "kinematics", dict(info), key)
             _done(r, key, eng.table(st.name, "velocity_profile"), cached)
+            experiment_figures(eng, st, r, "kinematics")
 
 
 def step_forces(eng: Engine, rec: dict) -> None:
@@ -184,6 +186,7 @@ def step_forces(eng: Engine, rec: dict) -> None:
             if not cached:
                 eng.per_frame(st, "forces", solver, "contacts", frames_of(tables), tables, key)
             _done(r, key, eng.table(st.name, "contacts"), cached)
+            experiment_figures(eng, st, r, "forces", solver)
 
 
 def step_stress(eng: Engine, rec: dict) -> None:
@@ -199,12 +202,20 @@ def step_stress(eng: Engine, rec: dict) -> None:
             else:
                 r["fluctuations"] = "skipped: no frames"
             r["status"] = _combine([r["stress"], r["fluctuations"]])
+            experiment_figures(eng, st, r, "stress", _stress_stage(eng, st))
 
 
 def _combine(parts: list[str]) -> str:
     if all(p.startswith("skipped") for p in parts):
         return "skipped"
     return "done" if "done" in parts else "cached"
+
+
+def _stress_stage(eng: Engine, st: ExpState) -> Any:
+    """The coarse-grainer whose figures hook runs, or None when it did not run."""
+    if "stress_profile" in st.provided or eng.table(st.name, "stress_profile") is None:
+        return None
+    return eng.create("coarse_grainer")
 
 
 def _coarse_grain(eng: Engine, st: ExpState) -> str:
@@ -283,6 +294,8 @@ def step_rheology(eng: Engine, rec: dict) -> None:
             keys.append(key)
     rec["models"], rec["model_keys"] = (_fit_models(eng, data, keys) if data and eng.cfg.models
                                         else ({}, {}))
+    if data:
+        model_figures(eng, rec, *eng.fitted, data)
 
 
 def _fit_models(eng: Engine, data: list, keys: list[str]) -> tuple[dict, dict]:
@@ -306,6 +319,7 @@ def _fit_models(eng: Engine, data: list, keys: list[str]) -> tuple[dict, dict]:
     if todo:
         fit_models = need("granlab.core.fitting", "fit_models", "rheology")
         results = _call("rheology", "fit_models", fit_models, todo, data, fopts)
+        eng.fitted = ({m.name: m for m in todo}, results)
         for model in todo:
             res = results[model.name]
             d = eng.store.model_dir(model.name)
@@ -351,7 +365,10 @@ def step_report(eng: Engine, rec: dict) -> None:
     from .pipeline import need
 
     build = need("granlab.core.report", "build_report", "report")
-    path = _call("report", "build_report", build, eng.store.dir, eng.registry)
+    args = (eng.store.dir, eng.registry)
+    if eng.reference is not None:
+        args += (eng.reference,)
+    path = _call("report", "build_report", build, *args)
     rec["status"] = "done"
     if path is not None:
         rec["path"] = str(path)

@@ -54,5 +54,5 @@ def chain_frame(f_n=0.06):
     r = 25.0
     disks = [(45.0, 40.3, r), (95.0, 40.3, r)]
     contacts = [[(np.pi, 0.0, f_n), (0.0, 0.0, f_n)], [(np.pi, 0.0, f_n), (0.0, 0.0, f_n)]]
-    exp = experiment(box=(20.0, 120.0, 5.0, 75.0))
+    exp = experiment(box=(20.0, 120.0, -30.0, 110.0))
     return exp, disks, contacts

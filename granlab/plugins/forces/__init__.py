@@ -162,7 +162,8 @@ class PhotoelasticSolver(_ForceSolver):
         if ctx.run_dir is not None and frame.frame == o.figure_frame:
             from .figure import draw_force_network
 
-            out = Path(ctx.run_dir) / "experiments" / exp.name / "figures"
+            name = ctx.extra.get("experiment_name", exp.name)
+            out = Path(ctx.run_dir) / "experiments" / name / "figures"
             draw_force_network(fringe, disks, table, out / f"forces_frame_{frame.frame:05d}.png",
                                exp.optics.pixel_size_m, f"{exp.name} frame {frame.frame}")
         return table

@@ -432,7 +432,7 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
                 a_init[m] = 0.2 * (((m + s) % 3) - 1.0)
             f_init = base * totals[order[min(s, npts - 1)]] if s % 2 == 1 else best_ft.copy()
         f_init, a_init = _local_scans(xs, ys, data, radius, beta, f_init, a_init, a0, b0,
-                                      dark, 0.6, nyquist, amax, stride, 3)
+                                      dark, 0.6, nyquist, amax, stride, 2)
         for rep in range(2):
             sel = _resolved(xs, ys, radius, beta, f_init, nyquist)
             lx = xs[sel]

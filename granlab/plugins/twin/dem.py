@@ -38,7 +38,9 @@ class DemOptions:
     dt_fraction: float = 0.04  #: time step / binary contact time
     settle_strain_d: float = 12.0  #: inner-wall travel before recording, in d
     barostat_time_s: float = 0.02  #: relaxation time of the pressure control
-    leaf_time_s: float = 0.01  #: relaxation time of a leaf spring
+    leaf_time_s: float = 0.01  #: relaxation time of an overdamped leaf (leaf_mass_kg = 0)
+    leaf_mass_kg: float = 5e-4  #: effective mass of a leaf (0: overdamped leaves)
+    leaf_damping_ratio: float = 0.05  #: damping ratio of a leaf's spring-mass oscillator
     chunk: int = 40  #: steps between neighbour-list / wall updates
     skin_d: float = 0.1  #: neighbour-list skin, in d
 
@@ -83,6 +85,7 @@ class DemState:
         self.wleaf = _leaf_index(cell.outer, nseg)
         self.n_leaf = max(int(self.wleaf.max()) + 1, 0)
         self.u_leaf = np.zeros(max(self.n_leaf, 1))
+        self.v_leaf = np.zeros(max(self.n_leaf, 1))
         self.s_out = 0.4 * d
         self.phi = 0.0
         self.omega_in = sense * opts.sim_speed_m_s / ri
@@ -138,11 +141,31 @@ class DemState:
         ds = (p - self.pressure) / (self.o.barostat_time_s * stiff) * h
         self.s_out += float(np.clip(ds, -0.01 * d, 0.01 * d))
         if self.n_leaf:
-            k = self.cell.outer.spring_constant_n_per_m or 400.0
-            f = self.wall_out[2:2 + self.n_leaf]
-            self.u_leaf += (f - k * self.u_leaf) / k * min(h / self.o.leaf_time_s, 1.0)
-            np.maximum(self.u_leaf, 0.0, out=self.u_leaf)
+            self._leaves(h)
         self.history.append((self.time, p, self.s_out))
+
+    def _leaves(self, h: float) -> None:
+        """Each leaf is its own spring (k of the wall file) loaded by the radial force of
+        the disks on it: an underdamped oscillator of mass ``leaf_mass_kg`` (sub-stepped,
+        the disk force held over the chunk), or overdamped when the mass is 0. The
+        deflection cannot go below 0 (the leaf rests on its stop)."""
+        k = self.cell.outer.spring_constant_n_per_m or 400.0
+        f = self.wall_out[2:2 + self.n_leaf]
+        u, v = self.u_leaf[:self.n_leaf], self.v_leaf[:self.n_leaf]
+        m = self.o.leaf_mass_kg
+        if m <= 0:
+            u += (f - k * u) / k * min(h / self.o.leaf_time_s, 1.0)
+            np.maximum(u, 0.0, out=u)
+            return
+        c = 2.0 * self.o.leaf_damping_ratio * np.sqrt(k * m)
+        nsub = int(np.ceil(h * np.sqrt(k / m) / 0.2))
+        hs = h / nsub
+        for _ in range(nsub):  # semi-implicit Euler, omega * hs <= 0.2
+            v += (f - k * u - c * v) / m * hs
+            u += v * hs
+            stop = u < 0.0
+            u[stop] = 0.0
+            v[stop] = np.maximum(v[stop], 0.0)
 
     def contacts(self, nrec: int, scale: float = 1.0) -> pd.DataFrame:
         i, j, fx, fy, xc, yc = (a[:nrec].copy() for a in self.rec)
@@ -170,13 +193,14 @@ def dem_motion(cell: Cell, frames: int, interval_s: float, rng: np.random.Genera
     steps = max(int(round(interval_s / scale / st.dt)), 1)
     n = st.rad.size
     X, Y, VX, VY, W = (np.empty((frames, n)) for _ in range(5))
-    contacts, s_hist, p_hist = [], [], []
+    contacts, s_hist, p_hist, u_hist = [], [], [], []
     for k in range(frames):
         nrec = st.advance(steps, record=True)
         X[k], Y[k] = st.rec_x, st.rec_y
         VX[k], VY[k], W[k] = st.vx / scale, st.vy / scale, st.w / scale
         contacts.append(st.contacts(nrec))
         s_hist.append(st.s_out)
+        u_hist.append(st.u_leaf[:st.n_leaf].copy())
         p_hist.append(st.outer_pressure())
     ro = cell.outer_radius_m + float(np.mean(s_hist))
     new_cell = dataclasses.replace(cell, outer=cell.outer.model_copy(update={"radius_m": ro}),
@@ -191,6 +215,6 @@ def dem_motion(cell: Cell, frames: int, interval_s: float, rng: np.random.Genera
                  "outer_pressure_n_per_m": float(np.mean(p_hist)),
                  "outer_wall_shift_m": float(np.mean(s_hist)),
                  "inertial_number_wall": float(inertial),
-                 "leaf_deflection_mean_m": float(st.u_leaf[:st.n_leaf].mean())
-                 if st.n_leaf else 0.0}}
+                 "leaf_deflection_mean_m": float(np.mean(u_hist)) if st.n_leaf else 0.0,
+                 "leaf_deflection_std_m": float(np.std(u_hist)) if st.n_leaf else 0.0}}
     return Motion(X, Y, VX, VY, W, st.rad, contacts, interval_s, extra), new_cell
