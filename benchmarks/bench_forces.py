@@ -87,6 +87,15 @@ def run_granlab(disks):
             "t_g2": t_g2, "t_solve": t_solve, "residual": out["residual"]}
 
 
+def _warm():
+    """Compile (load the numba cache) and build the G^2 curves of every radius used."""
+    from granlab.plugins.forces.gsq import model_g2_curve
+
+    for r in range(22, 29):
+        model_g2_curve(r, "dark", 0.1)
+    run_granlab(synthetic_disks(2, seed=99, pixel_size_m=S, f_sigma_n_per_m=FS))
+
+
 def _solve_chunk(seed_n):
     seed, n = seed_n
     disks = synthetic_disks(n, seed=seed, pixel_size_m=S, f_sigma_n_per_m=FS)
@@ -135,7 +144,7 @@ def main(argv=None):
     ap.add_argument("--pepe-only", action="store_true", help="only the pepe comparison")
     args = ap.parse_args(argv)
     res = {}
-    run_granlab(synthetic_disks(2, seed=99, pixel_size_m=S, f_sigma_n_per_m=FS))  # compile
+    _warm()
     if args.pepe_only:
         res["pepe"] = compare_pepe(args)
         print(json.dumps(res, indent=2))
@@ -161,8 +170,8 @@ def main(argv=None):
     # two processes on two cores vs one
     n2 = max(args.n // 2, 8)
     t_one = sum(_solve_chunk((s, n2)) for s in (21, 22))
-    with ProcessPoolExecutor(2) as ex:
-        list(ex.map(_solve_chunk, [(99, 2), (98, 2)]))  # warm the workers
+    with ProcessPoolExecutor(2, initializer=_warm) as ex:
+        list(ex.map(_solve_chunk, [(99, 1), (98, 1)]))  # wait for both workers
         t = time.perf_counter()
         list(ex.map(_solve_chunk, [(21, n2), (22, n2)]))
         t_two = time.perf_counter() - t

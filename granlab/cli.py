@@ -120,7 +120,8 @@ def make_cli() -> click.Group:
                     executor: str, workers: int | None, scheduler: str | None, as_json: bool,
                     demo: bool, quick: bool) -> None:
         """Run the pipeline of CONFIG into a run directory."""
-        from granlab.core.api import analyze, demo as run_demo
+        from granlab.core.api import analyze
+        from granlab.core.api import demo as run_demo
 
         if demo == bool(config):
             raise click.UsageError("give either CONFIG or --demo")

@@ -82,7 +82,7 @@ def real(out=IMG / "photoelastic_real.png"):
     for a in axs:
         a.axis("off")
     fig.tight_layout()
-    fig.savefig(out, dpi=90)
+    fig.savefig(out, dpi=90, bbox_inches="tight")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,19 @@ may run in parallel.
 Each class nests an ``Options`` model (:class:`~granlab.core.options.StageOptions`)
 that validates its YAML block; ``name`` and ``version`` identify results in the run
 cache, so bump ``version`` when a change alters results.
+
+Optional figure methods (additive; the pipeline calls them when present and writes
+what they return as PNG, see :mod:`granlab.core.stepfigures`):
+
+- on a force-solver or coarse-grainer instance, ``figures(table, ctx) -> dict[str, Figure]``,
+  called after its step ran or was reused, with the step's output table; written to
+  ``RUN_DIR/experiments/<name>/figures/<step>-<figure name>.png``;
+- on a rheology model instance, ``figures(result, data) -> dict[str, Figure]``, called
+  after a fit with its ``FitResult`` and the list of :class:`ExperimentProfiles`;
+  written to ``RUN_DIR/models/figures/<model>-<figure name>.png``.
+
+Return matplotlib ``Figure`` objects (preferably ``matplotlib.figure.Figure``, not
+pyplot); a figure method that raises is a warning in the manifest, not a failed run.
 """
 
 from __future__ import annotations

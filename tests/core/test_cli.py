@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import pytest
 from _coreplugins import test_registry, write_config, write_experiment
 
 from granlab import __version__
 from granlab.cli import main
 from granlab.core.errors import ThresholdError
 from granlab.core.hookspecs import hookimpl
+from granlab.core.stages import ReportSection
 
 
 class _Commands:
@@ -142,3 +145,49 @@ def test_analyze_demo_uses_the_demo_config_hook(tmp_path, capsys, monkeypatch):
     assert (tmp_path / "demo-run" / "experiments" / "e1" / "contacts.parquet").is_file()
     code = main(["analyze", "--demo"], registry_factory=test_registry)  # nobody provides one
     assert code == 1 and "no installed plugin provides a demo" in capsys.readouterr()[1]
+
+
+class _ForceSum(ReportSection):
+    name = "force-sum-test"
+
+    def build(self, run):
+        return {"summary": {"force_sum_n": float(run.table("e1", "contacts")["f"].sum())}}
+
+
+class _TruthDemo:
+    """A demo plugin: an image config and, beside it, truth_config.yaml (forces x2)."""
+
+    @hookimpl
+    def demo_config(self, work_dir, quick):
+        exp = write_experiment(Path(work_dir) / "data", n_frames=4, n_disks=5)
+        truth = write_config(Path(work_dir), [exp], scale=2.0)
+        truth.rename(Path(work_dir) / "truth_config.yaml")
+        return write_config(Path(work_dir), [exp])
+
+    @hookimpl
+    def register_report_sections(self, register):
+        register(_ForceSum)
+
+
+def test_demo_runs_images_and_truth_and_compares_them(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("GRANLAB_DEMO_DIR", str(tmp_path / "demo-data"))
+    out = tmp_path / "RUN"
+    code = main(["analyze", "--demo", "--quick", "--out", str(out), "--json"],
+                registry_factory=lambda: test_registry(_TruthDemo()))
+    stdout, err = capsys.readouterr()
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert summary["status"] == "done" and summary["steps"]["report"] == "done"
+    truth = out / "truth-run"
+    assert json.loads((truth / "manifest.json").read_text())["status"] == "done"
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["reference"] == str(truth.resolve())
+    assert manifest["demo"]["truth_run"] == str(truth.resolve())
+    assert manifest["demo"]["quick"] is True and manifest["demo"]["wall_s"] > 0
+    assert summary["demo"]["wall_s"] == manifest["demo"]["wall_s"]
+    assert f"demo wall time: {manifest['demo']['wall_s']:.1f} s" in err
+    report = json.loads((out / "report" / "report.json").read_text())
+    (row,) = report["comparison"]["values"]
+    assert row["path"] == "summary.force-sum-test.force_sum_n"
+    assert row["value"] == pytest.approx(row["reference"] / 2)  # truth forces are doubled
+    assert row["relative"] == pytest.approx(-0.5)

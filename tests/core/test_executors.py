@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import pickle
+
 import pandas as pd
 import pytest
+import yaml
 from _coreplugins import PairSolver, test_registry, write_config, write_experiment
 
 import granlab
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.executors import ChunkTask, DaskExecutor, make_executor, run_chunk
+from granlab.core.hookspecs import hookimpl
 from granlab.core.stages import StageContext
 
 
@@ -58,3 +62,30 @@ def test_run_chunk_names_the_frame_and_skips_bad_frames(tmp_path):
 def test_unknown_executor():
     with pytest.raises(ConfigError, match="choose one of serial, processes, dask"):
         make_executor("threads")
+
+
+class _RenamedSolver:
+    @hookimpl
+    def register_force_solvers(self, register):
+        register(PairSolver, name="pair-renamed")
+
+
+def test_a_stage_registered_under_another_name_runs_on_worker_processes(tmp_path):
+    exp = write_experiment(tmp_path / "data", n_frames=6, n_disks=5)
+    cfg = yaml.safe_load(write_config(tmp_path, [exp]).read_text())
+    cfg["stages"]["force_solver"]["plugin"] = "pair-renamed"
+    cfg["stages"]["force_solver"]["options"] = {"log": str(tmp_path / "frames.log")}
+    reg = test_registry(_RenamedSolver())
+    stage = reg.create("force_solver", "pair-renamed")
+    clone = pickle.loads(pickle.dumps(stage))
+    assert type(clone) is type(stage) and clone.name == "pair-renamed"
+    assert clone.options == stage.options
+    run = granlab.analyze(cfg, tmp_path / "proc", until="forces", executor="processes",
+                          workers=2, registry=reg)
+    assert run.step_status()["forces"] == "done"
+    assert run.table_meta("e1", "contacts")["plugin"] == "pair-renamed"
+    logged = sorted(int(x) for x in (tmp_path / "frames.log").read_text().split())
+    assert logged == list(range(6))  # every frame went through a worker
+    ref = granlab.analyze(cfg | {"run": {"chunk_size": 3}}, tmp_path / "serial",
+                          until="forces", registry=reg)
+    pd.testing.assert_frame_equal(run.table("e1", "contacts"), ref.table("e1", "contacts"))

@@ -161,3 +161,30 @@ def test_force_segments_draw_each_pair_once_and_wall_stubs_to_the_rim():
     (x0, y0), (x1, y1) = segs[1]
     assert (x0, y0) == (150.0, 100.0)
     assert x1 == pytest.approx(150.0) and y1 == pytest.approx(75.0)  # up = smaller row
+
+
+def test_stress_figure_draws_the_fit_and_shades_the_excess_region():
+    from matplotlib.patches import Polygon, Rectangle
+
+    from granlab.core.figures import stress_figure
+
+    d = 0.01
+    dr = d * (np.arange(20) + 0.5)
+    stress = pd.DataFrame({"dr": dr, "r": 0.15 + dr, "tau": 1 / (0.15 + dr) ** 2,
+                           "pressure": np.full(20, 5.0), "tau_std": 0.1, "pressure_std": 0.1,
+                           "n_frames": 10})
+    fluct = pd.DataFrame({"dr": dr, "F": 0.1, "F_norm": 0.2 + 0.01 * dr / d, "n_pixels": 100})
+    fit = {"slope_per_d": 0.01, "intercept": 0.2, "mae": 0.03, "inner_region_d": [0.0, 12.0],
+           "outer_region_d": [15.0, 20.0], "column": "F_norm"}
+    fig = stress_figure(stress, fluct, fit, d, "x")
+    ax_tau, ax_p, ax_f = fig.axes
+    y_tau = ax_tau.lines[0].get_ydata()
+    assert np.allclose(y_tau, stress["tau"])
+    fit_line = [ln for ln in ax_f.lines if ln.get_label() == "linear fit"][0]
+    x, y = fit_line.get_data()
+    assert x[0] == 0.0 and x[-1] == 12.0 and np.allclose(y, 0.2 + 0.01 * x)
+    spans = [p for p in ax_f.patches if isinstance(p, (Polygon, Rectangle))]
+    assert len(spans) == 1
+    box = spans[0].get_bbox() if isinstance(spans[0], Rectangle) else None
+    xs = [box.x0, box.x1] if box is not None else spans[0].get_xy()[:, 0]
+    assert min(xs) == 15.0 and max(xs) == 20.0

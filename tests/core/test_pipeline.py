@@ -145,3 +145,20 @@ def test_config_as_a_dict_and_plugin_error_of_a_missing_default(setup):
     run = granlab.analyze(cfg, root / "r", until="tracking", registry=test_registry())
     assert run.step_status()["tracking"] == "done"
     assert run.table("e1", "trajectories")["particle"].max() == 7
+
+
+def test_an_experiment_read_from_another_yaml_file_is_named_and_hashed(setup):
+    root, exp = setup
+    other = exp / "experiment_other.yaml"
+    other.write_text((exp / "experiment.yaml").read_text())
+    loaded = granlab.load_experiment(other)
+    assert loaded.yaml_path == other.resolve()
+    assert granlab.load_experiment(exp).yaml_path == exp.resolve() / "experiment.yaml"
+    assert "source_file" not in loaded.model_dump(mode="json")
+    cfg = yaml.safe_load(write_config(root, [exp]).read_text())
+    cfg["experiments"][0]["path"] = str(other)
+    run = _run(cfg, root / "run")
+    files = run.manifest["inputs"]["e1"]["files"]
+    assert "experiment_other.yaml" in files and "experiment.yaml" not in files
+    stored = yaml.safe_load((run.dir / "experiments" / "e1" / "experiment.yaml").read_text())
+    assert "source_file" not in stored and stored["name"] == "e1"

@@ -121,3 +121,27 @@ def test_dataframe_attrs_survive_the_store(tmp_path):
     assert back.attrs == df.attrs
     assert runstore.read_table(write_table(tmp_path / "b.parquet", df[[]].assign(x=1))).attrs \
         == df.attrs
+
+
+def _modes(out_dir):
+    return {p.name: p.stat().st_mode & 0o777 for p in sorted(out_dir.iterdir())}
+
+
+_WRITE_ALL = textwrap.dedent("""
+    import sys
+    import pandas as pd
+    from granlab.core.runstore import atomic_write_json, atomic_write_text, write_table
+    d = sys.argv[1]
+    atomic_write_text(d + "/a.txt", "x")
+    atomic_write_json(d + "/b.json", {"a": 1})
+    write_table(d + "/c.parquet", pd.DataFrame({"a": [1]}))
+""")
+
+
+def test_outputs_are_readable_by_others_and_respect_the_umask(tmp_path):
+    for umask, want in ((0o022, 0o644), (0o027, 0o640)):  # 0600 before the fix
+        out = tmp_path / f"u{umask:o}"
+        out.mkdir()
+        subprocess.run([sys.executable, "-c", _WRITE_ALL, str(out)], check=True,
+                       preexec_fn=lambda m=umask: os.umask(m))
+        assert _modes(out) == {"a.txt": want, "b.json": want, "c.parquet": want}

@@ -68,7 +68,7 @@ class SolverSettings:
     scan_lo: float = 0.05
     scan_hi: float = 8.0
     scan_stride: int = 3
-    tol: float = 1e-7
+    tol: float = 1e-6
 
 
 @nb.njit(cache=True)
@@ -224,7 +224,7 @@ def _lm(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_iter, amax
                 ss = nss
                 lam = max(lam / 5.0, 1e-7)
                 improved = True
-                if rel < tol or ss < 1e-20 * n:
+                if rel < tol or nss < 1e-12 * n:
                     conv = True
                 break
             lam *= 8.0

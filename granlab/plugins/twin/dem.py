@@ -86,6 +86,9 @@ class DemState:
         self.n_leaf = max(int(self.wleaf.max()) + 1, 0)
         self.u_leaf = np.zeros(max(self.n_leaf, 1))
         self.v_leaf = np.zeros(max(self.n_leaf, 1))
+        self._leaf_k = float(cell.outer.spring_constant_n_per_m or 400.0)
+        self._leaf_m = float(opts.leaf_mass_kg) if self.n_leaf else 0.0
+        self._leaf_c = 2.0 * opts.leaf_damping_ratio * np.sqrt(self._leaf_k * self._leaf_m)
         self.s_out = 0.4 * d
         self.phi = 0.0
         self.omega_in = sense * opts.sim_speed_m_s / ri
@@ -122,7 +125,8 @@ class DemState:
                 self.phi, self.omega_in, self.s_out, self.u_leaf, self.slot_seg, self.slot_xi,
                 o.kn_n_per_m, o.kt_over_kn * o.kn_n_per_m, self.gn_c, self.gn_c, o.mu,
                 o.mu_wall, o.basal_mu * 9.81, 0.01 * o.sim_speed_m_s, rec, *self.rec,
-                self.rec_x, self.rec_y, self.wall_out)
+                self.rec_x, self.rec_y, self.wall_out, self.v_leaf, self._leaf_k,
+                self._leaf_m, self._leaf_c)
             done += k
             self.time += k * self.dt
             if control:
@@ -145,27 +149,15 @@ class DemState:
         self.history.append((self.time, p, self.s_out))
 
     def _leaves(self, h: float) -> None:
-        """Each leaf is its own spring (k of the wall file) loaded by the radial force of
-        the disks on it: an underdamped oscillator of mass ``leaf_mass_kg`` (sub-stepped,
-        the disk force held over the chunk), or overdamped when the mass is 0. The
-        deflection cannot go below 0 (the leaf rests on its stop)."""
-        k = self.cell.outer.spring_constant_n_per_m or 400.0
-        f = self.wall_out[2:2 + self.n_leaf]
-        u, v = self.u_leaf[:self.n_leaf], self.v_leaf[:self.n_leaf]
-        m = self.o.leaf_mass_kg
-        if m <= 0:
-            u += (f - k * u) / k * min(h / self.o.leaf_time_s, 1.0)
-            np.maximum(u, 0.0, out=u)
+        """Overdamped leaves (``leaf_mass_kg = 0``): relax each leaf's deflection toward
+        force / k between chunks. Leaves with mass are advanced every step in the kernel."""
+        if self._leaf_m > 0:
             return
-        c = 2.0 * self.o.leaf_damping_ratio * np.sqrt(k * m)
-        nsub = int(np.ceil(h * np.sqrt(k / m) / 0.2))
-        hs = h / nsub
-        for _ in range(nsub):  # semi-implicit Euler, omega * hs <= 0.2
-            v += (f - k * u - c * v) / m * hs
-            u += v * hs
-            stop = u < 0.0
-            u[stop] = 0.0
-            v[stop] = np.maximum(v[stop], 0.0)
+        k = self._leaf_k
+        f = self.wall_out[2:2 + self.n_leaf]
+        u = self.u_leaf[:self.n_leaf]
+        u += (f - k * u) / k * min(h / self.o.leaf_time_s, 1.0)
+        np.maximum(u, 0.0, out=u)
 
     def contacts(self, nrec: int, scale: float = 1.0) -> pd.DataFrame:
         i, j, fx, fy, xc, yc = (a[:nrec].copy() for a in self.rec)

@@ -90,14 +90,18 @@ def _contact_force(dlt, vn, vt, xi, m_eff, kn, kt, gn_c, gt_c, mu, dt):
 def run_steps(nsteps, dt, x, y, vx, vy, w, rad, mass, inertia,
               pi, pj, pxi, wbx, wby, wlim, wleaf, phi, omega_in, s_out, u_leaf, wslot_seg, wslot_xi,
               kn, kt, gn_c, gt_c, mu, mu_wall, basal_mu_g, v_reg, record,
-              rec_i, rec_j, rec_fx, rec_fy, rec_xc, rec_yc, rec_x, rec_y, wall_out):
+              rec_i, rec_j, rec_fx, rec_fy, rec_xc, rec_yc, rec_x, rec_y, wall_out,
+              v_leaf, leaf_k, leaf_m, leaf_c):
     """Advance ``nsteps`` semi-implicit Euler steps in place.
 
     ``wlim``: (2,) largest radius of the inner outline, smallest of the outer one.
     ``wall_out`` receives [radial force on the outer wall (N), torque on the inner wall
     (N m), then the radial force on each leaf]. With ``record`` the contacts of the last
     step are written to ``rec_*`` (force on disk i; ``rec_x, rec_y`` the disk positions
-    they refer to) and their count returned.
+    they refer to) and their count returned. With ``leaf_m > 0`` each leaf is an
+    oscillator (stiffness ``leaf_k`` N/m, mass ``leaf_m`` kg, damping ``leaf_c`` N s/m,
+    deflection ``u_leaf`` >= 0, velocity ``v_leaf``) advanced every step under the radial
+    force of the disks on it.
     """
     n = x.size
     nseg = wbx.shape[1]
@@ -255,5 +259,13 @@ def run_steps(nsteps, dt, x, y, vx, vy, w, rad, mass, inertia,
             w[i] += tq[i] / inertia[i] * dt
             x[i] += vx[i] * dt
             y[i] += vy[i] * dt
+        if leaf_m > 0.0:
+            for lf in range(u_leaf.size):
+                v_leaf[lf] += (wall_out[2 + lf] - leaf_k * u_leaf[lf]
+                               - leaf_c * v_leaf[lf]) / leaf_m * dt
+                u_leaf[lf] += v_leaf[lf] * dt
+                if u_leaf[lf] < 0.0:  # the leaf rests on its stop
+                    u_leaf[lf] = 0.0
+                    v_leaf[lf] = max(v_leaf[lf], 0.0)
         phi += omega_in * dt
     return nrec, phi

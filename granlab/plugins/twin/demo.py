@@ -21,14 +21,21 @@ from .cell import OUTER_WALLS
 FULL = {"walls": list(OUTER_WALLS), "frames": 40, "px_per_d": 40.0, "step_d": 0.2}
 QUICK = {"walls": ["SI", "smooth", "leafspring"], "frames": 12, "px_per_d": 40.0,
          "step_d": 0.2}
+#: fringe constant of the demo disks (N/m): the mean disk shows ~0.4 fringe orders at its
+#: centre and a typical contact ~1.6 orders, so fringe intensity still grows with force
+#: (at 100 N/m the green channel saturates and F/<I> -> 0.58 for every ring; docs/twin.md)
+DEMO_F_SIGMA_N_PER_M = 300.0
+#: fluctuation options that fit the mini cell's 7 d gap: inner fit region 2 d -> 4.5 d
+#: (4-5 rings of 0.57 d, past the shear band), excess region the last 2.5 d (4 rings)
+DEMO_FLUCTUATIONS = {"fit_start_d": 2.0, "excess_from_outer_d": 2.5}
 
 
 def demo_parameters(quick: bool, seed: int = 0) -> dict:
-    from .synth import F_SIGMA_N_PER_M, PRESSURE_N_PER_M
+    from .synth import PRESSURE_N_PER_M
 
     p = dict(QUICK if quick else FULL)
     p.update(cell="mini", mode="dem", seed=seed, pressure_n_per_m=PRESSURE_N_PER_M,
-             f_sigma_n_per_m=F_SIGMA_N_PER_M, generator_version=2)
+             f_sigma_n_per_m=DEMO_F_SIGMA_N_PER_M, generator_version=3)
     return p
 
 
@@ -44,7 +51,7 @@ def _one(args):
     dt = default_interval(make_cell(p["cell"], wall), p["step_d"])
     synth(out, wall=wall, cell=p["cell"], frames=p["frames"], interval_s=dt,
           px_per_d=p["px_per_d"], seed=p["seed"], mode=p["mode"], name=wall,
-          dem=p.get("dem"))
+          dem=p.get("dem"), render={"f_sigma_n_per_m": p["f_sigma_n_per_m"]})
     return wall
 
 
@@ -95,8 +102,9 @@ def _valid(out: Path, key: str) -> bool:
 def write_configs(out: Path, p: dict) -> Path:
     """config.yaml (from images) and truth_config.yaml (from the truth tables)."""
     models = ["nonlocal-kk", "local", "kim-kamrin", "bouzid"]
+    stages = {"fluctuations": {"options": dict(DEMO_FLUCTUATIONS)}}
     img = {"experiments": [{"name": w, "path": str((out / w).resolve())} for w in p["walls"]],
-           "stages": {}, "models": models}
+           "stages": stages, "models": models}
     for w in p["walls"]:
         d = out / w
         data = yaml.safe_load((d / "experiment.yaml").read_text())
@@ -108,7 +116,7 @@ def write_configs(out: Path, p: dict) -> Path:
         (d / "experiment_truth.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
     truth = {"experiments": [{"name": w, "path": str((out / w / "experiment_truth.yaml")
                                                        .resolve())} for w in p["walls"]],
-             "stages": {}, "models": models}
+             "stages": stages, "models": models}
     cfg = out / "config.yaml"
     cfg.write_text(yaml.safe_dump(img, sort_keys=False))
     (out / "truth_config.yaml").write_text(yaml.safe_dump(truth, sort_keys=False))
