@@ -159,14 +159,86 @@ def demo_figures(demo_dir: str, png: str) -> str:
     return "\n".join(rows)
 
 
+def image_mae(exp_dir, options: dict | None = None) -> dict:
+    """The pipeline's own fluctuation measure on an experiment's frames:
+    ``FluctuationStage`` over every frame, then ``fluctuation_fit`` (MAE, signed excess)."""
+    from pathlib import Path
+
+    import cv2
+
+    from granlab.core.experiment import load_experiment
+    from granlab.core.fluctuations import FluctuationStage, fluctuation_fit
+    from granlab.core.frames import prepare_image
+    from granlab.core.stages import FrameData, StageContext
+
+    exp = load_experiment(Path(exp_dir) / "experiment.yaml")
+    stage = FluctuationStage(options or {})
+    ctx = StageContext(experiment=exp)
+    parts = []
+    for k, f in enumerate(sorted((Path(exp_dir) / "frames").glob("*.png"))):
+        raw = cv2.cvtColor(cv2.imread(str(f), cv2.IMREAD_UNCHANGED), cv2.COLOR_BGR2RGB)
+        parts.append(stage.process_frame(FrameData(frame=k, image=prepare_image(raw, exp)),
+                                         ctx))
+    prof = stage.conclude(stage.merge(parts), ctx)
+    fit = fluctuation_fit(prof, exp, stage.options)
+    return {"mae": fit["mae"], "excess": fit["excess_mean"],
+            "F_inner": float(prof.F_norm.iloc[0]), "F_outer": float(prof.F_norm.iloc[-1])}
+
+
+def temporal_fluct_outer(exp_dir, band_d: float = 2.0) -> float:
+    """Truth: mean over disks within ``band_d`` of the outer wall of the std over frames of
+    the disk's force sum, over the mean force sum of all disks (the time part of F_outer)."""
+    import json
+    from pathlib import Path
+
+    import pandas as pd
+
+    d = Path(exp_dir)
+    p = pd.read_parquet(d / "truth" / "particles.parquet")
+    c = pd.read_parquet(d / "truth" / "contacts.parquet")
+    cell = json.loads((d / "truth" / "truth.json").read_text())["cell"]
+    s = c.assign(f=np.hypot(c.f_n, c.f_t)).groupby(["frame", "i"]).f.sum().rename("s")
+    p = p.merge(s.reset_index(), left_on=["frame", "particle"], right_on=["frame", "i"],
+                how="left").fillna({"s": 0.0})
+    near = p[np.hypot(p.x, p.y) > cell["outer_radius_m"] - band_d * cell["mean_diameter_m"]]
+    return float(near.groupby("particle").s.std().mean() / p.s.mean())
+
+
+def fluctuation_table(demo_dir: str) -> str:
+    """Markdown table: truth slip, truth F_outer and its time part, image MAE with the
+    demo's fluctuation options and with the options' defaults, per wall of a demo set."""
+    import json
+    from pathlib import Path
+
+    from granlab.plugins.twin.demo import DEMO_FLUCTUATIONS
+
+    demo = Path(demo_dir)
+    meta = json.loads((demo / "demo.json").read_text())
+    rows = ["| wall | v_slip / V | F_outer (truth) | time part | MAE (demo options) | "
+            "signed excess | MAE (defaults) |", "|---|---|---|---|---|---|---|"]
+    for w in meta["parameters"]["walls"]:
+        fig = meta["figures"][w]
+        a = image_mae(demo / w, DEMO_FLUCTUATIONS)
+        b = image_mae(demo / w)
+        rows.append(f"| {w} | {fig['v_slip_over_v_wall']:.4f} | "
+                    f"{fig['force_fluct_outer']:.3f} | {temporal_fluct_outer(demo / w):.3f} | "
+                    f"{a['mae']:.4f} | {a['excess']:+.4f} | {b['mae']:.4f} |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--demo", action="store_true")
     ap.add_argument("--figure", metavar="DEMO_DIR", help="plot v(dr) of a demo set")
     ap.add_argument("--png", default="docs/img/twin_speed.png")
+    ap.add_argument("--fluctuations", metavar="DEMO_DIR",
+                    help="slip, truth and image force fluctuations per wall of a demo set")
     args = ap.parse_args()
     if args.figure:
         print(demo_figures(args.figure, args.png))
+        return
+    if args.fluctuations:
+        print(fluctuation_table(args.fluctuations))
         return
     print(f"## twin\n\nMachine: {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores shared with other agents (timings noisy), "

@@ -79,3 +79,30 @@ def test_reconcile_enforces_third_law_and_balance():
     # weights: a better-fitted side dominates the pair's force
     a_w, f_w = reconcile(disk, other, beta, alpha, f, np.array([1.0, 100.0, 0.01, 1.0]), 0.0)
     assert f_w[1] == pytest.approx(1.1, rel=0.01)
+
+
+def test_warm_start_from_a_previous_solution():
+    # previous frame's solution = truth perturbed by a small deformation step
+    disks = synthetic_disks(8, seed=21, pixel_size_m=S, f_sigma_n_per_m=FS, k_range=(4, 6))
+    rng = np.random.default_rng(4)
+    crops = [d["image"] for d in disks]
+    radii = np.array([d["radius_px"] for d in disks])
+    fracs = np.array([[d["x0_frac"], d["y0_frac"]] for d in disks])
+    betas = [d["beta"] for d in disks]
+    ft0 = [d["f"] / (FS * S) * rng.uniform(0.93, 1.07, d["f"].size) for d in disks]
+    al0 = [d["alpha"] + rng.uniform(-0.05, 0.05, d["f"].size) for d in disks]
+    warm = solve_batch(pack_batch(crops, radii, fracs, betas, 0.1, ft0, al0,
+                                  np.ones(len(disks), bool)), SolverSettings())
+    for i, d in enumerate(disks):
+        k = len(d["beta"])
+        np.testing.assert_allclose(warm["ft"][i, :k] * FS * S, d["f"], rtol=1e-4)
+        np.testing.assert_allclose(warm["alpha"][i, :k], d["alpha"], atol=1e-4)
+    assert (warm["starts"] == 1).all()  # no scans, no restarts
+    # a wrong previous solution (forces 3x too large) falls back to the full search: at
+    # least as good as the same guess given as a plain (G^2-like) guess
+    bad = [3.0 * f for f in ft0[:3]]
+    args = (crops[:3], radii[:3], fracs[:3], betas[:3], 0.1, bad, al0[:3])
+    out = solve_batch(pack_batch(*args, np.ones(3, bool)), SolverSettings())
+    plain = solve_batch(pack_batch(*args), SolverSettings())
+    assert np.all(out["residual"] <= plain["residual"] + 1e-9)
+    assert np.all(out["starts"] >= 2)

@@ -1,13 +1,14 @@
 """The ``photoelastic`` and ``gsquared`` ForceSolver plugins on a rendered frame."""
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from granlab.core.plugins import Registry, make_plugin_manager
 from granlab.core.schemas import CONTACTS
 from granlab.core.stages import FrameData, StageContext
 
-from ._forces_frame import chain_frame, render_frame, trajectories
+from ._forces_frame import FS, S, chain_frame, render_frame, trajectories
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +74,32 @@ def test_force_network_figure_is_written(chain, tmp_path):
     out = stage.process_frame(frame, StageContext(experiment=exp, run_dir=tmp_path))
     png = tmp_path / "experiments" / exp.name / "figures" / "forces_frame_00003.png"
     assert len(out) == 4 and png.exists() and png.stat().st_size > 1000
+
+
+def test_contacts_previous_warm_starts_the_stage(chain):
+    exp, frame = chain
+    stage = Registry(make_plugin_manager()).get("force_solver", "photoelastic")({})
+    ctx = StageContext(experiment=exp)
+    first = stage.process_frame(frame, ctx)
+    prev = first.assign(f_side=first["f_side"] * 1.05)  # the previous frame: 5 % off
+    warm = FrameData(frame=4, image=frame.image,
+                     tables={**frame.tables, "contacts_previous": prev})
+    out = stage.process_frame(warm, ctx)
+    np.testing.assert_allclose(out["f"].to_numpy(), first["f"].to_numpy(), rtol=1e-4)
+    assert out["converged"].all() and (out["frame"] == 4).all()
+
+
+def test_solve_frames_uses_the_previous_frame(chain):
+    from granlab.plugins.forces import _geometry
+    from granlab.plugins.forces.previous import solve_frames
+
+    exp, frame = chain
+    traj = frame.tables["trajectories"]
+    fringe = frame.channel("green").astype(float)
+    tracks = pd.concat([traj.assign(frame=0), traj.assign(frame=1)])
+    res = solve_frames({0: fringe, 1: fringe}, tracks, _geometry(exp, traj), FS * S)
+    assert set(res) == {0, 1}
+    for r in res.values():
+        np.testing.assert_allclose(r["f"], 0.06, rtol=0.02)
+        assert r["disk_converged"].all()
+    assert list(res[1]["ids"]) == [10, 11]

@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from granlab.core.experiment import load_experiment
+from granlab.core.fluctuations import FluctuationOptions
 from granlab.core.kernels.photoelastic import force_directions
 from granlab.core.schemas import validate_table
 from granlab.plugins.twin import demo as demo_mod
@@ -82,9 +83,18 @@ def test_smooth_slips_more_than_si():
 
 def test_leafspring_leaves_deflect():
     cell = make_cell("mini", "leafspring")
-    m, c = dem_motion(cell, 1, 0.1, np.random.default_rng(2), 40.0, 1.0, FAST)
+    m, c = dem_motion(cell, 3, 0.1, np.random.default_rng(2), 40.0, 1.0, FAST)
+    fig = m.extra["figures"]
     assert m.extra["n_leaves"] == cell.outer.feature.count
-    assert m.extra["figures"]["leaf_deflection_mean_m"] > 1e-4
+    # each leaf carries its share of P x leaf length on a 400 N/m spring: a few mm
+    k = cell.outer.spring_constant_n_per_m
+    share = 40.0 * 2 * np.pi * cell.outer_radius_m / m.extra["n_leaves"] / k
+    assert 0.5 * share < fig["leaf_deflection_mean_m"] < 2.0 * share
+    # individually sprung leaves: deflections differ between leaves and move in time
+    assert fig["leaf_deflection_std_m"] > 0.05 * fig["leaf_deflection_mean_m"]
+    assert fig["leaf_deflection_time_std_m"] > 1e-6
+    # the pressure control still holds the wall at the target with moving leaves
+    assert abs(fig["outer_pressure_n_per_m"] / 40.0 - 1.0) < 0.3
 
 
 def test_demo_config_and_reuse(tmp_path, monkeypatch):
@@ -103,6 +113,17 @@ def test_demo_config_and_reuse(tmp_path, monkeypatch):
     assert exp.resolve(exp.tables["contacts"].path).is_file()
     assert demo_mod.demo_pipeline_config(tmp_path, True) == cfg
     assert stamp.stat().st_mtime_ns == first  # reused, not regenerated
+    # the demo disks use the demo's fringe constant, and both configs carry fluctuation
+    # options whose fit and excess regions both hold rings in the mini cell's gap
+    img_exp = load_experiment(data["experiments"][0]["path"])
+    assert img_exp.optics.fringe_constant_n_per_m == demo_mod.DEMO_F_SIGMA_N_PER_M
+    for c in (data, truth):
+        opts = FluctuationOptions(**c["stages"]["fluctuations"]["options"])
+        gap_d = (img_exp.geometry.outer_radius_m - img_exp.geometry.inner_radius_m) \
+            / img_exp.mean_diameter_m
+        centres = (np.arange(int(gap_d / opts.ring_width_d)) + 0.5) * opts.ring_width_d
+        fit = (centres >= opts.fit_start_d) & (centres <= gap_d - opts.excess_from_outer_d)
+        assert fit.sum() >= 3 and (centres >= gap_d - opts.excess_from_outer_d).sum() >= 3
 
 
 def _small_params(orig):

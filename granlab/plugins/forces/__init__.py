@@ -121,7 +121,7 @@ class PhotoelasticSolver(_ForceSolver):
         rim_fraction: float = option(0.1, "rim band left out of the fit, fraction of R", "")
         balance_weight: float = option(3.0, "weight of the force/torque balance rows", "")
         max_iter: int = option(40, "LM iterations per start", "")
-        restarts: int = option(3, "extra starts when the fit is poor", "")
+        restarts: int = option(12, "extra starts when the fit is poor", "")
         restart_residual: float = option(0.45, "relative residual above which to restart", "")
         max_residual: float = option(0.55, "relative residual above which a disk is flagged "
                                      "converged = false", "")
@@ -157,7 +157,9 @@ class PhotoelasticSolver(_ForceSolver):
                           disks["radius_px"].to_numpy(), _geometry(exp, disks), unit,
                           self.settings(exp), o.contact_tolerance, o.spot_fraction,
                           o.g2_threshold, o.rim_fraction, o.max_residual,
-                          cal.get("g2_per_load"), o.reconcile_balance)
+                          cal.get("g2_per_load"), o.reconcile_balance,
+                          previous=frame.tables.get("contacts_previous"),
+                          ids=disks["particle"].to_numpy())
         table = contacts_table(frame.frame, disks, res, exp)
         if ctx.run_dir is not None and frame.frame == o.figure_frame:
             from .figure import draw_force_network

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 from granlab.core.kernels.photoelastic import disk_pixel_grid
 
 from .contacts import ContactList, detect_contacts
 from .gsq import g2_initial_guess
+from .previous import previous_guess
 from .reconcile import reconcile, third_law_mismatch
 from .solver import SolverSettings, pack_batch, solve_batch
 
@@ -34,6 +36,7 @@ def solve_frame(
     tol_frac: float = 0.4, spot_frac: float = 0.25, g2_threshold: float = 0.0,
     rim_frac: float = 0.1, max_residual: float = 0.55, g2_per_load: float | None = None,
     reconcile_balance: float = 1.0, contacts: ContactList | None = None,
+    previous: pd.DataFrame | None = None, ids: np.ndarray | None = None,
 ) -> dict:
     """Solve all disks of one frame.
 
@@ -42,6 +45,10 @@ def solve_frame(
     ``alpha_side``, ``f_side`` (one-sided), ``residual``, ``converged`` (of the side's
     disk), plus per-disk ``disk_residual``, ``disk_converged``, ``scale``, ``offset``
     and ``third_law_mismatch`` (per pair, before reconciliation).
+
+    ``previous`` (a ``contacts`` table of the previous frame) with ``ids`` (the particle
+    ids of the disks, row order): disks whose contacts all appear in it start from
+    their previous solution (:func:`granlab.plugins.forces.previous.previous_guess`).
     """
     settings = settings or SolverSettings()
     n = len(x_px)
@@ -57,7 +64,13 @@ def solve_frame(
     guesses, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], radius_px, fracs,
                                      betas, "dark" if settings.dark else "bright", rim_frac,
                                      g2_per_load)
-    batch = pack_batch(crops, np.asarray(radius_px, float), fracs, betas, rim_frac, guesses)
+    alphas, warm = None, None
+    if previous is not None and ids is not None and len(previous):
+        p_ft, p_al, warm = previous_guess(np.asarray(ids), cl, previous, force_unit_n)
+        alphas = [a if w else None for a, w in zip(p_al, warm)]
+        guesses = [p if w else g for p, g, w in zip(p_ft, guesses, warm)]
+    batch = pack_batch(crops, np.asarray(radius_px, float), fracs, betas, rim_frac, guesses,
+                       alphas, warm)
     out = solve_batch(batch, settings)
     m = cl.disk.size
     alpha_side = np.zeros(m)

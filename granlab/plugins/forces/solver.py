@@ -9,6 +9,7 @@ in parallel through the pipeline's executors.
 Units inside: pixels and the reduced force ``ft = f / (f_sigma * pixel_size)``.
 """
 
+# ruff: noqa: NPY002  (numba implements only the legacy np.random API)
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,6 +18,8 @@ import numba as nb
 import numpy as np
 
 from granlab.core.kernels.photoelastic import grid_model
+from granlab.plugins.forces.linear_lm import fringe, geometry, lm_cartesian, to_cartesian
+from granlab.plugins.forces.linear_lm import intensity_fit as _intensity_fit
 
 _NO_CONTACT = -1
 
@@ -36,6 +39,9 @@ class DiskBatch:
     beta : (n, kmax) float64, rim angles, rad.
     ft0 : (n, kmax) float64, initial reduced forces (<= 0: unknown, the solver scans).
     alpha0 : (n, kmax) float64, initial angles, rad.
+    warm : (n,) bool or None, disks whose (ft0, alpha0) is a previous solution (e.g. the
+        same tracked disk in the previous frame): the solver starts Levenberg–Marquardt
+        from it directly and falls back to the scans only if that fit is poor.
     """
 
     offsets: np.ndarray
@@ -47,6 +53,7 @@ class DiskBatch:
     beta: np.ndarray
     ft0: np.ndarray
     alpha0: np.ndarray
+    warm: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -63,32 +70,12 @@ class SolverSettings:
     max_iter: int = 40
     alpha_max: float = 1.2
     restart_residual: float = 0.45
-    n_restarts: int = 4
+    n_restarts: int = 12
     scan_points: int = 20
     scan_lo: float = 0.05
     scan_hi: float = 8.0
     scan_stride: int = 3
     tol: float = 1e-6
-
-
-@nb.njit(cache=True)
-def _intensity_fit(fr, data, fit_intensity, a0, b0):
-    """Least-squares scale, offset of ``data ~ offset + scale * fr``, the scale kept
-    within [0.8, 1.25] of the data's own estimate ``a0`` (``a0, b0`` if not fitted)."""
-    if not fit_intensity:
-        return a0, b0
-    n = fr.size
-    sx = fr.sum()
-    sy = data.sum()
-    sxx = (fr * fr).sum()
-    sxy = (fr * data).sum()
-    den = n * sxx - sx * sx
-    if den <= 1e-12 * n * n:
-        return a0, (sy - a0 * sx) / n
-    a = (n * sxy - sx * sy) / den
-    a = min(max(a, 0.8 * a0), 1.25 * a0)
-    b = (sy - a * sx) / n
-    return a, b
 
 
 @nb.njit(cache=True)
@@ -246,6 +233,18 @@ def _intensity_guess(data):
     return max(hi - lo, 1e-3), lo
 
 
+@nb.njit(cache=True, fastmath=True)
+def _scaled_cost(ds1, data, t, a, b, dark):
+    """Pixel sum of squares of ``b + a * fringe`` at the phase ``t * ds1``."""
+    c = 0.0
+    for p in range(ds1.size):
+        s = np.sin(np.pi * t * ds1[p])
+        v = s * s if dark else 1.0 - s * s
+        r = b + a * v - data[p]
+        c += r * r
+    return c
+
+
 @nb.njit(cache=True)
 def _fixed_cost(xs, ys, data, radius, beta, ft, alpha, a, b, dark):
     fr, _ = grid_model(xs, ys, radius, beta, alpha, ft, radius / 200.0, dark, False)
@@ -380,13 +379,44 @@ def _resolved(xs, ys, radius, beta, ft, fringes_per_px):
 
 
 @nb.njit(cache=True)
+def _polish(xs, ys, data, radius, beta, f_init, a_init, wb, dark, fit_int, max_iter, amax,
+            tol, a0, b0, nyquist):
+    """Two LM passes on the resolved pixels: the data's own intensity, then (new mask)
+    intensity refitted. Returns (ft, alpha, scale, offset, relative cost, relative
+    pixel ss, iterations, converged)."""
+    total_it = 0
+    for rep in range(2):
+        sel = _resolved(xs, ys, radius, beta, f_init, nyquist)
+        if rep == 0:  # a warm start on every 2nd pixel
+            sel = sel[::2]
+        lx = xs[sel]
+        ly = ys[sel]
+        ld = data[sel]
+        free = fit_int and rep == 1
+        wr = wb * np.sqrt(sel.size / xs.size) if rep == 0 else wb
+        ft, al, a, b, cost, ss, it, conv = lm_cartesian(lx, ly, ld, radius, beta, f_init,
+                                                        a_init, wr, dark, free, max_iter, amax,
+                                                        tol, a0, b0)
+        total_it += it
+        f_init = ft
+        a_init = al
+    var = max(((ld - ld.mean()) ** 2).sum(), 1e-12)
+    return ft, al, a, b, cost / var, ss / var, total_it, conv
+
+
+@nb.njit(cache=True)
 def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_iter,
-                amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride):
+                amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride, warm):
     k = beta.size
-    var = 1.0
     nyquist = 0.5
-    diam = 2.0 * radius
     a0, b0 = _intensity_guess(data)
+    if warm:
+        w_res = _polish(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_iter,
+                        amax, tol, a0, b0, nyquist)
+        if np.sqrt(w_res[5]) < restart_res:
+            return w_res[0], w_res[1], w_res[2], w_res[3], np.sqrt(w_res[5]), w_res[7], \
+                w_res[6], 1
+    diam = 2.0 * radius
     have_guess = ft0.sum() > 0.0
     w = ft0.copy() if have_guess else np.ones(k)
     base = _balanced_guess(beta, w, k)
@@ -403,66 +433,75 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
         lo = scan_lo * diam * k / 2.0
         hi = scan_hi * diam * k / 2.0
         npts = scan_n
+    # the stress is linear in the forces: |S|(t * base) = t |S|(base) at fixed alpha
+    a_scan = alpha0.copy() if have_guess else np.zeros(k)
+    ma1, mb1 = geometry(sx, sy, radius, beta)
+    _, _, _, ds1 = fringe(ma1, mb1, to_cartesian(beta, base, a_scan), dark)
     costs = np.empty(npts)
     totals = np.empty(npts)
     a_init0 = alpha0.copy() if have_guess else zero.copy()
     for q in range(npts):
         t = lo * (hi / lo) ** (q / max(npts - 1, 1))
         totals[q] = t
-        costs[q] = _fixed_cost(sx, sy, sd, radius, beta, base * t, a_init0, a0, b0, dark)
+        costs[q] = _scaled_cost(ds1, sd, t, a0, b0, dark)
     order = np.argsort(costs)
-    best_ft = base * totals[order[0]]
-    best_al = a_init0.copy()
-    best_cost = 1e300
-    best_ss = 1e300
-    best_a = a0
-    best_b = b0
-    total_it = 0
-    best_conv = False
-    n_lm = 0
-    for s in range(1 + n_restarts):
-        if s == 0:
-            f_init = base * totals[order[0]]
-            a_init = a_init0.copy()
+    f_init, a_init = _local_scans(xs, ys, data, radius, beta, base * totals[order[0]],
+                                  a_init0.copy(), a0, b0, dark, 0.6, nyquist, amax, stride, 2)
+    best_ft, best_al, best_a, best_b, best_cost, best_ss, total_it, best_conv = _polish(
+        xs, ys, data, radius, beta, f_init, a_init, wb, dark, fit_int, max_iter, amax, tol,
+        a0, b0, nyquist)
+    n_lm = 1
+    if warm and w_res[4] < best_cost:
+        best_ft, best_al, best_a, best_b, best_cost, best_ss, _, best_conv = w_res
+        n_lm = 2
+    if np.sqrt(best_ss) < restart_res or n_restarts <= 0:
+        return best_ft, best_al, best_a, best_b, np.sqrt(best_ss), best_conv, total_it, n_lm
+    # cheap restarts on every 2nd resolved pixel from random balanced guesses; a start
+    # that clearly beats the best on that subsample is polished on all pixels
+    sub = _resolved(xs, ys, radius, beta, best_ft, nyquist)[::2]
+    qx = xs[sub]
+    qy = ys[sub]
+    qd = data[sub]
+    qvar = max(((qd - qd.mean()) ** 2).sum(), 1e-12)
+    wq = wb * np.sqrt(sub.size / xs.size)
+    ref = _fixed_cost(qx, qy, qd, radius, beta, best_ft, best_al, best_a, best_b, dark) / qvar
+    np.random.seed(1234 + k)
+    for s in range(n_restarts):
+        if s < 4:  # the deterministic alternatives, then random balanced guesses
+            a_try = np.empty(k)
+            for m in range(k):
+                a_try[m] = 0.2 * (((m + s + 1) % 3) - 1.0)
+            f_try = base * totals[order[min(s // 2 + 1, npts - 1)]] if s % 2 == 0 \
+                else best_ft.copy()
         else:
+            tot = best_ft.sum() * np.exp(0.35 * np.random.randn())
+            f_try = _balanced_guess(beta, base * np.exp(0.5 * np.random.randn(k)), k)
+            f_try = f_try * (tot / f_try.sum())
+            a_try = np.random.uniform(-0.4, 0.4, k)
+        f_try, a_try = _local_scans(xs, ys, data, radius, beta, f_try, a_try, a0, b0, dark,
+                                    0.6, nyquist, amax, stride, 2)
+        ft, al, a, b, cost, ss, it, conv = lm_cartesian(qx, qy, qd, radius, beta, f_try, a_try,
+                                                        wq, dark, fit_int, 25, amax, tol, a0, b0)
+        total_it += it
+        if ss / qvar >= ref:
+            continue
+        res = _polish(xs, ys, data, radius, beta, ft, al, wb, dark, fit_int, max_iter, amax,
+                      tol, a0, b0, nyquist)
+        total_it += res[6]
+        n_lm += 1
+        if res[4] < best_cost:
+            best_ft, best_al, best_a, best_b, best_cost, best_ss, _, best_conv = res
+            ref = _fixed_cost(qx, qy, qd, radius, beta, best_ft, best_al, best_a, best_b,
+                              dark) / qvar
             if np.sqrt(best_ss) < restart_res:
                 break
-            a_init = np.empty(k)
-            for m in range(k):
-                a_init[m] = 0.2 * (((m + s) % 3) - 1.0)
-            f_init = base * totals[order[min(s, npts - 1)]] if s % 2 == 1 else best_ft.copy()
-        f_init, a_init = _local_scans(xs, ys, data, radius, beta, f_init, a_init, a0, b0,
-                                      dark, 0.6, nyquist, amax, stride, 2)
-        for rep in range(2):
-            sel = _resolved(xs, ys, radius, beta, f_init, nyquist)
-            lx = xs[sel]
-            ly = ys[sel]
-            ld = data[sel]
-            # first pass with the data's own intensity, then (new mask) intensity refitted
-            free = fit_int and rep == 1
-            ft, al, a, b, cost, ss, it, conv = _lm(lx, ly, ld, radius, beta, f_init, a_init,
-                                                   wb, dark, free, max_iter, amax, tol, a0, b0)
-            total_it += it
-            f_init = ft
-            a_init = al
-        var = max(((ld - ld.mean()) ** 2).sum(), 1e-12)
-        cost = cost / var
-        n_lm += 1
-        if cost < best_cost:
-            best_cost = cost
-            best_ft = ft
-            best_al = al
-            best_a = a
-            best_b = b
-            best_ss = ss / var
-            best_conv = conv
     return best_ft, best_al, best_a, best_b, np.sqrt(best_ss), best_conv, total_it, n_lm
 
 
 @nb.njit(cache=True)
 def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wbal, dark,
                  fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo,
-                 scan_hi, stride):
+                 scan_hi, stride, warm):
     n = radius.size
     kmax = beta.shape[1]
     ft_out = np.zeros((n, kmax))
@@ -482,7 +521,8 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
         wb = wbal * np.sqrt(hi - lo) / (2.0 * radius[i])
         res = _solve_disk(xs[lo:hi], ys[lo:hi], data[lo:hi], radius[i], beta[i, :k].copy(),
                           ft0[i, :k].copy(), alpha0[i, :k].copy(), wb, dark, fit_int, max_iter,
-                          amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride)
+                          amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride,
+                          warm[i])
         ft_out[i, :k] = res[0]
         al_out[i, :k] = res[1]
         scale[i] = res[2]
@@ -509,6 +549,7 @@ def solve_batch(batch: DiskBatch, settings: SolverSettings = SolverSettings()) -
         bool(s.fit_intensity), int(s.max_iter), float(s.alpha_max), float(s.tol),
         float(s.restart_residual), int(s.n_restarts), int(s.scan_points), float(s.scan_lo),
         float(s.scan_hi), int(s.scan_stride),
+        np.zeros(batch.n, np.bool_) if batch.warm is None else batch.warm.astype(np.bool_),
     )
     keys = ("ft", "alpha", "scale", "offset", "residual", "lm_converged", "iterations",
             "starts")
@@ -519,11 +560,13 @@ def pack_batch(
     crops: list[np.ndarray], radius_px: np.ndarray, frac_xy: np.ndarray,
     betas: list[np.ndarray], rim_frac: float = 0.1,
     ft0: list[np.ndarray] | None = None, alpha0: list[np.ndarray] | None = None,
+    warm: np.ndarray | None = None,
 ) -> DiskBatch:
     """Pack bounding-box crops (as :func:`disk_pixel_grid` lays them out, margin 1 px)
     into a :class:`DiskBatch`, keeping the pixels inside ``(1 - rim_frac) R``.
 
     ``frac_xy`` (n, 2): sub-pixel offset of each centre from its grid's middle pixel.
+    ``warm`` (n,) bool: ``ft0``/``alpha0`` of these disks are previous solutions.
     """
     from granlab.core.kernels.photoelastic import disk_pixel_grid
 
@@ -556,4 +599,5 @@ def pack_batch(
         return np.concatenate(v) if v else np.zeros(0)
 
     return DiskBatch(np.asarray(offsets, np.int64), cat(xs), cat(ys), cat(data),
-                     np.asarray(radius_px, float), nc, beta, f0, a0)
+                     np.asarray(radius_px, float), nc, beta, f0, a0,
+                     None if warm is None else np.asarray(warm, bool).reshape(n))

@@ -208,5 +208,7 @@ def dem_motion(cell: Cell, frames: int, interval_s: float, rng: np.random.Genera
                  "outer_wall_shift_m": float(np.mean(s_hist)),
                  "inertial_number_wall": float(inertial),
                  "leaf_deflection_mean_m": float(np.mean(u_hist)) if st.n_leaf else 0.0,
-                 "leaf_deflection_std_m": float(np.std(u_hist)) if st.n_leaf else 0.0}}
+                 "leaf_deflection_std_m": float(np.std(u_hist)) if st.n_leaf else 0.0,
+                 "leaf_deflection_time_std_m": float(np.std(u_hist, axis=0).mean())
+                 if st.n_leaf else 0.0}}
     return Motion(X, Y, VX, VY, W, st.rad, contacts, interval_s, extra), new_cell

@@ -21,9 +21,12 @@ from .cell import OUTER_WALLS
 FULL = {"walls": list(OUTER_WALLS), "frames": 40, "px_per_d": 40.0, "step_d": 0.2}
 QUICK = {"walls": ["SI", "smooth", "leafspring"], "frames": 12, "px_per_d": 40.0,
          "step_d": 0.2}
-#: fringe constant of the demo disks (N/m): the mean disk shows ~0.4 fringe orders at its
-#: centre and a typical contact ~1.6 orders, so fringe intensity still grows with force
-#: (at 100 N/m the green channel saturates and F/<I> -> 0.58 for every ring; docs/twin.md)
+#: fringe constant of the demo disks (N/m). At the twin's default 100 N/m the mean disk
+#: shows ~1.2 fringe orders and the green channel is saturated: F/<I> ~ 0.6 in every ring,
+#: the image MAE cannot see the walls, and the force solver is measured 7x less accurate
+#: (docs/twin.md). At 300 N/m the mean disk shows ~0.4 orders at its centre and a typical
+#: contact ~1.6 orders: fringe intensity still grows with force, as the paper's
+#: intensity-as-force proxy needs.
 DEMO_F_SIGMA_N_PER_M = 300.0
 #: fluctuation options that fit the mini cell's 7 d gap: inner fit region 2 d -> 4.5 d
 #: (4-5 rings of 0.57 d, past the shear band), excess region the last 2.5 d (4 rings)

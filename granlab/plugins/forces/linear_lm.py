@@ -1,0 +1,240 @@
+"""Levenberg–Marquardt on the Cartesian force components of one disk (numba).
+
+The Flamant stress of a disk is *linear* in the Cartesian components of its contact
+forces: with ``u_m = ft_m cos(beta_m + pi + alpha_m)`` and
+``v_m = ft_m sin(beta_m + pi + alpha_m)`` (reduced forces, see
+:mod:`granlab.plugins.forces.solver`), the two stress combinations that set the
+optical phase are ``A = sxx - syy = MA p`` and ``B = 2 sxy = MB p`` with
+``p = (u_1..u_k, v_1..v_k)`` and per-pixel geometry matrices ``MA``, ``MB`` of shape
+(n, 2k) that depend only on the pixel grid and the rim angles ``beta``. They are
+computed once per call, so that every model evaluation is two small mat-vecs and the
+Jacobian is ``dI/dp = pi sin(2 pi |S|) / |S| (A MA + B MB)``. Force and torque balance
+are linear in ``p`` too. The bounds ``ft >= 0``, ``|alpha| <= alpha_max`` become a
+projection onto a convex cone per contact.
+
+Same objective as the polar formulation: masked pixel residuals of
+``offset + scale * fringe`` (scale and offset refitted in closed form at every trial,
+as in :func:`intensity_fit`) plus three balance rows of
+weight ``wb``.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+_TWO_OVER_PI = 2.0 / np.pi
+
+
+@nb.njit(cache=True)
+def intensity_fit(fr, data, fit_intensity, a0, b0):
+    """Least-squares scale, offset of ``data ~ offset + scale * fr``, the scale kept
+    within [0.8, 1.25] of the data's own estimate ``a0`` (``a0, b0`` if not fitted)."""
+    if not fit_intensity:
+        return a0, b0
+    n = fr.size
+    sx = fr.sum()
+    sy = data.sum()
+    sxx = (fr * fr).sum()
+    sxy = (fr * data).sum()
+    den = n * sxx - sx * sx
+    if den <= 1e-12 * n * n:
+        return a0, (sy - a0 * sx) / n
+    a = (n * sxy - sx * sy) / den
+    a = min(max(a, 0.8 * a0), 1.25 * a0)
+    b = (sy - a * sx) / n
+    return a, b
+
+
+@nb.njit(cache=True, fastmath=True)
+def geometry(xs, ys, radius, beta):
+    """Geometry matrices (MA, MB), each (n, 2k): stress of unit Cartesian forces."""
+    k = beta.size
+    n = xs.size
+    ma = np.empty((n, 2 * k))
+    mb = np.empty((n, 2 * k))
+    rho_min = radius / 200.0
+    for m in range(k):
+        cx = radius * np.cos(beta[m])
+        cy = radius * np.sin(beta[m])
+        for p in range(n):
+            rx = xs[p] - cx
+            ry = ys[p] - cy
+            rho = max(np.sqrt(rx * rx + ry * ry), rho_min)
+            ux = rx / rho
+            uy = ry / rho
+            e1 = ux * ux - uy * uy
+            e2 = 2.0 * ux * uy
+            px = -_TWO_OVER_PI * ux / rho
+            py = -_TWO_OVER_PI * uy / rho
+            ma[p, m] = px * e1
+            ma[p, k + m] = py * e1
+            mb[p, m] = px * e2
+            mb[p, k + m] = py * e2
+    return ma, mb
+
+
+@nb.njit(cache=True, fastmath=True)
+def fringe(ma, mb, pv, dark):
+    """Reduced fringe intensity (n,) and the stress combinations A, B at ``pv``."""
+    a_s = ma @ pv
+    b_s = mb @ pv
+    ds = np.sqrt(a_s * a_s + b_s * b_s)
+    s = np.sin(np.pi * ds)
+    fr = s * s if dark else 1.0 - s * s
+    return fr, a_s, b_s, ds
+
+
+@nb.njit(cache=True)
+def to_cartesian(beta, ft, alpha):
+    k = beta.size
+    pv = np.empty(2 * k)
+    for m in range(k):
+        ang = beta[m] + np.pi + alpha[m]
+        pv[m] = ft[m] * np.cos(ang)
+        pv[k + m] = ft[m] * np.sin(ang)
+    return pv
+
+
+@nb.njit(cache=True)
+def to_polar(beta, pv):
+    k = beta.size
+    ft = np.empty(k)
+    al = np.empty(k)
+    for m in range(k):
+        u = pv[m]
+        v = pv[k + m]
+        ft[m] = np.sqrt(u * u + v * v)
+        # angle from the inward normal, in (-pi, pi]
+        nx = -np.cos(beta[m])
+        ny = -np.sin(beta[m])
+        al[m] = np.arctan2(nx * v - ny * u, nx * u + ny * v) if ft[m] > 0.0 else 0.0
+    return ft, al
+
+
+@nb.njit(cache=True)
+def project(beta, pv, amax):
+    """Project every contact's force onto the cone ``|alpha| <= amax`` (in place)."""
+    k = beta.size
+    ca = np.cos(amax)
+    sa = np.sin(amax)
+    for m in range(k):
+        nx = -np.cos(beta[m])
+        ny = -np.sin(beta[m])
+        u = pv[m]
+        v = pv[k + m]
+        pn = nx * u + ny * v  # normal (inward) component
+        pt = nx * v - ny * u  # tangential component (CCW)
+        if abs(pt) * ca <= pn * sa:
+            continue
+        sg = 1.0 if pt >= 0.0 else -1.0
+        s = pn * ca + abs(pt) * sa  # component along the cone's edge
+        if s <= 0.0:
+            pv[m] = 0.0
+            pv[k + m] = 0.0
+        else:
+            en = s * ca
+            et = sg * s * sa
+            pv[m] = en * nx - et * ny
+            pv[k + m] = en * ny + et * nx
+
+
+@nb.njit(cache=True)
+def balance_rows(beta, wb):
+    """(3, 2k) matrix of the weighted balance residuals (Fx, Fy, torque/R) in ``p``."""
+    k = beta.size
+    out = np.zeros((3, 2 * k))
+    for m in range(k):
+        out[0, m] = wb
+        out[1, k + m] = wb
+        out[2, m] = wb * np.sin(beta[m])
+        out[2, k + m] = -wb * np.cos(beta[m])
+    return out
+
+
+@nb.njit(cache=True)
+def cost_at(ma, mb, bal, data, pv, dark, fit_int, a0, b0):
+    """(cost, scale, offset, pixel sum of squares) at ``pv``."""
+    fr, _, _, _ = fringe(ma, mb, pv, dark)
+    a, b = intensity_fit(fr, data, fit_int, a0, b0)
+    r = b + a * fr - data
+    ss = (r * r).sum()
+    rb = bal @ pv
+    return ss + (rb * rb).sum(), a, b, ss
+
+
+@nb.njit(cache=True, fastmath=True)
+def _normal_equations(ma, mb, bal, data, pv, a, b, dark, fit_int):
+    """Gauss–Newton Hessian and gradient over (p, scale, offset)."""
+    n = data.size
+    k2 = pv.size
+    npar = k2 + 2
+    fr, a_s, b_s, ds = fringe(ma, mb, pv, dark)
+    jt = np.empty((npar, n))
+    res = np.empty(n)
+    for p in range(n):
+        res[p] = b + a * fr[p] - data[p]
+        d = np.pi * np.sin(2.0 * np.pi * ds[p]) / max(ds[p], 1e-12)
+        if not dark:
+            d = -d
+        ca = a * d * a_s[p]
+        cb = a * d * b_s[p]
+        for c in range(k2):
+            jt[c, p] = ca * ma[p, c] + cb * mb[p, c]
+        jt[k2, p] = fr[p] if fit_int else 0.0
+        jt[k2 + 1, p] = 1.0 if fit_int else 0.0
+    h = jt @ jt.T
+    g = jt @ res
+    rb = bal @ pv
+    h[:k2, :k2] += bal.T @ bal
+    g[:k2] += bal.T @ rb
+    return h, g
+
+
+@nb.njit(cache=True)
+def lm_cartesian(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_iter, amax,
+                 tol, a0, b0):
+    """Levenberg–Marquardt from (ft, alpha); returns (ft, alpha, scale, offset, cost,
+    pixel ss, iterations, converged) like the polar solver did."""
+    ma, mb = geometry(xs, ys, radius, beta)
+    bal = balance_rows(beta, wb)
+    pv = to_cartesian(beta, ft, alpha)
+    project(beta, pv, amax)
+    n = data.size
+    k2 = pv.size
+    cost, a, b, ss = cost_at(ma, mb, bal, data, pv, dark, fit_int, a0, b0)
+    lam = 1e-3
+    it = 0
+    conv = False
+    while it < max_iter:
+        it += 1
+        h, g = _normal_equations(ma, mb, bal, data, pv, a, b, dark, fit_int)
+        improved = False
+        for _ in range(8):
+            hd = h.copy()
+            for c in range(k2 + 2):
+                hd[c, c] += lam * (h[c, c] + 1e-9)
+            step = np.linalg.solve(hd, -g)
+            npv = pv + step[:k2]
+            project(beta, npv, amax)
+            ncost, na, nb_, nss = cost_at(ma, mb, bal, data, npv, dark, fit_int, a0, b0)
+            if ncost < cost:
+                rel = (cost - ncost) / max(cost, 1e-300)
+                pv = npv
+                cost = ncost
+                a = na
+                b = nb_
+                ss = nss
+                lam = max(lam / 5.0, 1e-7)
+                improved = True
+                if rel < tol or nss < 1e-12 * n:
+                    conv = True
+                break
+            lam *= 8.0
+        if not improved:
+            conv = True
+            break
+        if conv:
+            break
+    ft_o, al_o = to_polar(beta, pv)
+    return ft_o, al_o, a, b, cost, ss, it, conv
