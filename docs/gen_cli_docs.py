@@ -108,7 +108,13 @@ def _options_table(model) -> list[str]:
 
 
 def configuration_markdown() -> str:
-    from granlab.core.config import OPTION_BLOCKS, PLUGIN_BLOCKS, RUN_KEYS, option_model
+    from granlab.core.config import (
+        FRAME_STEP_BLOCKS,
+        OPTION_BLOCKS,
+        PLUGIN_BLOCKS,
+        RUN_KEYS,
+        option_model,
+    )
     from granlab.core.plugins import Registry, make_plugin_manager
 
     reg = Registry(make_plugin_manager(load_entry_points=False))
@@ -148,6 +154,14 @@ def configuration_markdown() -> str:
         f"| `figures` | {RUN_KEYS['figures'].__name__} | `true` | write each step's "
         "figures (PNG) into `RUN_DIR/experiments/<name>/figures/` and "
         "`RUN_DIR/models/figures/` |",
+        "",
+        "## `frame_step` (per-frame blocks)",
+        "",
+        "The blocks " + ", ".join(f"`stages.{k}`" for k in FRAME_STEP_BLOCKS)
+        + " also take `frame_step: N` (default 1): the stage processes every N-th frame "
+        "only. Tracking needs every frame; the force solve and the fluctuation statistics "
+        "want decorrelated frames (the paper solves 2000 frames of 10^4). The coarse-grainer "
+        "averages over the frames that have solved contacts.",
         "",
     ]
     for key, (family, default) in PLUGIN_BLOCKS.items():

@@ -50,6 +50,10 @@ OPTION_BLOCKS: dict[str, str] = {
     "fit": "granlab.core.fitting:FitOptions",
 }
 
+#: per-frame blocks that accept ``frame_step: N`` (process every N-th frame: the force
+#: solver and the fluctuation statistics want decorrelated frames, tracking wants all)
+FRAME_STEP_BLOCKS = ("force_solver", "fluctuations")
+
 TOP_KEYS = ("experiments", "stages", "models", "run")
 RUN_KEYS = {"chunk_size": int, "skip_bad_frames": bool, "figures": bool}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -64,6 +68,7 @@ class StageChoice:
     options: Any  # a StageOptions / pydantic model, or a plain dict when not validated yet
     explicit: bool = False  # written in the config (vs. a built-in default)
     available: bool = True  # False: a default plugin that is not installed here
+    frame_step: int = 1  # per-frame blocks: process every n-th frame (FRAME_STEP_BLOCKS)
 
     def options_dict(self) -> dict[str, Any]:
         if isinstance(self.options, BaseModel):
@@ -113,6 +118,8 @@ class PipelineConfig:
             if ch.plugin is not None:
                 block["plugin"] = ch.plugin
             block["options"] = ch.options_dict()
+            if key in FRAME_STEP_BLOCKS:
+                block["frame_step"] = ch.frame_step
             stages[key] = block
         return {
             "experiments": [{"name": e.name, "path": str(e.path)} for e in self.experiments],
@@ -229,7 +236,10 @@ def _block_parts(key: str, raw: Any, allowed: tuple[str, ...], source: Path | No
 
 def _parse_plugin_block(key: str, raw: Any, registry: Any, source: Path | None) -> StageChoice:
     family, default = PLUGIN_BLOCKS[key]
-    block = _block_parts(key, raw, ("plugin", "options"), source)
+    allowed = ("plugin", "options", "frame_step") if key in FRAME_STEP_BLOCKS else (
+        "plugin", "options")
+    block = _block_parts(key, raw, allowed, source)
+    step = _frame_step(key, block, source)
     explicit = "plugin" in block
     name = block.get("plugin", default)
     opts = dict(block.get("options") or {})
@@ -243,10 +253,17 @@ def _parse_plugin_block(key: str, raw: Any, registry: Any, source: Path | None) 
                 plugin=name, field=f"stages.{key}.plugin",
             )
         # a default that is not installed: an error only if a step needs it
-        return StageChoice(key, name, {}, explicit=False, available=False)
+        return StageChoice(key, name, {}, explicit=False, available=False, frame_step=step)
     cls = registry.get(family, name)
     options = validate_options(cls.Options, opts, f"stages.{key}.options", name)
-    return StageChoice(key, name, options, explicit=explicit)
+    return StageChoice(key, name, options, explicit=explicit, frame_step=step)
+
+
+def _frame_step(key: str, block: dict, source: Path | None) -> int:
+    step = block.get("frame_step", 1)
+    if isinstance(step, bool) or not isinstance(step, int) or step < 1:
+        raise _fail(f"stages.{key}.frame_step", "must be a positive integer", source)
+    return step
 
 
 def option_model(key: str) -> type[BaseModel] | None:
@@ -262,13 +279,15 @@ def option_model(key: str) -> type[BaseModel] | None:
 
 
 def _parse_option_block(key: str, raw: Any, source: Path | None) -> StageChoice:
-    block = _block_parts(key, raw, ("options",), source)
+    allowed = ("options", "frame_step") if key in FRAME_STEP_BLOCKS else ("options",)
+    block = _block_parts(key, raw, allowed, source)
+    step = _frame_step(key, block, source)
     opts = dict(block.get("options") or {})
     model = option_model(key)
     if model is None:
-        return StageChoice(key, None, opts, explicit=bool(block))
+        return StageChoice(key, None, opts, explicit=bool(block), frame_step=step)
     return StageChoice(key, None, validate_options(model, opts, f"stages.{key}.options"),
-                       explicit=bool(block))
+                       explicit=bool(block), frame_step=step)
 
 
 def _parse_models(raw: Any, registry: Any, source: Path | None) -> list[ModelChoice]:

@@ -181,10 +181,13 @@ def step_forces(eng: Engine, rec: dict) -> None:
                 r["status"] = "skipped: no " + " or ".join(solver.input_tables)
                 continue
             inputs = [st.keys[t] for t in solver.input_tables]
-            key = stage_key("forces", solver.cache_token(), [st.key, *inputs])
+            step = eng.cfg.stage("force_solver").frame_step
+            token = {**solver.cache_token(), "frame_step": step}
+            key = stage_key("forces", token, [st.key, *inputs])
             cached = eng.cached(st.name, "contacts", key)
             if not cached:
-                eng.per_frame(st, "forces", solver, "contacts", frames_of(tables), tables, key)
+                frames = frames_of(tables)[::step]
+                eng.per_frame(st, "forces", solver, "contacts", frames, tables, key)
             _done(r, key, eng.table(st.name, "contacts"), cached)
             experiment_figures(eng, st, r, "forces", solver)
 
@@ -230,7 +233,11 @@ def _coarse_grain(eng: Engine, st: ExpState) -> str:
     key = stage_key("stress", cg.cache_token(), [st.key, *(st.keys[t] for t in cg.input_tables)])
     if eng.cached(st.name, "stress_profile", key):
         return "cached"
-    eng.per_frame(st, "stress", cg, "stress_profile", frames_of(tables), tables, key)
+    # frames with solved contacts only (trajectories cover every frame, and a frame
+    # without contacts is not a stress-free frame but one that was not solved)
+    frames = frames_of({"contacts": tables["contacts"]}) if "contacts" in tables else (
+        frames_of(tables))
+    eng.per_frame(st, "stress", cg, "stress_profile", frames, tables, key)
     return "done"
 
 
@@ -245,10 +252,13 @@ def _fluctuations(eng: Engine, st: ExpState, fopts: Any) -> str:
         if tables is None:
             return "skipped: no " + " or ".join(stage.input_tables)
         inputs = [st.keys[t] for t in stage.input_tables]
-        key = stage_key("fluctuations", stage.cache_token(), [st.key, *inputs])
+        step = eng.cfg.stage("fluctuations").frame_step
+        token = {**stage.cache_token(), "frame_step": step}
+        key = stage_key("fluctuations", token, [st.key, *inputs])
         status = "cached" if eng.cached(st.name, "fluctuation_profile", key) else "done"
         if status == "done":
             frames = frames_of(tables) if tables else list(range(eng.frame_count(st)))
+            frames = frames[::step]
             eng.per_frame(st, "stress", stage, "fluctuation_profile", frames, tables, key)
     key = st.keys["fluctuation_profile"]
     fkey = stage_key("fluctuation_fit", {"options": fopts.model_dump(mode="json")}, [key])

@@ -162,3 +162,33 @@ def test_an_experiment_read_from_another_yaml_file_is_named_and_hashed(setup):
     assert "experiment_other.yaml" in files and "experiment.yaml" not in files
     stored = yaml.safe_load((run.dir / "experiments" / "e1" / "experiment.yaml").read_text())
     assert "source_file" not in stored and stored["name"] == "e1"
+
+
+def test_frame_step_solves_every_nth_frame_and_stress_uses_solved_frames(setup):
+    root, exp = setup
+    cfg_path = write_config(root, [exp])
+    cfg = yaml.safe_load(cfg_path.read_text())
+    cfg["stages"]["force_solver"]["frame_step"] = 3
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    run = _run(cfg_path, root / "run-step")
+    contacts = run.table("e1", "contacts")
+    assert sorted(contacts["frame"].unique()) == [0, 3, 6, 9]
+    # the coarse-grainer averages the solved frames only, not the unsolved ones
+    assert run.table("e1", "stress_profile")["n_frames"].unique().tolist() == [4]
+    assert run.config["stages"]["force_solver"]["frame_step"] == 3
+    # a different step is a different result (cache key), not a reuse
+    cfg["stages"]["force_solver"]["frame_step"] = 5
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    again = _run(cfg_path, root / "run-step")
+    assert again.step_status()["forces"] == "done"
+    assert sorted(again.table("e1", "contacts")["frame"].unique()) == [0, 5]
+
+
+def test_frame_step_must_be_a_positive_integer(setup):
+    root, exp = setup
+    cfg_path = write_config(root, [exp])
+    cfg = yaml.safe_load(cfg_path.read_text())
+    cfg["stages"]["force_solver"]["frame_step"] = 0
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(ConfigError, match="stages.force_solver.frame_step"):
+        _run(cfg_path, root / "run-bad")
