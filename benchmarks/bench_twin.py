@@ -3,6 +3,9 @@ vs pymunk at the same disk count), demo-set generation time.
 
 Run: ``nice python benchmarks/bench_twin.py [--demo]`` (``--demo`` also times the full
 and quick demo sets; several minutes). Prints a Markdown block for RESULTS.md.
+``--fluctuations DEMO_DIR``: slip, truth F_outer and the pipeline's image MAE per wall;
+``--seeds 0 1 2``: the same for freshly generated demo sets of those seeds (~1-2 min
+each); ``--figure DEMO_DIR``: the v(dr) figure of docs/twin.md.
 """
 
 from __future__ import annotations
@@ -233,12 +236,22 @@ def main() -> None:
     ap.add_argument("--png", default="docs/img/twin_speed.png")
     ap.add_argument("--fluctuations", metavar="DEMO_DIR",
                     help="slip, truth and image force fluctuations per wall of a demo set")
+    ap.add_argument("--seeds", type=int, nargs="+",
+                    help="generate the full demo set with these seeds and tabulate each")
     args = ap.parse_args()
     if args.figure:
         print(demo_figures(args.figure, args.png))
         return
     if args.fluctuations:
         print(fluctuation_table(args.fluctuations))
+        return
+    if args.seeds:
+        from granlab.plugins.twin import synth_demo
+
+        with tempfile.TemporaryDirectory() as d:
+            for seed in args.seeds:  # the demo set with other seeds: run-to-run noise
+                synth_demo(f"{d}/s{seed}", seed=seed)
+                print(f"seed {seed}\n{fluctuation_table(f'{d}/s{seed}')}\n")
         return
     print(f"## twin\n\nMachine: {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores shared with other agents (timings noisy), "

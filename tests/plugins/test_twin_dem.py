@@ -132,3 +132,46 @@ def _small_params(orig):
         p["dem"] = FAST
         return p
     return f
+
+
+def _disk_green(dem_dir, f_sigma: float, px_per_d: float = 30.0):
+    """Mean fringe intensity inside each disk (85 % of its radius) of truth frame 0,
+    rendered with light, blur, noise and leaks off; and each disk's force sum."""
+    from granlab.plugins.twin.render import RenderOptions, group_contacts, render_frame
+
+    p = pd.read_parquet(dem_dir / "truth" / "particles.parquet").query("frame == 0")
+    c = pd.read_parquet(dem_dir / "truth" / "contacts.parquet").query("frame == 0")
+    n = len(p)
+    pix = 0.01 / px_per_d
+    side = int(np.ceil(2 * 0.135 / pix))
+    xp, yp = p.x.to_numpy() / pix + side / 2, -p.y.to_numpy() / pix + side / 2
+    rp = p.radius.to_numpy() / pix
+    per = group_contacts(n, c.i.to_numpy(), c.beta.to_numpy(), c.alpha.to_numpy(),
+                         c.f.to_numpy())
+    opts = RenderOptions(f_sigma_n_per_m=f_sigma, illumination=0.0, illumination_tilt=0.0,
+                         blur_sigma_px=0.0, noise_sigma=0.0, leak_red_into_green=0.0,
+                         leak_green_into_red=0.0)
+    img = render_frame((side, side), xp, yp, rp, pix, per, opts, np.random.default_rng(0))
+    green = img[:, :, 1].astype(float)
+    yy, xx = np.mgrid[0:side, 0:side]
+    g = np.empty(n)
+    for k in range(n):
+        r = int(rp[k]) + 1
+        sl = (slice(int(yp[k]) - r, int(yp[k]) + r + 1), slice(int(xp[k]) - r, int(xp[k]) + r + 1))
+        inside = (xx[sl] - xp[k]) ** 2 + (yy[sl] - yp[k]) ** 2 < (0.85 * rp[k]) ** 2
+        g[k] = green[sl][inside].mean()
+    return g, np.bincount(c.i, c.f, minlength=n)
+
+
+def test_demo_fringe_constant_keeps_intensity_a_force_proxy(dem_dir):
+    """The paper's fluctuation measure uses fringe intensity as a proxy of force: at the
+    demo's f_sigma a disk's intensity ranks with its force sum; at 100 N/m (1.2 fringe
+    orders for the mean disk) the sin^2 saturates and the ranking is mostly lost."""
+    from scipy.stats import spearmanr
+
+    g_demo, fsum = _disk_green(dem_dir, demo_mod.DEMO_F_SIGMA_N_PER_M)
+    g_100, _ = _disk_green(dem_dir, 100.0)
+    rho_demo = spearmanr(g_demo, fsum).statistic
+    rho_100 = spearmanr(g_100, fsum).statistic
+    assert rho_demo >= 0.7
+    assert rho_demo > rho_100 + 0.3

@@ -22,6 +22,7 @@ from granlab.plugins.forces.linear_lm import fringe, geometry, lm_cartesian, to_
 from granlab.plugins.forces.linear_lm import intensity_fit as _intensity_fit
 
 _NO_CONTACT = -1
+SCAN_RANDOM = False
 
 
 @dataclass
@@ -467,19 +468,23 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
     ref = _fixed_cost(qx, qy, qd, radius, beta, best_ft, best_al, best_a, best_b, dark) / qvar
     np.random.seed(1234 + k)
     for s in range(n_restarts):
-        if s < 4:  # the deterministic alternatives, then random balanced guesses
+        if s == 0:  # rescan each contact from the best fit, then the deterministic
+            f_try = best_ft.copy()  # alternatives, then random balanced guesses
+            a_try = best_al.copy()
+        elif s < 5:
             a_try = np.empty(k)
             for m in range(k):
-                a_try[m] = 0.2 * (((m + s + 1) % 3) - 1.0)
-            f_try = base * totals[order[min(s // 2 + 1, npts - 1)]] if s % 2 == 0 \
+                a_try[m] = 0.2 * (((m + s) % 3) - 1.0)
+            f_try = base * totals[order[min((s - 1) // 2 + 1, npts - 1)]] if s % 2 == 1 \
                 else best_ft.copy()
         else:
-            tot = best_ft.sum() * np.exp(0.35 * np.random.randn())
+            tot = totals[order[np.random.randint(0, min(3, npts))]] * np.exp(0.2 * np.random.randn())
             f_try = _balanced_guess(beta, base * np.exp(0.5 * np.random.randn(k)), k)
             f_try = f_try * (tot / f_try.sum())
             a_try = np.random.uniform(-0.4, 0.4, k)
-        f_try, a_try = _local_scans(xs, ys, data, radius, beta, f_try, a_try, a0, b0, dark,
-                                    0.6, nyquist, amax, stride, 2)
+        if s < 5 or SCAN_RANDOM:
+            f_try, a_try = _local_scans(xs, ys, data, radius, beta, f_try, a_try, a0, b0, dark,
+                                        0.6, nyquist, amax, stride, 2)
         ft, al, a, b, cost, ss, it, conv = lm_cartesian(qx, qy, qd, radius, beta, f_try, a_try,
                                                         wq, dark, fit_int, 25, amax, tol, a0, b0)
         total_it += it
