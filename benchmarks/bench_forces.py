@@ -70,14 +70,17 @@ def errors(disks, f_list, a_list):
     return float(np.median(fe)), float(np.median(ae))
 
 
-def run_granlab(disks):
+RESTARTS = SolverSettings().n_restarts
+
+
+def run_granlab(disks, restarts=None):
     crops, radii, fracs, betas = _arrays(disks)
     t0 = time.perf_counter()
     guess = g2_initial_guess(crops, radii, fracs, betas)[0]
     t_g2 = time.perf_counter() - t0
     batch = pack_batch(crops, radii, fracs, betas, 0.1, guess)
     t1 = time.perf_counter()
-    out = solve_batch(batch, SolverSettings())
+    out = solve_batch(batch, SolverSettings(n_restarts=RESTARTS if restarts is None else restarts))
     t_solve = time.perf_counter() - t1
     k = [len(b) for b in betas]
     f = [out["ft"][i, :k[i]] * FS * S for i in range(len(disks))]
@@ -160,6 +163,12 @@ def main(argv=None):
                       "ms_per_disk": 1e3 * g["t_total"] / args.n,
                       "gsquared_force_err_median": gfe,
                       "gsquared_ms_per_disk": 1e3 * g["t_g2"] / args.n}
+        if label == "noise_free":  # convergence with a larger restart budget
+            g40 = run_granlab(disks, restarts=40)
+            res[label]["restarts_40"] = {
+                "converged_fraction": float(np.mean(g40["residual"] <= 0.55)),
+                "force_err_median": errors(disks, g40["f"], g40["a"])[0],
+                "ms_per_disk": 1e3 * g40["t_total"] / args.n}
         print(label, json.dumps(res[label]))
     # z = 4 timing
     d4 = [d for d in synthetic_disks(3 * args.n, seed=7, pixel_size_m=S, f_sigma_n_per_m=FS)
@@ -177,6 +186,7 @@ def main(argv=None):
         t_two = time.perf_counter() - t
     res["speedup_2_processes"] = t_one / t_two
     res["pepe"] = compare_pepe(args)
+    res["restarts"] = RESTARTS
     s_disk = res["z4_ms_per_disk"] / 1e3
     res["paper_scale"] = {"cpu_hours": s_disk * 1700 * 2000 / 3600,
                           "dask_wall_hours": {str(n): s_disk * 1700 * 2000 / 3600 / n

@@ -104,7 +104,8 @@ def make_cli() -> click.Group:
     @click.option("--until", type=click.Choice(STEPS), default="report", show_default=True,
                   help="Last step to run.")
     @click.option("--executor", type=click.Choice(["serial", "processes", "dask"]),
-                  default="serial", show_default=True, help="Where per-frame work runs.")
+                  default=None,
+                  help="Where per-frame work runs [default: serial; processes with --demo].")
     @click.option("--workers", type=click.IntRange(min=1), help="Workers (default: CPUs).")
     @click.option("--scheduler", metavar="ADDRESS",
                   help="Join an existing dask scheduler (implies --executor dask).")
@@ -117,7 +118,7 @@ def make_cli() -> click.Group:
     @click.option("--quick", is_flag=True, help="With --demo: the reduced (CI) demo.")
     @click.pass_context
     def analyze_cmd(ctx: click.Context, config: str | None, out: str | None, until: str,
-                    executor: str, workers: int | None, scheduler: str | None, as_json: bool,
+                    executor: str | None, workers: int | None, scheduler: str | None, as_json: bool,
                     demo: bool, quick: bool) -> None:
         """Run the pipeline of CONFIG into a run directory."""
         from granlab.core.api import analyze
@@ -128,6 +129,8 @@ def make_cli() -> click.Group:
         if quick and not demo:
             raise click.UsageError("--quick only goes with --demo")
         registry = _state(ctx).registry()
+        if executor is None:
+            executor = "processes" if demo and not scheduler else "serial"
         kw = {"executor": executor, "workers": workers, "scheduler": scheduler,
               "progress": True}
         if demo:

@@ -241,7 +241,7 @@ class Engine:
         out = run_per_frame(
             stage, ctx, step=step, table=table, frames=frames, tables=tables, key=key,
             store=self.store, executor=self.executor, registry=self.registry,
-            chunk_size=self.cfg.chunk_size, skip_bad_frames=self.cfg.skip_bad_frames,
+            chunk_size=self.chunk_size(len(frames)), skip_bad_frames=self.cfg.skip_bad_frames,
             progress=self.progress, label=f"{step} [{stage.name}] {st.name}",
         )
         st.experiment = ctx.experiment  # a stage may resolve e.g. the centre in prepare()
@@ -250,6 +250,14 @@ class Engine:
         self.save(st.name, table, out.table, key, step, stage.cache_token())
         self.store.drop_chunks(key)
         return out.table
+
+    def chunk_size(self, n_frames: int) -> int:
+        """``run.chunk_size``, smaller when that would leave workers idle: with W workers
+        a stage of n frames is cut into at least W chunks (never below one frame)."""
+        workers = max(int(getattr(self.executor, "workers", 1) or 1), 1)
+        if workers == 1:
+            return self.cfg.chunk_size
+        return max(1, min(self.cfg.chunk_size, -(-n_frames // workers)))
 
     def frame_count(self, st: ExpState) -> int:
         n = count_frames(st.experiment, self.registry)

@@ -39,7 +39,7 @@ def test_noise_free_accuracy():
     out, ferr, aerr = _solve(disks)
     assert np.median(ferr) <= 0.02
     assert np.median(aerr) <= 0.03
-    # measured on 100 disks: ~85 % of the disks reach the exact solution (target 95 %)
+    # measured (benchmarks/RESULTS.md): ~90 % exact at the default 12 restarts, ~95 % at 40
     assert np.mean(out["residual"] < 0.05) >= 0.7
 
 

@@ -22,7 +22,9 @@ from granlab.plugins.forces.linear_lm import fringe, geometry, lm_cartesian, to_
 from granlab.plugins.forces.linear_lm import intensity_fit as _intensity_fit
 
 _NO_CONTACT = -1
-SCAN_RANDOM = False
+# random restarts use a cheaper local scan: every 2nd scan pixel, the fine sweep only
+_RANDOM_SCAN_STRIDE = 2
+_RANDOM_SCAN_SWEEPS = 1
 
 
 @dataclass
@@ -478,13 +480,15 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
             f_try = base * totals[order[min((s - 1) // 2 + 1, npts - 1)]] if s % 2 == 1 \
                 else best_ft.copy()
         else:
-            tot = totals[order[np.random.randint(0, min(3, npts))]] * np.exp(0.2 * np.random.randn())
+            tot = totals[order[np.random.randint(0, min(3, npts))]]
+            tot *= np.exp(0.2 * np.random.randn())
             f_try = _balanced_guess(beta, base * np.exp(0.5 * np.random.randn(k)), k)
             f_try = f_try * (tot / f_try.sum())
             a_try = np.random.uniform(-0.4, 0.4, k)
-        if s < 5 or SCAN_RANDOM:
-            f_try, a_try = _local_scans(xs, ys, data, radius, beta, f_try, a_try, a0, b0, dark,
-                                        0.6, nyquist, amax, stride, 2)
+        st_s = stride if s < 5 else _RANDOM_SCAN_STRIDE * stride
+        sw_s = 2 if s < 5 else _RANDOM_SCAN_SWEEPS
+        f_try, a_try = _local_scans(xs, ys, data, radius, beta, f_try, a_try, a0, b0, dark,
+                                    0.6, nyquist, amax, st_s, sw_s)
         ft, al, a, b, cost, ss, it, conv = lm_cartesian(qx, qy, qd, radius, beta, f_try, a_try,
                                                         wq, dark, fit_int, 25, amax, tol, a0, b0)
         total_it += it

@@ -31,6 +31,10 @@ DEMO_F_SIGMA_N_PER_M = 300.0
 #: fluctuation options that fit the mini cell's 7 d gap: inner fit region 2 d -> 4.5 d
 #: (4-5 rings of 0.57 d, past the shear band), excess region the last 2.5 d (4 rings)
 DEMO_FLUCTUATIONS = {"fit_start_d": 2.0, "excess_from_outer_d": 2.5}
+#: the force solver runs on every 4th frame (0.8 d of inner-wall travel apart): the
+#: stress average wants decorrelated frames more than many frames, and the solve is the
+#: most expensive step of the demo (~10 ms per disk)
+DEMO_FORCE_FRAME_STEP = 4
 
 
 def demo_parameters(quick: bool, seed: int = 0) -> dict:
@@ -105,7 +109,9 @@ def _valid(out: Path, key: str) -> bool:
 def write_configs(out: Path, p: dict) -> Path:
     """config.yaml (from images) and truth_config.yaml (from the truth tables)."""
     models = ["nonlocal-kk", "local", "kim-kamrin", "bouzid"]
-    stages = {"fluctuations": {"options": dict(DEMO_FLUCTUATIONS)}}
+    stages = {"fluctuations": {"options": dict(DEMO_FLUCTUATIONS)},
+              "force_solver": {"plugin": "photoelastic",
+                               "frame_step": DEMO_FORCE_FRAME_STEP}}
     img = {"experiments": [{"name": w, "path": str((out / w).resolve())} for w in p["walls"]],
            "stages": stages, "models": models}
     for w in p["walls"]:
