@@ -106,3 +106,27 @@ def test_warm_start_from_a_previous_solution():
     plain = solve_batch(pack_batch(*args), SolverSettings())
     assert np.all(out["residual"] <= plain["residual"] + 1e-9)
     assert np.all(out["starts"] >= 2)
+
+
+def test_cartesian_model_matches_the_kernel():
+    from granlab.core.kernels.photoelastic import grid_model
+    from granlab.plugins.forces.linear_lm import fringe, geometry, project, to_cartesian, to_polar
+
+    rng = np.random.default_rng(8)
+    xs, ys = rng.uniform(-20, 20, (2, 300))
+    beta = np.array([0.3, 2.0, 4.1])
+    alpha = np.array([0.2, -0.3, 0.1])
+    ft = np.array([40.0, 55.0, 30.0])
+    ref = grid_model(xs, ys, 25.0, beta, alpha, ft, 25.0 / 200, True, False)[0]
+    pv = to_cartesian(beta, ft, alpha)
+    np.testing.assert_allclose(fringe(*geometry(xs, ys, 25.0, beta), pv, True)[0], ref,
+                               atol=1e-9)
+    f2, a2 = to_polar(beta, pv)
+    np.testing.assert_allclose(f2, ft)
+    np.testing.assert_allclose(a2, alpha, atol=1e-12)
+    # projection onto |alpha| <= 0.25: inside unchanged, outside onto the cone's edge
+    q = pv.copy()
+    project(beta, q, 0.25)
+    fq, aq = to_polar(beta, q)
+    np.testing.assert_allclose(aq, [0.2, -0.25, 0.1], atol=1e-12)
+    assert fq[1] == pytest.approx(55.0 * np.cos(0.05)) and fq[0] == pytest.approx(40.0)

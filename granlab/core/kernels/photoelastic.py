@@ -167,6 +167,40 @@ def grid_model(xs, ys, radius_px, beta, alpha, ft, rho_min, dark, want_jac):
     return out, jac
 
 
+@nb.njit(cache=True, fastmath=True)
+def flamant_geometry(xs, ys, radius_px, beta, rho_min):
+    """Linear map from Cartesian contact forces to the phase-setting stress combinations.
+
+    The Flamant stress is linear in ``p = (u_1..u_k, v_1..v_k)``, the x and y components of
+    the reduced contact forces (see :func:`grid_model`): ``sxx - syy = MA @ p`` and
+    ``2 sxy = MB @ p`` on the flat pixel arrays ``xs, ys`` (px, cell axes), contacts at rim
+    angles ``beta`` (rad) of a disk of ``radius_px``; ``rho`` clipped at ``rho_min`` (px).
+    Returns (MA, MB), each (n, 2k); ``grid_model``'s phase is ``pi * |(MA p, MB p)|``.
+    """
+    k = beta.size
+    n = xs.size
+    ma = np.empty((n, 2 * k))
+    mb = np.empty((n, 2 * k))
+    for m in range(k):
+        cx = radius_px * np.cos(beta[m])
+        cy = radius_px * np.sin(beta[m])
+        for p in range(n):
+            rx = xs[p] - cx
+            ry = ys[p] - cy
+            rho = max(np.sqrt(rx * rx + ry * ry), rho_min)
+            ux = rx / rho
+            uy = ry / rho
+            e1 = ux * ux - uy * uy
+            e2 = 2.0 * ux * uy
+            px = -_TWO_OVER_PI * ux / rho
+            py = -_TWO_OVER_PI * uy / rho
+            ma[p, m] = px * e1
+            ma[p, k + m] = py * e1
+            mb[p, m] = px * e2
+            mb[p, k + m] = py * e2
+    return ma, mb
+
+
 def _gauss_blur(img: np.ndarray, sigma_px: float) -> np.ndarray:
     """Separable Gaussian blur over the first two axes (zero outside the grid)."""
     if sigma_px <= 0:

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-_TWO_OVER_PI = 2.0 / np.pi
+from granlab.core.kernels.photoelastic import flamant_geometry
 
 
 @nb.njit(cache=True)
@@ -46,32 +46,10 @@ def intensity_fit(fr, data, fit_intensity, a0, b0):
     return a, b
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True)
 def geometry(xs, ys, radius, beta):
-    """Geometry matrices (MA, MB), each (n, 2k): stress of unit Cartesian forces."""
-    k = beta.size
-    n = xs.size
-    ma = np.empty((n, 2 * k))
-    mb = np.empty((n, 2 * k))
-    rho_min = radius / 200.0
-    for m in range(k):
-        cx = radius * np.cos(beta[m])
-        cy = radius * np.sin(beta[m])
-        for p in range(n):
-            rx = xs[p] - cx
-            ry = ys[p] - cy
-            rho = max(np.sqrt(rx * rx + ry * ry), rho_min)
-            ux = rx / rho
-            uy = ry / rho
-            e1 = ux * ux - uy * uy
-            e2 = 2.0 * ux * uy
-            px = -_TWO_OVER_PI * ux / rho
-            py = -_TWO_OVER_PI * uy / rho
-            ma[p, m] = px * e1
-            ma[p, k + m] = py * e1
-            mb[p, m] = px * e2
-            mb[p, k + m] = py * e2
-    return ma, mb
+    """Geometry matrices (MA, MB) of the kernel (rho clipped at R/200), each (n, 2k)."""
+    return flamant_geometry(xs, ys, radius, beta, radius / 200.0)
 
 
 @nb.njit(cache=True, fastmath=True)

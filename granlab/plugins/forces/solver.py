@@ -2,7 +2,10 @@
 
 Each disk's residual vector is the masked image minus the model of
 :func:`granlab.core.kernels.photoelastic.grid_model` (offset + scale * fringe), plus
-three weighted rows of force and torque balance; the Jacobian is analytic. Disks
+three weighted rows of force and torque balance; the Jacobian is analytic. The LM
+iterations run on the Cartesian force components, in which the stress is linear
+(:mod:`granlab.plugins.forces.linear_lm`, geometry from
+:func:`granlab.core.kernels.photoelastic.flamant_geometry`). Disks
 are solved in one compiled call over a packed batch (no Python per disk); frames run
 in parallel through the pipeline's executors.
 
@@ -19,7 +22,6 @@ import numpy as np
 
 from granlab.core.kernels.photoelastic import grid_model
 from granlab.plugins.forces.linear_lm import fringe, geometry, lm_cartesian, to_cartesian
-from granlab.plugins.forces.linear_lm import intensity_fit as _intensity_fit
 
 _NO_CONTACT = -1
 # random restarts use a cheaper local scan: every 2nd scan pixel, the fine sweep only
@@ -105,128 +107,6 @@ def _balanced_guess(beta, w, k):
 
 
 @nb.njit(cache=True)
-def _cost(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, a0, b0):
-    """(cost, scale, offset, pixel sum of squares) at (ft, alpha)."""
-    k = beta.size
-    fr, _ = grid_model(xs, ys, radius, beta, alpha, ft, radius / 200.0, dark, False)
-    a, b = _intensity_fit(fr, data, fit_int, a0, b0)
-    r = b + a * fr - data
-    ss = (r * r).sum()
-    ang = beta + np.pi + alpha
-    bx = 0.0
-    by = 0.0
-    bt = 0.0
-    for m in range(k):
-        bx += ft[m] * np.cos(ang[m])
-        by += ft[m] * np.sin(ang[m])
-        bt += ft[m] * np.sin(alpha[m])
-    return ss + wb * wb * (bx * bx + by * by + bt * bt), a, b, ss
-
-
-@nb.njit(cache=True)
-def _lm(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_iter, amax, tol, a0, b0):
-    """Levenberg–Marquardt from (ft, alpha); returns (ft, alpha, scale, offset, cost,
-    pixel ss, iterations, converged)."""
-    k = beta.size
-    npar = 2 * k + 2
-    ft = ft.copy()
-    alpha = alpha.copy()
-    cost, a, b, ss = _cost(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, a0, b0)
-    lam = 1e-3
-    n = xs.size
-    jt = np.empty((npar, n + 3))
-    res = np.empty(n + 3)
-    it = 0
-    conv = False
-    while it < max_iter:
-        it += 1
-        fr, jac = grid_model(xs, ys, radius, beta, alpha, ft, radius / 200.0, dark, True)
-        for p in range(n):
-            res[p] = b + a * fr[p] - data[p]
-            for c in range(2 * k):
-                jt[c, p] = a * jac[p, c]
-            jt[2 * k, p] = fr[p]
-            jt[2 * k + 1, p] = 1.0
-        ang = beta + np.pi + alpha
-        res[n] = 0.0
-        res[n + 1] = 0.0
-        res[n + 2] = 0.0
-        for c in range(npar):
-            jt[c, n] = 0.0
-            jt[c, n + 1] = 0.0
-            jt[c, n + 2] = 0.0
-        for m in range(k):
-            cd = np.cos(ang[m])
-            sd = np.sin(ang[m])
-            res[n] += wb * ft[m] * cd
-            res[n + 1] += wb * ft[m] * sd
-            res[n + 2] += wb * ft[m] * np.sin(alpha[m])
-            jt[m, n] = wb * cd
-            jt[m, n + 1] = wb * sd
-            jt[m, n + 2] = wb * np.sin(alpha[m])
-            jt[k + m, n] = -wb * ft[m] * sd
-            jt[k + m, n + 1] = wb * ft[m] * cd
-            jt[k + m, n + 2] = wb * ft[m] * np.cos(alpha[m])
-        if not fit_int:
-            for p in range(n + 3):
-                jt[2 * k, p] = 0.0
-                jt[2 * k + 1, p] = 0.0
-        h = np.zeros((npar, npar))
-        g = np.zeros(npar)
-        row = np.empty(npar)
-        for p in range(n + 3):
-            for c in range(npar):
-                row[c] = jt[c, p]
-            rp = res[p]
-            for c in range(npar):
-                rc = row[c]
-                if rc != 0.0:
-                    g[c] += rc * rp
-                    for e in range(c, npar):
-                        h[c, e] += rc * row[e]
-        for c in range(npar):
-            for e in range(c):
-                h[c, e] = h[e, c]
-        improved = False
-        for _ in range(8):
-            hd = h.copy()
-            for c in range(npar):
-                hd[c, c] += lam * (h[c, c] + 1e-9)
-            step = np.linalg.solve(hd, -g)
-            nft = ft + step[:k]
-            nal = alpha + step[k:2 * k]
-            for m in range(k):
-                if nft[m] < 0.0:
-                    nft[m] = 0.0
-                if nal[m] > amax:
-                    nal[m] = amax
-                elif nal[m] < -amax:
-                    nal[m] = -amax
-            ncost, na, nb_, nss = _cost(xs, ys, data, radius, beta, nft, nal, wb, dark, fit_int,
-                                         a0, b0)
-            if ncost < cost:
-                rel = (cost - ncost) / max(cost, 1e-300)
-                ft = nft
-                alpha = nal
-                cost = ncost
-                a = na
-                b = nb_
-                ss = nss
-                lam = max(lam / 5.0, 1e-7)
-                improved = True
-                if rel < tol or nss < 1e-12 * n:
-                    conv = True
-                break
-            lam *= 8.0
-        if not improved:
-            conv = True
-            break
-        if conv:
-            break
-    return ft, alpha, a, b, cost, ss, it, conv
-
-
-@nb.njit(cache=True)
 def _intensity_guess(data):
     """Scale and offset from the data: offset ~ 2nd percentile, scale ~ 98th - 2nd."""
     srt = np.sort(data)
@@ -255,7 +135,7 @@ def _fixed_cost(xs, ys, data, radius, beta, ft, alpha, a, b, dark):
     return (r * r).sum()
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=True)
 def _contrib(xs, ys, radius, beta_m, alpha_m, ga, gb):
     """Stress components (A = sxx - syy, B = 2 sxy) of a unit reduced force at
     (beta_m, alpha_m) on pixels (xs, ys), written into ``ga``, ``gb``."""
@@ -275,7 +155,7 @@ def _contrib(xs, ys, radius, beta_m, alpha_m, ga, gb):
         gb[p] = g * 2.0 * ux * uy
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=True)
 def _local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq, amax,
                  stride, n_sweep):
     """Per-contact 2-D scans of (f, alpha) on the resolved pixels near each contact,
@@ -293,7 +173,7 @@ def _local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq,
     for sweep in range(n_sweep):
         last = sweep == n_sweep - 1
         span = 2.5 if sweep == 0 else (1.2 if last else 1.6)
-        n_f = 21 if sweep == 0 else (7 if last else 11)
+        n_f = 31 if sweep == 0 else (7 if last else 11)
         n_a = 9 if sweep == 0 else (3 if last else 5)
         a_half = 0.6 if sweep == 0 else (0.1 if last else 0.3)
         for m in range(k):
@@ -453,11 +333,10 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
     best_ft, best_al, best_a, best_b, best_cost, best_ss, total_it, best_conv = _polish(
         xs, ys, data, radius, beta, f_init, a_init, wb, dark, fit_int, max_iter, amax, tol,
         a0, b0, nyquist)
-    n_lm = 1
-    if warm and w_res[4] < best_cost:
-        best_ft, best_al, best_a, best_b, best_cost, best_ss, _, best_conv = w_res
-        n_lm = 2
+    n_lm = 2 if warm else 1
     if np.sqrt(best_ss) < restart_res or n_restarts <= 0:
+        if warm and w_res[4] < best_cost:  # the (poor) warm fit may still be the best
+            best_ft, best_al, best_a, best_b, best_cost, best_ss, _, best_conv = w_res
         return best_ft, best_al, best_a, best_b, np.sqrt(best_ss), best_conv, total_it, n_lm
     # cheap restarts on every 2nd resolved pixel from random balanced guesses; a start
     # that clearly beats the best on that subsample is polished on all pixels
@@ -490,7 +369,7 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
         f_try, a_try = _local_scans(xs, ys, data, radius, beta, f_try, a_try, a0, b0, dark,
                                     0.6, nyquist, amax, st_s, sw_s)
         ft, al, a, b, cost, ss, it, conv = lm_cartesian(qx, qy, qd, radius, beta, f_try, a_try,
-                                                        wq, dark, fit_int, 25, amax, tol, a0, b0)
+                                                        wq, dark, fit_int, 15, amax, tol, a0, b0)
         total_it += it
         if ss / qvar >= ref:
             continue
@@ -504,6 +383,8 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
                               dark) / qvar
             if np.sqrt(best_ss) < restart_res:
                 break
+    if warm and w_res[4] < best_cost:
+        best_ft, best_al, best_a, best_b, best_cost, best_ss, _, best_conv = w_res
     return best_ft, best_al, best_a, best_b, np.sqrt(best_ss), best_conv, total_it, n_lm
 
 
