@@ -158,3 +158,50 @@ def test_hough_twin_targets(twin_run):
     assert c_rms <= 0.1, c_rms
     assert r_rms <= 0.3, r_rms
     assert (ok["size_class"] == ok["true_class"]).all()
+
+
+@pytest.fixture(scope="module")
+def dem_frame(tmp_path_factory):
+    """A DEM twin frame at the demo's 40 px/d: jammed disks pressed into each other and
+    into the S.I. wall holes (the kinematic twin has no such contacts)."""
+    from granlab.core.experiment import load_experiment
+    from granlab.plugins.twin.synth import synth
+
+    d = synth(tmp_path_factory.mktemp("demframe") / "si", wall="SI", cell="mini", frames=1,
+              seed=5, mode="dem", px_per_d=40, dem={"settle_strain_d": 3.0})
+    exp = load_experiment(d)
+    raw = cv2.imread(str(d / "frames" / "frame_00000.png"))[:, :, ::-1]
+    truth = pd.read_parquet(d / "truth" / "particles.parquet")
+    return exp, prepare_image(raw, exp), truth[truth.frame == 0]
+
+
+def _recall_false(exp, det, truth):
+    x, y, _, _ = exp.cell_coordinates(det["x_px"], det["y_px"])
+    tol = 0.1 * min(exp.particles.diameters_m)
+    missed = cKDTree(np.column_stack([x, y])).query(truth[["x", "y"]].to_numpy())[0] > tol
+    false = cKDTree(truth[["x", "y"]].to_numpy()).query(np.column_stack([x, y]))[0] > tol
+    return 1 - missed.mean(), false.mean(), np.hypot(truth.x, truth.y)[missed]
+
+
+def test_hough_finds_pressed_disks_and_disks_in_wall_holes(dem_frame):
+    exp, img, truth = dem_frame
+    recall, false, _ = _recall_false(exp, HoughDetector().detect_arrays(img[:, :, 0], exp), truth)
+    assert recall >= 0.999 and false <= 0.001
+    # one pass over the image misses disks whose rims merge with their neighbours'
+    one = HoughDetector({"second_pass": False}).detect_arrays(img[:, :, 0], exp)
+    assert _recall_false(exp, one, truth)[0] < recall
+
+
+def test_cell_mask_reaches_into_innie_wall_holes(dem_frame):
+    from granlab.plugins.detection.hough import cell_mask, wall_reach_m
+
+    exp, img, truth = dem_frame
+    assert wall_reach_m("SI") > 0 and wall_reach_m("smooth") == 0 and wall_reach_m("SO") == 0
+    r = np.hypot(truth.x, truth.y)
+    in_holes = truth[(r > exp.geometry.outer_radius_m) | (r < exp.geometry.inner_radius_m)]
+    assert len(in_holes) > 0  # the DEM puts disks into the holes of both S.I. walls
+    mask = cell_mask(img.shape[:2], exp)
+    s, (cx, cy) = exp.optics.pixel_size_m, exp.centre_px()
+    xi = np.round(in_holes.x / s + cx).astype(int)
+    yi = np.round(-in_holes.y / s + cy).astype(int)
+    assert mask[yi, xi].all()

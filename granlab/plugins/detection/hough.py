@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 
+from granlab.core.errors import ConfigError
 from granlab.core.experiment import Experiment
 from granlab.core.kinematics import apply_geometry_fit
 from granlab.core.options import option
 from granlab.core.schemas import validate_table
 from granlab.core.stages import Detector, FrameData, StageContext
+from granlab.core.walls import get_wall
 
 from . import kernels as K
 
@@ -33,12 +36,27 @@ def cell_mask(shape: tuple[int, int], experiment: Experiment) -> np.ndarray | No
     return _MASKS[key]
 
 
+def wall_reach_m(wall_name: str | None) -> float:
+    """How far a wall's cavities reach beyond its nominal radius (m): the depth of its
+    features when they are innies (disks sit in the holes), else 0."""
+    if not wall_name:
+        return 0.0
+    try:
+        feature = get_wall(wall_name).feature
+    except ConfigError:
+        return 0.0
+    return feature.depth_m if feature.kind == "innies" else 0.0
+
+
 def _cell_mask(shape: tuple[int, int], experiment: Experiment) -> np.ndarray | None:
     geo = experiment.geometry
     s = experiment.optics.pixel_size_m
     if geo.kind == "annulus" and geo.centre_px != "fit":
-        return K.annulus_mask(shape, experiment.centre_px(), geo.inner_radius_m / s,
-                              geo.outer_radius_m / s)
+        # the granular layer reaches into the cavities of innie walls (S.I. holes):
+        # a mask at the nominal radii cuts those disks off
+        r_in = geo.inner_radius_m - wall_reach_m(geo.inner_wall)
+        r_out = geo.outer_radius_m + wall_reach_m(geo.outer_wall)
+        return K.annulus_mask(shape, experiment.centre_px(), r_in / s, r_out / s)
     if geo.kind == "box" and geo.box_walls not in (None, "fit"):
         b = geo.box_walls
         return K.box_mask(shape, b.left_px, b.right_px, b.top_px, b.bottom_px)
@@ -117,20 +135,46 @@ class HoughDetector(Detector):
                                         "distance of a class radius", gt=0)
         duplicate_overlap: float = option(0.5, "centres closer than this × the smaller "
                                           "radius are duplicates", gt=0, le=2)
+        second_pass: bool = option(True, "run Hough again with the found disks painted out "
+                                   "(finds disks pressed into their neighbours)")
+        second_pass_accumulator: float = option(
+            0.2, "accumulator threshold of the second pass (fraction of 2πr)", gt=0, le=1)
 
     def detect_arrays(self, channel: np.ndarray, experiment: Experiment) -> dict[str, np.ndarray]:
-        """Array-level detection on one (H, W) float particle channel (px outputs)."""
+        """Array-level detection on one (H, W) float particle channel (px outputs).
+
+        A second Hough pass runs on the image with the disks of the first pass painted
+        out (option ``second_pass``): disks pressed into their neighbours lose part of
+        their rim to the merged edges and are missed by one pass over the full image.
+        """
         o = self.options
         radii = class_radii_px(experiment)
         mask = cell_mask(channel.shape, experiment)
         img8 = K.to_uint8(channel, mask)
+        first = self._one_pass(img8, channel, radii, mask, o.accumulator)
+        if not o.second_pass or not len(first["x_px"]):
+            return first
+        painted = img8.copy()
+        for x, y, r in zip(first["x_px"], first["y_px"], first["radius_px"]):
+            cv2.circle(painted, (int(round(x)), int(round(y))), int(np.ceil(r * 1.05)), 0, -1)
+        second = self._one_pass(painted, channel, radii, mask, o.second_pass_accumulator)
+        both = {k: np.concatenate([first[k], second[k]]) for k in first}
+        # first-pass disks win any overlap with a second-pass one
+        prio = np.concatenate([np.full(len(first["x_px"]), 2.0), np.ones(len(second["x_px"]))])
+        keep = K.suppress_duplicates(both["x_px"], both["y_px"], both["radius_px"],
+                                     prio + both["score"] * 1e-3, o.duplicate_overlap)
+        return {k: v[keep] for k, v in both.items()}
+
+    def _one_pass(self, img8: np.ndarray, channel: np.ndarray, radii: np.ndarray,
+                  mask: np.ndarray | None, accumulator: float) -> dict[str, np.ndarray]:
+        o = self.options
         scale = min(1.0, o.hough_radius_px / float(radii.min()))
         bounds = [(r * (1 - o.radius_tolerance), r * (1 + o.radius_tolerance))
                   for r in radii] if o.per_class else [
             (radii.min() * (1 - o.radius_tolerance), radii.max() * (1 + o.radius_tolerance))]
         cands = []
         for lo, hi in bounds:
-            acc = o.accumulator * 2 * np.pi * lo * scale
+            acc = accumulator * 2 * np.pi * lo * scale
             c = K.hough_candidates(img8, lo, hi, 0.7 * lo, o.canny_high, acc, scale)
             cands.append(c)
         c = np.concatenate(cands) if cands else np.empty((0, 4))
