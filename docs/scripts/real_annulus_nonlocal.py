@@ -27,7 +27,8 @@ from granlab.core.rheology import RheologyOptions, experiment_profiles, measure_
 from granlab.plugins.readers.tables import PegsTrackedReader
 from granlab.plugins.rheology import LocalRheology, NonlocalKK
 
-TRACKS = Path("/work/shared/data/real/annulus-tracks/centers_tracked.txt")
+TRACKS = (Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "annulus-tracks"
+          / "centers_tracked.txt")  # ../shared beside the checkout
 D_SMALL = 0.01  # nominal small-disk diameter (m): only the unit of length (see the doc)
 PRESSURE = 30.0  # assumed uniform pressure, N/m
 MU_S, B = 0.3819, 2 * 0.9377  # literature sanity values (b doubled: tensorial rate)

@@ -28,9 +28,10 @@ from _synthetic import (  # noqa: E402
 )
 from _twin import match, shared_twin  # noqa: E402
 
-REAL = Path("/work/shared/data/real")
+# ../shared beside the checkout (CI lays a copy there); the session's own path otherwise
+REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
 if not REAL.exists():
-    REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
+    REAL = Path("/work/shared/data/real")
 
 
 def _stats(d: dict, x, y, r):

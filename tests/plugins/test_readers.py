@@ -27,9 +27,10 @@ from granlab.plugins.readers.tables import (
 sys.path.insert(0, str(Path(__file__).parent))
 from _synthetic import annulus_experiment  # noqa: E402
 
-REAL = Path("/work/shared/data/real")
-if not REAL.exists():  # relative to the project, as the data README says
-    REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
+# ../shared beside the checkout (CI lays a copy there); the session's own path otherwise
+REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
+if not REAL.exists():
+    REAL = Path("/work/shared/data/real")
 
 
 def _frames(n=4, h=24, w=32):
