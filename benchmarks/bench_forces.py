@@ -1,12 +1,16 @@
 """Benchmark of the photoelastic force solver (issue 5).
 
 Kernel-rendered disks at 50 px per diameter, 2–6 contacts, |alpha| <= 0.4 rad, forces
-in balance; noise-free and with the twin's default optics (blur 0.8 px, noise 0.015).
-Measures granlab's `photoelastic` solver (one core), the `gsquared` estimate, and
-pepe-granular on the same disks in the same run (pepe lives in its own virtual
-environment, default /work/venv-pepe, pinned pepe-granular==1.2.9).
+in balance; noise-free and with the twin's default optics (blur 0.8 px, noise 0.015;
+the solver models the blur, ``blur_px`` 0.8, unless stated). Measures granlab's
+`photoelastic` solver (one core; times are CPU seconds of this process), the `gsquared`
+estimate, and pepe-granular on the same disks in the same run (pepe lives in its own
+virtual environment, default /work/venv-pepe, pinned pepe-granular==1.2.9).
+Convergence is checked against the truth on several seeds: the fraction of converged
+disks with a force off by more than 10 %, and of right disks flagged unconverged.
 
-    python benchmarks/bench_forces.py [--n 60] [--n-pepe 10] [--json out.json]
+    OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/bench_forces.py \
+        [--n 40] [--n-pepe 8] [--seeds 1,11,3,5,7] [--json out.json]
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from granlab.plugins.forces import PhotoelasticSolver
 from granlab.plugins.forces.gsq import g2_initial_guess
 from granlab.plugins.forces.solver import SolverSettings, pack_batch, solve_batch
 from granlab.plugins.forces.synthetic import synthetic_disks
@@ -71,23 +76,48 @@ def errors(disks, f_list, a_list):
 
 
 RESTARTS = SolverSettings().n_restarts
+MAX_RESIDUAL = PhotoelasticSolver.Options.model_fields["max_residual"].default
+NOISY = {"noise": 0.015, "blur_px": 0.8}
+_clock = time.process_time  # CPU time: the machine is shared
 
 
-def run_granlab(disks, restarts=None):
+def run_granlab(disks, restarts=None, blur_px=0.0):
     crops, radii, fracs, betas = _arrays(disks)
-    t0 = time.perf_counter()
+    t0 = _clock()
     guess = g2_initial_guess(crops, radii, fracs, betas)[0]
-    t_g2 = time.perf_counter() - t0
+    t_g2 = _clock() - t0
     batch = pack_batch(crops, radii, fracs, betas, 0.1, guess)
-    t1 = time.perf_counter()
-    out = solve_batch(batch, SolverSettings(n_restarts=RESTARTS if restarts is None else restarts))
-    t_solve = time.perf_counter() - t1
+    t1 = _clock()
+    out = solve_batch(batch, SolverSettings(n_restarts=RESTARTS if restarts is None else restarts,
+                                            blur_px=blur_px))
+    t_solve = _clock() - t1
     k = [len(b) for b in betas]
     f = [out["ft"][i, :k[i]] * FS * S for i in range(len(disks))]
     a = [out["alpha"][i, :k[i]] for i in range(len(disks))]
     g2f = [g * FS * S for g in guess]
     return {"f": f, "a": a, "g2_f": g2f, "t_total": t_g2 + (t1 - t0 - t_g2) + t_solve,
             "t_g2": t_g2, "t_solve": t_solve, "residual": out["residual"]}
+
+
+def convergence(disks, g) -> dict:
+    """Converged (residual <= the stage's max_residual) against the truth."""
+    worst = np.array([np.max(np.abs(f - d["f"]) / d["f"]) for d, f in zip(disks, g["f"])])
+    conv = g["residual"] <= MAX_RESIDUAL
+    right = worst <= 0.10
+    return {"converged_fraction": float(conv.mean()),
+            "converged_but_wrong_fraction": float((conv & ~right).mean()),
+            "right_but_flagged_fraction": float((right & ~conv).mean())}
+
+
+def per_seed(n, seeds, kw, blur_px) -> dict:
+    out = {}
+    for seed in seeds:
+        disks = synthetic_disks(n, seed=seed, pixel_size_m=S, f_sigma_n_per_m=FS, **kw)
+        g = run_granlab(disks, blur_px=blur_px)
+        out[str(seed)] = {**convergence(disks, g), "ms_per_disk": 1e3 * g["t_total"] / n}
+    conv = [v["converged_fraction"] for v in out.values()]
+    return {"per_seed": out, "mean_converged": float(np.mean(conv)),
+            "min_converged": float(np.min(conv))}
 
 
 def _warm():
@@ -104,7 +134,7 @@ def _solve_chunk(seed_n):
     disks = synthetic_disks(n, seed=seed, pixel_size_m=S, f_sigma_n_per_m=FS)
     t = time.perf_counter()
     run_granlab(disks)
-    return time.perf_counter() - t
+    return time.perf_counter() - t  # wall time: compared across processes
 
 
 def run_pepe(disks, guesses):
@@ -141,8 +171,9 @@ def compare_pepe(args) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=60)
-    ap.add_argument("--n-pepe", type=int, default=10)
+    ap.add_argument("--n", type=int, default=40)
+    ap.add_argument("--n-pepe", type=int, default=8)
+    ap.add_argument("--seeds", default="1,11,3,5,7")
     ap.add_argument("--json", default=None)
     ap.add_argument("--pepe-only", action="store_true", help="only the pepe comparison")
     args = ap.parse_args(argv)
@@ -152,29 +183,36 @@ def main(argv=None):
         res["pepe"] = compare_pepe(args)
         print(json.dumps(res, indent=2))
         return res
-    for label, kw in (("noise_free", {}), ("noisy", {"noise": 0.015, "blur_px": 0.8})):
+    seeds = [int(v) for v in args.seeds.split(",")]
+    for label, kw, blur in (("noise_free", {}, 0.0), ("noisy", NOISY, 0.8)):
         disks = synthetic_disks(args.n, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS, **kw)
-        g = run_granlab(disks)
+        g = run_granlab(disks, blur_px=blur)
         fe, ae = errors(disks, g["f"], g["a"])
         gfe, _ = errors(disks, g["g2_f"], [np.zeros_like(d["alpha"]) for d in disks])
         res[label] = {"n_disks": args.n, "force_err_median": fe, "alpha_err_median": ae,
-                      "converged_fraction": float(np.mean(g["residual"] <= 0.55)),
+                      **convergence(disks, g),
                       "exact_fraction": float(np.mean(g["residual"] <= 0.05)),
                       "ms_per_disk": 1e3 * g["t_total"] / args.n,
                       "gsquared_force_err_median": gfe,
-                      "gsquared_ms_per_disk": 1e3 * g["t_g2"] / args.n}
-        if label == "noise_free":  # convergence with a larger restart budget
-            g40 = run_granlab(disks, restarts=40)
-            res[label]["restarts_40"] = {
-                "converged_fraction": float(np.mean(g40["residual"] <= 0.55)),
-                "force_err_median": errors(disks, g40["f"], g40["a"])[0],
-                "ms_per_disk": 1e3 * g40["t_total"] / args.n}
-        print(label, json.dumps(res[label]))
+                      "gsquared_ms_per_disk": 1e3 * g["t_g2"] / args.n,
+                      "seeds": per_seed(args.n, seeds, kw, blur)}
+        if label == "noisy":  # the same disks without the blur in the model
+            g0 = run_granlab(disks)
+            res[label]["blur_not_modelled"] = {
+                "force_err_median": errors(disks, g0["f"], g0["a"])[0], **convergence(disks, g0),
+                "ms_per_disk": 1e3 * g0["t_total"] / args.n}
+        print(label, json.dumps(res[label]), flush=True)
     # z = 4 timing
     d4 = [d for d in synthetic_disks(3 * args.n, seed=7, pixel_size_m=S, f_sigma_n_per_m=FS)
           if len(d["beta"]) == 4][: max(args.n // 2, 5)]
     g4 = run_granlab(d4)
     res["z4_ms_per_disk"] = 1e3 * g4["t_total"] / len(d4)
+    res["z4_converged_fraction"] = convergence(d4, g4)["converged_fraction"]
+    n4 = [d for d in synthetic_disks(3 * args.n, seed=7, pixel_size_m=S, f_sigma_n_per_m=FS,
+                                     **NOISY) if len(d["beta"]) == 4][: max(args.n // 2, 5)]
+    g4n = run_granlab(n4, blur_px=0.8)
+    res["z4_noisy_ms_per_disk"] = 1e3 * g4n["t_total"] / len(n4)
+    res["z4_noisy_converged_fraction"] = convergence(n4, g4n)["converged_fraction"]
     res["frame_1700_s_estimate"] = res["z4_ms_per_disk"] * 1.7
     # two processes on two cores vs one
     n2 = max(args.n // 2, 8)

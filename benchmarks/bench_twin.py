@@ -6,6 +6,9 @@ and quick demo sets; several minutes). Prints a Markdown block for RESULTS.md.
 ``--fluctuations DEMO_DIR``: slip, truth F_outer and the pipeline's image MAE per wall;
 ``--seeds 0 1 2``: the same for freshly generated demo sets of those seeds (~1-2 min
 each); ``--figure DEMO_DIR``: the v(dr) figure of docs/twin.md.
+``--run-length ROOT --seeds 0 1 [--frames 160]``: generate (or reuse) ``ROOT/s<seed>/<wall>``
+long runs and tabulate how v_slip, the MAE and their standard errors scatter between
+non-overlapping windows of 20/40/80/160 frames (~1 min per wall and seed at 160 frames).
 """
 
 from __future__ import annotations
@@ -229,6 +232,91 @@ def fluctuation_table(demo_dir: str) -> str:
     return "\n".join(rows)
 
 
+def long_runs(root, seeds, frames: int) -> None:
+    """The demo's walls and settings, ``frames`` frames per wall, under ROOT/s<seed>/."""
+    from pathlib import Path
+
+    from granlab.plugins.twin.demo import DEMO_F_SIGMA_N_PER_M, FULL
+    from granlab.plugins.twin.synth import default_interval, synth
+
+    for seed in seeds:
+        for w in FULL["walls"]:
+            out = Path(root) / f"s{seed}" / w
+            if (out / "truth" / "truth.json").exists():
+                continue
+            dt = default_interval(make_cell("mini", w), FULL["step_d"])
+            synth(out, wall=w, cell="mini", frames=frames, interval_s=dt,
+                  px_per_d=FULL["px_per_d"], seed=seed, mode="dem", name=w,
+                  render={"f_sigma_n_per_m": DEMO_F_SIGMA_N_PER_M})
+
+
+def window_stats(exp_dir, windows) -> dict:
+    """v_slip/V (kinematics on the truth tracks) and MAE (frames) with their standard
+    errors, per non-overlapping window of each length in ``windows`` (frames)."""
+    from pathlib import Path
+
+    import pandas as pd
+
+    from granlab.core.experiment import load_experiment
+    from granlab.core.fluctuations import FluctuationStage, fluctuation_fit
+    from granlab.core.frames import open_frames, prepare_image
+    from granlab.core.kinematics import velocity_profile
+    from granlab.core.plugins import Registry
+    from granlab.core.stages import FrameData, StageContext
+    from granlab.plugins.twin.demo import DEMO_FLUCTUATIONS
+    from granlab.plugins.twin.readers import truth_trajectories
+
+    d = Path(exp_dir)
+    exp = load_experiment(d / "experiment.yaml")
+    traj = truth_trajectories(pd.read_parquet(d / "truth" / "particles.parquet"), exp)
+    st, ctx = FluctuationStage(DEMO_FLUCTUATIONS), StageContext(exp)
+    src = open_frames(exp, Registry())
+    rs = pd.concat([st.process_frame(FrameData(k, prepare_image(src.read(k), exp)), ctx)
+                    for k in range(len(src))], ignore_index=True)
+    v_wall, nf = exp.drive.inner_wall_speed_m_s, int(traj["frame"].max()) + 1
+    out = {}
+    for w in windows:
+        rows = []
+        for k0 in range(0, nf - w + 1, w):
+            _, summ = velocity_profile(traj[traj.frame.between(k0, k0 + w - 1)], exp)
+            fit = fluctuation_fit(st.conclude(rs[rs.frame.between(k0, k0 + w - 1)], ctx),
+                                  exp, st.options)
+            rows.append({"v": summ["v_slip_m_s"] / v_wall,
+                         "v_sem": summ["v_slip_sem_m_s"] / v_wall,
+                         "mae": fit["mae"], "mae_sem": fit["mae_sem"],
+                         "mae_noise": fit["mae_noise"], "excess": fit["excess_mean"]})
+        out[w] = rows
+    return out
+
+
+def run_length_table(root, windows=(20, 40, 80, 160)) -> str:
+    """Markdown: per wall and window length, the mean, the between-window std (over all
+    seeds' windows) and the mean estimated standard error of v_slip/V and of the MAE."""
+    from pathlib import Path
+
+    res: dict = {}
+    for sd in sorted(Path(root).glob("s*")):
+        for wd in sorted(sd.iterdir()):
+            if (wd / "truth" / "truth.json").exists():
+                for w, rows in window_stats(wd, windows).items():
+                    res.setdefault((wd.name, w), []).extend(rows)
+    lines = ["| wall | window (frames) | n | v_slip/V mean | std | est. sem | MAE mean | "
+             "std | est. sem | noise MAE | signed excess |", "|---" * 11 + "|"]
+    def col(rows, k):
+        return np.array([r[k] if r[k] is not None else np.nan for r in rows], float)
+
+    for (wall, w), rows in sorted(res.items()):
+        v, m = col(rows, "v"), col(rows, "mae")
+        sd_v = np.std(v, ddof=1) if v.size > 1 else np.nan
+        sd_m = np.std(m, ddof=1) if m.size > 1 else np.nan
+        lines.append(f"| {wall} | {w} | {v.size} | {v.mean():.4f} | {sd_v:.4f} | "
+                     f"{np.nanmean(col(rows, 'v_sem')):.4f} | {m.mean():.4f} | {sd_m:.4f} | "
+                     f"{np.nanmean(col(rows, 'mae_sem')):.4f} | "
+                     f"{np.nanmean(col(rows, 'mae_noise')):.4f} | "
+                     f"{np.mean(col(rows, 'excess')):+.4f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--demo", action="store_true")
@@ -238,7 +326,14 @@ def main() -> None:
                     help="slip, truth and image force fluctuations per wall of a demo set")
     ap.add_argument("--seeds", type=int, nargs="+",
                     help="generate the full demo set with these seeds and tabulate each")
+    ap.add_argument("--run-length", metavar="ROOT",
+                    help="long runs under ROOT/s<seed>/<wall>: statistics vs window length")
+    ap.add_argument("--frames", type=int, default=160, help="frames of the long runs")
     args = ap.parse_args()
+    if args.run_length:
+        long_runs(args.run_length, args.seeds or [0], args.frames)
+        print(run_length_table(args.run_length))
+        return
     if args.figure:
         print(demo_figures(args.figure, args.png))
         return

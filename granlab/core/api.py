@@ -7,6 +7,7 @@ return Python objects (a :class:`~granlab.core.results.Run`, lists of dicts, pat
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -65,8 +66,20 @@ def report(run_dir: str | Path, registry: Registry | None = None) -> Path:
     p = _run_dir(run_dir)
     build = need("granlab.core.report", "build_report", "report")
     reg = registry or default_registry()
+    reference = _manifest_reference(p)
     with RunLock(p):
-        return Path(build(p, reg))
+        return Path(build(p, reg, reference=reference))
+
+
+def _manifest_reference(run_dir: Path) -> Path | None:
+    """The reference run recorded in the manifest by ``analyze`` (None when absent)."""
+    try:
+        ref = json.loads((run_dir / "manifest.json").read_text()).get("reference")
+    except (OSError, ValueError):
+        return None
+    if not ref or not (Path(ref) / "report" / "report.json").is_file():
+        return None
+    return Path(ref)
 
 
 def check(run_dir: str | Path, thresholds: str | Path) -> Any:

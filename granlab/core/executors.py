@@ -5,7 +5,9 @@ stage object, its context, the frame indices and this chunk's rows of the upstre
 tables — never images: the worker opens the frame source itself
 (:func:`granlab.core.frames.open_frames`) with a reader-only copy of the registry.
 Each chunk is computed by :func:`run_chunk` the same way on every executor, and the
-parent merges chunks in frame order, so every executor gives identical tables.
+parent merges chunks in frame order, so every executor gives identical tables. A stage
+that declares ``wants_previous`` gets, within a chunk, its own output for the previous
+processed frame (frames of a chunk run in order; the first frame of a chunk gets none).
 
 On a failure an executor stops handing out new chunks, lets the chunks under way
 finish (their results are kept) and then raises the first error.
@@ -87,6 +89,8 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         source = open_frames(ctx.experiment, task.registry)
     parts: list[pd.DataFrame] = []
     bad: list[dict] = []
+    wants = getattr(stage, "wants_previous", "") or ""  # see PerFrameStage.wants_previous
+    previous: pd.DataFrame | None = None  # the stage's output for the last processed frame
     try:
         for i in task.frames:
             label = source.label(i) if source is not None else f"frame {i}"
@@ -94,6 +98,8 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
                 image = prepare_image(source.read(i), ctx.experiment) if source else None
                 tables = {name: df[df["frame"] == i].reset_index(drop=True)
                           for name, df in task.tables.items()}
+                if wants and previous is not None:
+                    tables[f"{wants}_previous"] = previous
                 part = stage.process_frame(FrameData(i, image, tables, label), ctx)
             except DataError as exc:
                 err = _frame_error(exc, i, label)
@@ -113,6 +119,8 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
                                  f"{type(part).__name__}, not a DataFrame", plugin=stage.name,
                                  stage=task.step or stage.family, frame=i)
             parts.append(part)
+            if wants:
+                previous = part
     finally:
         if source is not None:
             source.close()

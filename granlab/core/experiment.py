@@ -100,6 +100,8 @@ class Optics(_Strict):
     fringe_constant_n_per_m: float | None = Field(None, gt=0, description="f_sigma, N/m")
     field: Literal["dark", "bright"] = "dark"
     calibration: str | None = Field(None, description="calibration file (granlab calibrate)")
+    blur_px: float | None = Field(None, ge=0, description="Gaussian blur of the optics "
+                                  "(standard deviation), px; unset = none")
 
 
 class Timing(_Strict):

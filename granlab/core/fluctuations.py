@@ -5,6 +5,14 @@ pixels of a ring of width 0.57 d (the paper; its printed formula misses the squa
 ``F_norm = F / <I>`` with ``<I>`` the mean fringe intensity of all particle pixels over
 all frames. Streamed: each frame gives per-ring sums (count, Σ I, Σ I²), merged by
 addition, so the image stack is never held in memory. See docs/stages/fluctuations.md.
+
+Uncertainty: the sums are kept per block of ``sem_block_frames`` consecutive frames;
+``conclude`` splits the blocks into ``sem_groups`` contiguous groups and adds, per ring,
+the delete-one-group jackknife replicates of F and F_norm (``F_jk<g>``, ``F_norm_jk<g>``)
+and their standard errors (``F_sem``, ``F_norm_sem``). :func:`fluctuation_fit` refits the
+line on every replicate, so ``mae_sem`` carries the correlations between rings (a common
+brightness change of a group of frames moves all rings together and cancels in the MAE),
+and ``mae_noise`` is the MAE that noise of that size alone gives around the line.
 """
 
 from __future__ import annotations
@@ -46,6 +54,12 @@ class FluctuationOptions(StageOptions):
         "min(5 d, 0.4 x gap) (the paper sees wall effects up to ~5 d)", unit="d", gt=0)
     excess_stop_from_outer_d: float = option(
         0.0, "excess region ends this far from the outer wall", unit="d", ge=0)
+    sem_block_frames: int = option(
+        5, "frames per block of the ring sums kept for the standard errors (consecutive "
+        "frame indices)", unit="frames", ge=1)
+    sem_groups: int = option(
+        8, "contiguous groups of blocks of the delete-one-group jackknife (fewer if there "
+        "are fewer blocks; < 2: no standard errors)", ge=1)
 
 
 def _edges(experiment: Experiment, opt: FluctuationOptions) -> np.ndarray:
@@ -110,7 +124,8 @@ class FluctuationStage(PerFrameStage):
         return pd.DataFrame({
             "frame": frame.frame, "ring": np.arange(len(r)), "r": r,
             "dr": r - exp.geometry.inner_radius_m, "count": count, "sum": s1, "sumsq": s2,
-            "sum_fstd": fstd, "sum_fstd2": fstd**2, "n_frames": 1})
+            "sum_fstd": fstd, "sum_fstd2": fstd**2, "n_frames": 1,
+            "block": int(frame.frame) // self.options.sem_block_frames})
 
     def _disk_mask(self, frame: FrameData, exp: Experiment, shape, row0, col0) -> np.ndarray:
         t = frame.tables.get("trajectories")
@@ -131,7 +146,9 @@ class FluctuationStage(PerFrameStage):
         if not parts:
             return pd.DataFrame()
         cat = pd.concat(parts, ignore_index=True)
-        g = cat.groupby("ring", sort=True)
+        if "block" not in cat.columns:
+            cat["block"] = 0
+        g = cat.groupby(["block", "ring"], sort=True)
         out = g[list(_SUMS)].sum()
         out.insert(0, "frame", g["frame"].min())
         out["r"], out["dr"] = g["r"].first(), g["dr"].first()
@@ -140,23 +157,64 @@ class FluctuationStage(PerFrameStage):
     def conclude(self, table: pd.DataFrame, ctx: StageContext) -> pd.DataFrame:
         if table is None or not len(table):
             raise DataError("no fluctuation ring sums to conclude", stage="fluctuations")
-        m = self.merge([table])
+        blocks = self.merge([table])
+        m = blocks.groupby("ring", sort=True).agg(
+            {**{k: "sum" for k in _SUMS}, "r": "first", "dr": "first"}).reset_index()
         n = m["count"].to_numpy(float)
         s1, s2 = m["sum"].to_numpy(float), m["sumsq"].to_numpy(float)
         nf = m["n_frames"].to_numpy(float)
         with np.errstate(invalid="ignore", divide="ignore"):
-            var = np.maximum(s2 - s1 * s1 / n, 0.0) / (n - 1)
-            mean_all = s1.sum() / n.sum()
             fbar = m["sum_fstd"].to_numpy(float) / nf
             fsd = np.sqrt(np.maximum(m["sum_fstd2"].to_numpy(float) / nf - fbar**2, 0.0))
-        F = np.where(n > 1, np.sqrt(var), np.nan)
+        F, mean_all = _f_of_sums(n, s1, s2)
+        reps = _jackknife(blocks, m["ring"].to_numpy(), n, s1, s2, self.options.sem_groups)
         out = pd.DataFrame({
             "dr": m["dr"].to_numpy(float), "F": F, "F_norm": F / mean_all,
             "n_pixels": np.rint(n / np.maximum(nf, 1)).astype(np.int64),
             "r": m["r"].to_numpy(float), "mean_intensity": s1 / np.maximum(n, 1),
             "mean_particle_intensity": mean_all, "F_frame_mean": fbar, "F_frame_std": fsd,
             "n_frames": nf.astype(np.int64)})
+        for col, r in (("F", reps[0]), ("F_norm", reps[1])):
+            out[f"{col}_sem"] = _jk_sem(r) if len(r) else np.nan
+            for g, rep in enumerate(r):
+                out[f"{col}_jk{g}"] = rep
         return validate_table(out, "fluctuation_profile", stage="fluctuations")
+
+
+def _f_of_sums(n: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> tuple[np.ndarray, float]:
+    """F per ring (NaN below 2 pixels) and the mean particle intensity <I>."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = np.maximum(s2 - s1 * s1 / n, 0.0) / (n - 1)
+        mean_all = float(s1.sum() / n.sum())
+    return np.where(n > 1, np.sqrt(var), np.nan), mean_all
+
+
+def _jackknife(blocks: pd.DataFrame, rings: np.ndarray, n: np.ndarray, s1: np.ndarray,
+               s2: np.ndarray, groups: int) -> tuple[list, list]:
+    """Delete-one-group jackknife replicates of F and F_norm per ring: ``groups``
+    contiguous groups of blocks (none with fewer than 2 blocks)."""
+    ids = np.unique(blocks["block"].to_numpy())
+    g_n = min(groups, ids.size)
+    if g_n < 2:
+        return [], []
+    pos = np.searchsorted(rings, blocks["ring"].to_numpy())
+    grp = np.searchsorted(ids, blocks["block"].to_numpy()) * g_n // ids.size
+    reps_f, reps_n = [], []
+    for k in range(g_n):
+        sel = grp == k
+        dn, d1, d2 = (np.bincount(pos[sel], blocks[c].to_numpy(float)[sel], rings.size)
+                      for c in ("count", "sum", "sumsq"))
+        f, mean_all = _f_of_sums(n - dn, s1 - d1, s2 - d2)
+        reps_f.append(f)
+        reps_n.append(f / mean_all)
+    return reps_f, reps_n
+
+
+def _jk_sem(reps) -> np.ndarray:
+    """Jackknife standard error from delete-one replicates (axis 0)."""
+    a = np.asarray(reps, float)
+    g = a.shape[0]
+    return np.sqrt((g - 1) / g * np.sum((a - a.mean(axis=0)) ** 2, axis=0))
 
 
 def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
@@ -196,9 +254,12 @@ def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
                           field="fluctuations.options.excess_from_outer_d")
     slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
     pred = icpt + slope_d * x
+    reps = [profile[c].to_numpy(float) for c in _jk_columns(profile, col)]
+    mae_sem, mae_noise = _mae_uncertainty(x, y, reps, fit, exc)
     return {
         "slope": float(slope_d / d), "slope_per_d": float(slope_d), "intercept": float(icpt),
         "mae": float(np.mean(np.abs(pred[exc] - y[exc]))),
+        "mae_sem": mae_sem, "mae_noise": mae_noise,
         "excess_mean": float(np.mean(y[exc] - pred[exc])),
         "rmse_fit": float(np.sqrt(np.mean((pred[fit] - y[fit]) ** 2))),
         "inner_region_d": [float(inner[0]), float(inner[1])],
@@ -206,3 +267,42 @@ def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
         "n_fit": int(fit.sum()), "n_excess": int(exc.sum()), "column": col,
         "diameter_m": float(d),
     }
+
+
+def _jk_columns(profile: pd.DataFrame, col: str) -> list[str]:
+    out, g = [], 0
+    while f"{col}_jk{g}" in profile.columns:
+        out.append(f"{col}_jk{g}")
+        g += 1
+    return out
+
+
+def _line_mae(x: np.ndarray, ys: np.ndarray, fit: np.ndarray, exc: np.ndarray) -> np.ndarray:
+    """MAE of each row of ``ys`` (m, n) about its own line fitted over ``fit``."""
+    xf = x[fit]
+    xm = xf.mean()
+    yf = ys[:, fit]
+    c = ((xf - xm) * (yf - yf.mean(axis=1, keepdims=True))).sum(axis=1) / ((xf - xm) ** 2).sum()
+    a = yf.mean(axis=1) - c * xm
+    return np.abs(ys[:, exc] - (a[:, None] + c[:, None] * x[None, exc])).mean(axis=1)
+
+
+def _mae_uncertainty(x: np.ndarray, y: np.ndarray, reps: list[np.ndarray], fit: np.ndarray,
+                     exc: np.ndarray) -> tuple[float | None, float | None]:
+    """(jackknife standard error of the MAE, MAE of the fitted line plus the replicates'
+    noise alone); None without replicates. The noise draws are the jackknife deviations
+    scaled by √(G−1), which have the jackknife covariance between rings."""
+    if len(reps) < 2:
+        return None, None
+    r = np.asarray(reps, float)
+    use = fit | exc
+    if not np.all(np.isfinite(r[:, use])):
+        return None, None
+    g = r.shape[0]
+    maes = _line_mae(x, r, fit, exc)
+    mae_sem = float(np.sqrt((g - 1) / g * np.sum((maes - maes.mean()) ** 2)))
+    slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
+    line = icpt + slope_d * x
+    dev = np.sqrt(g - 1) * (r - r.mean(axis=0))
+    noise = float(np.mean(_line_mae(x, line[None, :] + dev, fit, exc)))
+    return mae_sem, noise

@@ -11,7 +11,11 @@ Method (DESIGN.md §5, the paper's "flow profile" paragraph):
    means with ``sem: frames``), one-component variance ``dv2``;
 3. γ̇ = ½(∂v/∂r − v/r) by the spectral derivative of
    :mod:`granlab.core.kernels.kinematics`, its standard error propagated linearly;
-4. ``v_slip``: mean of the ``slip_bins`` non-empty rings nearest the outer wall.
+4. ``v_slip``: mean of the ``slip_bins`` non-empty rings nearest the outer wall; its
+   standard error ``v_slip_sem`` from the scatter of that mean between ``slip_sem_blocks``
+   blocks of consecutive frames (the near-wall speed is correlated over many frames, so
+   the standard error of the particle speeds, kept as ``v_slip_sem_samples``, is far too
+   small: docs/twin.md).
 
 A table whose ``attrs["geometry_fit"]`` holds a fitted annulus (``centre_px: fit``,
 written by the table readers and the detector) is analysed with that centre and wall
@@ -51,6 +55,9 @@ class KinematicsOptions(StageOptions):
         "paper's error bars) or from the scatter of per-frame-pair ring means ('frames')")
     min_samples: int = option(2, "rings with fewer velocity samples are reported empty",
                               ge=1)
+    slip_sem_blocks: int = option(
+        8, "blocks of consecutive frames whose scatter gives the standard error of v_slip "
+        "(1: the standard error of the particle speeds instead)", ge=1)
 
 
 def apply_geometry_fit(experiment: Experiment, fit: dict[str, Any] | None) -> Experiment:
@@ -156,7 +163,36 @@ def velocity_profile(trajectories: pd.DataFrame, experiment: Experiment,
     })
     prof = validate_table(prof, "velocity_profile", stage="kinematics")
     summary = _summary(prof, opts, exp, width, len(v), fit)
+    summary.update(_slip_sem_blocks(r_mid, v, f0, edges, prof, opts,
+                                    summary["v_slip_sem_m_s"]))
     return prof, summary
+
+
+def _slip_sem_blocks(r_mid, v, f0, edges, prof: pd.DataFrame, opts: KinematicsOptions,
+                     sem_samples: float) -> dict[str, Any]:
+    """v_slip's standard error from ``slip_sem_blocks`` blocks of consecutive frames
+    (unchanged, the particle-speed one, when fewer than 2 blocks have all slip rings)."""
+    out: dict[str, Any] = {"v_slip_sem_samples_m_s": sem_samples, "v_slip_sem_blocks": 0}
+    ok = np.flatnonzero(np.isfinite(prof["v_theta"].to_numpy()))[-opts.slip_bins:]
+    if opts.slip_sem_blocks < 2 or not len(ok):
+        return out
+    frames = np.unique(f0)
+    nb = min(opts.slip_sem_blocks, frames.size)
+    if nb < 2:
+        return out
+    block = np.searchsorted(frames, f0) * nb // frames.size
+    slips = []
+    for b in range(nb):
+        sel = block == b
+        st = ring_profile(r_mid[sel], v[sel], edges)
+        m = st["mean"][ok]
+        if np.isfinite(m).all():
+            slips.append(float(m.mean()))
+    if len(slips) < 2:
+        return out
+    sem = float(np.std(slips, ddof=1) / np.sqrt(len(slips)))
+    return {"v_slip_sem_samples_m_s": sem_samples, "v_slip_sem_m_s": sem,
+            "v_slip_sem_blocks": len(slips)}
 
 
 def _summary(prof: pd.DataFrame, opts: KinematicsOptions, exp: Experiment, width: float,

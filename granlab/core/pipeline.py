@@ -241,8 +241,9 @@ class Engine:
         out = run_per_frame(
             stage, ctx, step=step, table=table, frames=frames, tables=tables, key=key,
             store=self.store, executor=self.executor, registry=self.registry,
-            chunk_size=self.chunk_size(len(frames)), skip_bad_frames=self.cfg.skip_bad_frames,
-            progress=self.progress, label=f"{step} [{stage.name}] {st.name}",
+            chunk_size=self.chunk_size(len(frames), stage),
+            skip_bad_frames=self.cfg.skip_bad_frames, progress=self.progress,
+            label=f"{step} [{stage.name}] {st.name}",
         )
         st.experiment = ctx.experiment  # a stage may resolve e.g. the centre in prepare()
         if out.bad_frames:
@@ -251,11 +252,14 @@ class Engine:
         self.store.drop_chunks(key)
         return out.table
 
-    def chunk_size(self, n_frames: int) -> int:
+    def chunk_size(self, n_frames: int, stage: Any = None) -> int:
         """``run.chunk_size``, smaller when that would leave workers idle: with W workers
-        a stage of n frames is cut into at least W chunks (never below one frame)."""
+        a stage of n frames is cut into at least W chunks (never below one frame).
+        A stage that warm-starts from the previous frame (``wants_previous``) always gets
+        ``run.chunk_size``: its results depend on the chunk boundaries, which must not
+        depend on the executor."""
         workers = max(int(getattr(self.executor, "workers", 1) or 1), 1)
-        if workers == 1:
+        if workers == 1 or getattr(stage, "wants_previous", ""):
             return self.cfg.chunk_size
         return max(1, min(self.cfg.chunk_size, -(-n_frames // workers)))
 

@@ -1,7 +1,8 @@
 """The slip step: fit a slip predictor across walls, validate it leave-one-wall-out.
 
-For every experiment of a run the table ``experiment, mae, v_slip, v_slip_sem`` is built
-from ``results.json`` (``fluctuations.mae``, ``kinematics.v_slip_m_s``). The predictor is
+For every experiment of a run the table ``experiment, mae, mae_sem, v_slip, v_slip_sem``
+is built from ``results.json`` (``fluctuations.mae``/``mae_sem``,
+``kinematics.v_slip_m_s``/``v_slip_sem_m_s``). The predictor is
 fitted on all walls; then, for each wall, it is fitted on the others and predicts that
 wall's slip (leave-one-out, LOO). The chosen rheology model (fitted parameters of the
 run, default ``nonlocal-kk``) is run with the predicted slip and the wall's own stress
@@ -31,11 +32,14 @@ SLIP_FACTOR = 1.5  # target: LOO slip within this factor of the measured one
 RMSE_FACTOR = 2.0  # target: LOO RMSE(log v) within this factor of the measured-slip one
 
 
-class SlipOptions(StageOptions):
-    """Options of the slip step (``stages.slip_predictor`` of the pipeline config)."""
+class SlipValidationOptions(StageOptions):
+    """How the slip step validates a predictor (leave-one-wall-out).
 
-    plugin: str = option("fluctuation-log", "slip predictor plugin")
-    options: dict[str, Any] = option({}, "options of the slip predictor plugin")
+    A predictor plugin whose ``Options`` inherit these fields lets a config set them in
+    ``stages.slip_predictor.options`` (e.g. ``refit_model: true``);
+    :func:`coerce_options` lifts them from there into :class:`SlipOptions`.
+    """
+
     model: str = option("nonlocal-kk", "rheology model run with the predicted slip "
                         "(falls back to the first fitted model if the run lacks it)")
     loo: bool = option(True, "leave-one-wall-out validation")
@@ -49,6 +53,30 @@ class SlipOptions(StageOptions):
         "count as that floor in the RMSE of ln v", gt=0, lt=1)
     curve_points: int = option(64, "points of the fitted relation stored for the report",
                                ge=2)
+
+
+class SlipOptions(SlipValidationOptions):
+    """Options of the slip step (``stages.slip_predictor`` of the pipeline config)."""
+
+    plugin: str = option("fluctuation-log", "slip predictor plugin")
+    options: dict[str, Any] = option({}, "options of the slip predictor plugin")
+
+
+_VALIDATION_FIELDS = tuple(SlipValidationOptions.model_fields)
+
+
+def _lift_validation(data: dict[str, Any]) -> dict[str, Any]:
+    """Validation fields set to a non-default value in the plugin options become
+    SlipOptions fields, unless the caller gives them at the top level."""
+    inner = data.get("options")
+    if not isinstance(inner, Mapping):
+        return data
+    for name in _VALIDATION_FIELDS:
+        if name in inner and name not in data:
+            default = SlipValidationOptions.model_fields[name].default
+            if inner[name] != default:
+                data[name] = inner[name]
+    return data
 
 
 def _config_models(config: Mapping[str, Any] | None) -> list[str]:
@@ -83,6 +111,7 @@ def coerce_options(options: Any, config: Mapping[str, Any] | None = None) -> Sli
                 else dict(opts or {})}
     else:
         data = dict(options)
+    data = _lift_validation(data)
     models = _config_models(config)
     if "models" in data:  # the pipeline passes the configured model names along
         models = [str(m) for m in data.pop("models") or []] or models
@@ -92,19 +121,28 @@ def coerce_options(options: Any, config: Mapping[str, Any] | None = None) -> Sli
 
 
 # -- the per-experiment table ---------------------------------------------------
+SLIP_COLUMNS = ["experiment", "mae", "mae_sem", "v_slip", "v_slip_sem"]
+
+
+def _num(value: Any) -> float:
+    return float("nan") if value is None else float(value)
+
+
 def slip_table(run: Any) -> pd.DataFrame:
-    """``experiment, mae, v_slip, v_slip_sem`` for every experiment with both numbers."""
+    """``experiment, mae, mae_sem, v_slip, v_slip_sem`` for every experiment with both
+    numbers (the standard errors NaN where the results do not give them)."""
     rows = []
     for exp in run.experiments:
         res = run.results(exp) or {}
-        mae = (res.get("fluctuations") or {}).get("mae")
+        fl = res.get("fluctuations") or {}
         kin = res.get("kinematics") or {}
-        v = kin.get("v_slip_m_s")
+        mae, v = fl.get("mae"), kin.get("v_slip_m_s")
         if mae is None or v is None:
             continue
-        rows.append({"experiment": str(exp), "mae": float(mae), "v_slip": float(v),
-                     "v_slip_sem": float(kin.get("v_slip_sem_m_s", float("nan")))})
-    return pd.DataFrame(rows, columns=["experiment", "mae", "v_slip", "v_slip_sem"])
+        rows.append({"experiment": str(exp), "mae": float(mae),
+                     "mae_sem": _num(fl.get("mae_sem")), "v_slip": float(v),
+                     "v_slip_sem": _num(kin.get("v_slip_sem_m_s"))})
+    return pd.DataFrame(rows, columns=SLIP_COLUMNS)
 
 
 def _create_predictor(registry: Any, opts: SlipOptions):

@@ -128,7 +128,7 @@ def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any
     model = registry.create("rheology_model", name, _model_options(run, name, fit),
                             where=f"models.{name}.options")
     notes: dict[str, Any] = {"params": params, "refit": bool(opts.refit_model),
-                             "requested": opts.model, "skipped_walls": {}}
+                             "requested": opts.model, "skipped_walls": {}, "loo_params": {}}
     rows = []
     meas_slip = dict(zip(per_wall["experiment"], per_wall["v_slip"]))
     loo_slip = dict(zip(per_wall["experiment"], per_wall["v_slip_loo"]))
@@ -142,7 +142,12 @@ def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any
         if opts.refit_model:
             others = [experiment_data(run, e, meas_slip[e]) for e in per_wall["experiment"]
                       if e != exp]
-            p = _refit(run, registry, model, [o for o in others if o is not None])
+            try:
+                p = _refit(run, registry, model, [o for o in others if o is not None])
+            except GranlabError as exc:
+                notes["skipped_walls"][exp] = f"refit without this wall failed: {exc}"
+                continue
+            notes["loo_params"][exp] = p
         vel = d_ref.velocity.sort_values("r")
         r = vel["r"].to_numpy(float)
         try:

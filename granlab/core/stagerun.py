@@ -135,7 +135,10 @@ def read_provided_table(registry: Any, experiment: Any, table: str) -> tuple[pd.
         raise ConfigError(f"{where}.path: no such file {path}", path=str(experiment.yaml_path),
                           field=f"{where}.path")
     readers = [c for c in registry.readers("table") if getattr(c, "produces", "") == table]
-    if spec.format not in ("auto", "parquet"):
+    if spec.format == "parquet":  # granlab's own schema, read as it is
+        df = read_table(path)
+        return validate_table(df, table, stage="inputs", plugin="parquet"), "parquet"
+    if spec.format != "auto":
         match = [c for c in readers if c.name == spec.format]
         if not match:
             known = ", ".join(sorted(c.name for c in readers)) or "none"

@@ -124,6 +124,16 @@ class PerFrameStage(Stage):
     needs_image: ClassVar[bool] = True
     input_tables: ClassVar[tuple[str, ...]] = ()
     output_table: ClassVar[str] = ""
+    wants_previous: ClassVar[str] = ""
+    """Non-empty (e.g. ``"contacts"``): the stage wants its own output for the previous
+    frame, as ``FrameData.tables[wants_previous + "_previous"]`` (a warm start). Within a
+    chunk the frames are then processed in order and each one gets the rows the stage
+    returned for the previous processed frame of the chunk (the previous *solved* frame
+    when the step runs on every N-th frame; matching rows to tracked particles is the
+    stage's job); the first frame of a chunk gets none, so results depend on the chunk
+    boundaries, which the pipeline then takes from ``run.chunk_size`` alone (not from the
+    worker count) and puts in the step's cache key. A subclass may make it a property
+    (e.g. switched by an option); the machinery reads it on the instance."""
 
     def prepare(self, ctx: StageContext) -> None:
         """Called once, in the parent process, before any frame."""

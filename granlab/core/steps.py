@@ -183,6 +183,8 @@ def step_forces(eng: Engine, rec: dict) -> None:
             inputs = [st.keys[t] for t in solver.input_tables]
             step = eng.cfg.stage("force_solver").frame_step
             token = {**solver.cache_token(), "frame_step": step}
+            if getattr(solver, "wants_previous", ""):  # warm start: chunks shape results
+                token["chunk_size"] = eng.cfg.chunk_size
             key = stage_key("forces", token, [st.key, *inputs])
             cached = eng.cached(st.name, "contacts", key)
             if not cached:

@@ -231,3 +231,62 @@ def test_twin_frames_streamed_equals_reference(twin_frames):
     dprof = dst.conclude(dst.merge(parts), ctx)
     both = ok & np.isfinite(dprof["F"].to_numpy())
     assert np.allclose(dprof["F"].to_numpy()[both], F[both], rtol=0.2)
+
+
+def _noisy_runs(n_runs, excess, seed=7, n_frames=16):
+    """Independent runs of frames whose pixels share, per frame, a common brightness
+    change (all rings together) and a per-ring one; ``excess`` adds per-ring noise in
+    the last 3 d (a wall excess). Returns the profiles."""
+    exp = experiment()
+    shape = (340, 345)
+    rng = np.random.default_rng(seed)
+    x_px, y_px, rad = disks(rng)
+    mask = KF.disk_mask(shape, x_px, y_px, rad, margin_px=0.0).astype(bool)
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    r = np.hypot(xx - 170.3, yy - 168.8) * PX
+    edges = RI + 0.57 * D * np.arange(18)
+    ring = np.clip(np.searchsorted(edges, r) - 1, 0, 16)
+    near = (RO - r) < 3 * D
+    profs = []
+    for _ in range(n_runs):
+        imgs = []
+        for _ in range(n_frames):
+            per_ring = rng.normal(0, 0.03, 17)[ring] * (1 + excess * near)
+            img = np.zeros(shape + (3,), np.float32)
+            img[..., 0] = np.where(mask, 0.8, 0.05)
+            img[..., 1] = np.where(mask, 0.4 + rng.normal(0, 0.1) + per_ring
+                                   + rng.normal(0, 0.01, shape), 0.0)
+            imgs.append(img)
+        st = FluctuationStage({"particle_threshold": 0.4, "sem_block_frames": 2})
+        profs.append(run(st, imgs, exp)[1])
+    return exp, profs
+
+
+def test_jackknife_sem_matches_run_to_run_scatter():
+    """F_sem and mae_sem (delete-one-group jackknife) predict the scatter between
+    independent runs when the frames, not the pixels, are the independent samples, and
+    the common brightness change of a frame (which moves all rings together and cancels
+    in the MAE) does not inflate mae_sem."""
+    exp, profs = _noisy_runs(16, excess=1.5)
+    opt = FluctuationOptions(fit_start_d=1.0, excess_from_outer_d=3.0)
+    F = np.array([p["F_norm"].to_numpy() for p in profs])
+    sems = np.array([p["F_norm_sem"].to_numpy() for p in profs])
+    ratio = np.nanmean(sems, axis=0) / np.std(F, axis=0, ddof=1)
+    good = np.isfinite(ratio)
+    assert good.sum() >= 5 and 0.6 < np.median(ratio[good]) < 1.6
+    fits = [fluctuation_fit(p, exp, opt) for p in profs]
+    maes = np.array([f["mae"] for f in fits])
+    est = np.mean([f["mae_sem"] for f in fits])
+    assert 0.6 < est / np.std(maes, ddof=1) < 1.6
+    assert all(p.filter(like="F_norm_jk").shape[1] == 8 for p in profs)
+
+
+def test_mae_noise_is_the_mae_of_noise_alone():
+    """Without any wall excess the measured MAE is noise: mae_noise predicts it."""
+    exp, profs = _noisy_runs(10, excess=0.0, seed=3)
+    opt = FluctuationOptions(fit_start_d=1.0, excess_from_outer_d=3.0)
+    fits = [fluctuation_fit(p, exp, opt) for p in profs]
+    ratio = np.mean([f["mae"] for f in fits]) / np.mean([f["mae_noise"] for f in fits])
+    assert 0.6 < ratio < 1.6
+    bare = profs[0][["dr", "F", "F_norm", "n_pixels"]]
+    assert fluctuation_fit(bare, exp, opt)["mae_sem"] is None

@@ -195,6 +195,29 @@ def test_comparison_with_reference_run(built, tmp_path):
         build_report(run_dir, reg)  # leave the shared fixture as it was
 
 
+
+def test_report_command_keeps_the_manifest_reference(built, tmp_path):
+    from granlab.core.api import report
+
+    run_dir, _, reg = built
+    ref_dir = make_run(tmp_path / "truth", seed=12)
+    copy = tmp_path / "image-run"
+    shutil.copytree(run_dir, copy)
+    manifest_path = copy / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    manifest["reference"] = str(ref_dir)
+    manifest_path.write_text(json.dumps(manifest))
+    with pytest.warns(RuntimeWarning):
+        run_slip(open_run(ref_dir), reg, SlipOptions(model="toy-decay"))
+        build_report(ref_dir, reg)
+        out = report(copy, reg)  # what `granlab report RUN_DIR` runs
+    doc = json.loads((out / "report.json").read_text())
+    assert "comparison" in doc and doc["comparison"]["values"]
+    shutil.rmtree(ref_dir / "report")  # reference gone: the report renders without it
+    with pytest.warns(RuntimeWarning):
+        out = report(copy, reg)
+    assert "comparison" not in json.loads((out / "report.json").read_text())
+
 def test_small_run_without_models(tmp_path):
     """Two walls and no fitted model: the slip step is skipped, the report still builds."""
     run_dir = make_run(tmp_path / "small", n_walls=2, with_model=False)

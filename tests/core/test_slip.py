@@ -28,7 +28,7 @@ def slip_run(tmp_path_factory, reg):
     run_dir = make_run(tmp_path_factory.mktemp("run"))
     run = open_run(run_dir)
     result = run_slip(run, reg, SlipOptions(model="toy-decay",
-                                            options={"form": "semilog"}))
+                                            options={"form": "semilog", "weights": "none"}))
     return run_dir, run, result
 
 
@@ -214,3 +214,35 @@ def test_model_failure_on_one_wall_is_recorded(tmp_path):
     walls = {w["experiment"]: w for w in result["walls"]}
     assert walls["LO"].get("rmse_log_v_loo") is None and walls["SI"]["rmse_log_v_loo"] > 0
     assert walls["LO"]["v_slip_loo"] > 0
+
+
+def test_refit_model_from_plugin_options(tmp_path, reg):
+    """``refit_model`` set in the predictor's options (the config route) reaches the LOO,
+    which then refits the model on the five other walls for each left-out wall."""
+    o = coerce_options({"plugin": "fluctuation-log", "options": {"refit_model": True},
+                        "models": ["toy-decay"]})
+    assert o.refit_model and o.model == "toy-decay"
+    assert not coerce_options({"plugin": "fluctuation-log", "options": {}}).refit_model
+    run = open_run(make_run(tmp_path))
+    result = run_slip(run, reg, o)
+    notes = result["model"]
+    assert notes["refit"] and set(notes["loo_params"]) == set(WALLS)
+    # the toy profiles follow lam = 4 d on every wall (4 % noise): each refit recovers
+    # it, and each from different data
+    lams = [p["lam"] for p in notes["loo_params"].values()]
+    assert lams == pytest.approx([LAM_TRUE] * len(lams), rel=0.1)
+    assert len(set(lams)) == len(lams)
+
+
+def test_nonpositive_slip_is_censored(tmp_path, reg):
+    """A wall whose measured slip is <= 0 keeps every form available (it enters at its
+    detection limit) and is flagged; with ``nonpositive: drop`` it leaves the fit."""
+    run = open_run(make_run(tmp_path))
+    t = slip_table(run)
+    t.loc[1, "v_slip"] = -0.2 * t.loc[1, "v_slip"]
+    reg_p = reg.create("slip_predictor", "fluctuation-log", {})
+    fitted = reg_p.fit(t)
+    assert fitted["censored"] == [t.loc[1, "experiment"]]
+    assert set(fitted["forms"]) == {"semilog", "exp", "loglog"}
+    dropped = reg.create("slip_predictor", "fluctuation-log", {"nonpositive": "drop"}).fit(t)
+    assert dropped["dropped"] == [t.loc[1, "experiment"]] and dropped["n"] == 5

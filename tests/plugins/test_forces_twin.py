@@ -29,6 +29,7 @@ def twin_frame(tmp_path_factory):
 
 def test_twin_contacts_found_and_forces_recovered(twin_frame):
     exp, reg, frame, truth = twin_frame
+    assert exp.optics.blur_px == pytest.approx(0.8)  # the render blur, modelled by the fit
     # the twin's per-disk forces are not in torque balance (see the report): balance off
     stage = reg.get("force_solver", "photoelastic")({"balance_weight": 0.0, "restarts": 1})
     ctx = StageContext(experiment=exp)

@@ -156,6 +156,11 @@ def test_trackpy_csv_and_parquet(tmp_path):
         TrackpyTableReader().read_table(feats, exp)
     assert (TrackpyFeaturesReader().read_table(feats, exp)["particle"] == -1).all()
 
+    # a native granlab table (x_px plus x, y in metres) is not a trackpy table
+    native = TrackpyTableReader().read_table(tmp_path / "t.parquet", exp)
+    native.to_parquet(tmp_path / "native.parquet")
+    assert not TrackpyTableReader.can_read(tmp_path / "native.parquet")
+
 
 def test_fit_annulus_wall_rows_and_cloud():
     rng = np.random.default_rng(3)

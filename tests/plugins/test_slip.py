@@ -123,3 +123,35 @@ def test_two_walls_exact_line_without_interval():
     out = p.predict(fitted, pd.DataFrame({"experiment": ["x"], "mae": [0.02]}))
     assert out["v_slip_pred"].iloc[0] == pytest.approx(_truth("semilog", np.array([0.02]))[0])
     assert np.isnan(out["v_slip_lo"].iloc[0]) and np.isnan(out["v_slip_hi"].iloc[0])
+
+
+def test_weighted_fit_discounts_an_uncertain_wall():
+    """weights: sem — a wall with a large v_slip_sem barely moves the line, while OLS
+    follows it; a wall's MAE error widens its prediction interval."""
+    v = _truth("loglog", MAE) * np.exp(np.random.default_rng(3).normal(0, 0.02, MAE.size))
+    v[2] *= 4.0  # an outlier ...
+    sem = 0.02 * v
+    sem[2] = 3.0 * v[2]  # ... that says it is uncertain
+    t = _table(v).assign(v_slip_sem=sem, mae_sem=0.0)
+    w = FluctuationLogPredictor({"form": "loglog", "weights": "sem"})
+    fw = w.fit(t)
+    fo = FluctuationLogPredictor({"form": "loglog"}).fit(t)
+    assert fw["forms"]["loglog"]["weighted"] and not fo["forms"]["loglog"]["weighted"]
+    assert fw["forms"]["loglog"]["c"] == pytest.approx(-1.1, abs=0.05)
+    assert abs(fo["forms"]["loglog"]["c"] + 1.1) > 2 * abs(fw["forms"]["loglog"]["c"] + 1.1)
+    x0 = pd.DataFrame({"experiment": ["a", "b"], "mae": [0.02, 0.02], "mae_sem": [0.0, 0.01]})
+    p = w.predict(fw, x0)
+    assert p["v_slip_hi"].iloc[1] / p["v_slip_lo"].iloc[1] > \
+        p["v_slip_hi"].iloc[0] / p["v_slip_lo"].iloc[0]
+
+
+def test_weighted_fit_recovers_intrinsic_scatter():
+    """ML intrinsic scatter on many walls with known measurement errors."""
+    rng = np.random.default_rng(11)
+    mae = np.geomspace(0.004, 0.09, 400)
+    meas = rng.uniform(0.05, 0.3, mae.size)  # per-wall error in ln v
+    lnv = -11.0 - 1.1 * np.log(mae) + rng.normal(0, 0.2, mae.size) + rng.normal(0, meas)
+    v = np.exp(lnv)
+    fit = fit_line("loglog", mae, v, v_sem=meas * v)
+    assert fit.weighted and fit.sigma_int == pytest.approx(0.2, rel=0.15)
+    assert fit.c == pytest.approx(-1.1, abs=3 * fit.c_se)

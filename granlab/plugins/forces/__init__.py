@@ -19,6 +19,7 @@ from granlab.core.schemas import validate_table
 from granlab.core.stages import ForceSolver as _ForceSolver
 from granlab.core.stages import FrameData, StageContext
 
+from .calibrate import disk_constants
 from .contacts import box_from_disks, detect_contacts
 from .frame import solve_frame
 from .gsq import g2_initial_guess
@@ -53,13 +54,21 @@ def load_calibration(experiment) -> dict:
     p = experiment.resolve(path) if experiment.directory else path
     try:
         text = open(p).read()
-        return json.loads(text) if str(p).endswith(".json") else yaml.safe_load(text)
+        cal = json.loads(text) if str(p).endswith(".json") else yaml.safe_load(text)
     except (OSError, ValueError, yaml.YAMLError) as exc:
         raise ConfigError(f"cannot read calibration file: {exc}", path=str(p),
                           field="optics.calibration") from None
+    if cal is None:
+        return {}
+    if not isinstance(cal, dict):
+        raise ConfigError("calibration file is not a mapping", path=str(p),
+                          field="optics.calibration")
+    return cal
 
 
 def fringe_constant(experiment, override: float | None) -> float:
+    """The one f_sigma (N/m): the option, else ``optics.fringe_constant_n_per_m``, else the
+    calibration file's global value (else the median of its per-size values)."""
     if override:
         return float(override)
     if experiment.optics.fringe_constant_n_per_m:
@@ -67,9 +76,42 @@ def fringe_constant(experiment, override: float | None) -> float:
     cal = load_calibration(experiment)
     if cal.get("f_sigma_n_per_m"):
         return float(cal["f_sigma_n_per_m"])
+    sizes = [e.get("f_sigma_n_per_m") for e in (cal.get("size_classes") or {}).values()
+             if isinstance(e, dict)]
+    per = np.array([v for v in sizes if isinstance(v, int | float) and v > 0], float)
+    if per.size and np.isfinite(per).any():
+        return float(np.nanmedian(per))
     raise ConfigError("no fringe constant: set optics.fringe_constant_n_per_m or "
                       "optics.calibration (granlab calibrate)",
                       field="optics.fringe_constant_n_per_m", path=str(experiment.yaml_path))
+
+
+def disk_calibration(experiment, disks: pd.DataFrame,
+                     override: float | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per-disk f_sigma (N/m) and calibrated ``g2_per_load`` (None: none calibrated).
+
+    f_sigma: the option ``fringe_constant_n_per_m``, else ``optics.fringe_constant_n_per_m``
+    (one value for every disk), else the calibration file's constant of each disk's size
+    class (``size_class`` of the trajectories, an index into
+    ``particles.diameters_m``; :func:`~granlab.plugins.forces.calibrate.size_entries`),
+    falling back to the file's global value. ``g2_per_load`` likewise from the file
+    (NaN entries: the kernel's own G^2 curve for that disk).
+    """
+    n = len(disks)
+    cal = load_calibration(experiment)
+    sc = disks["size_class"].to_numpy() if "size_class" in disks else np.full(n, -1)
+    diameters = experiment.particles.diameters_m
+    fixed = override or experiment.optics.fringe_constant_n_per_m
+    if fixed:
+        fs = np.full(n, float(fixed))
+    else:
+        fs = disk_constants(cal, diameters, sc, "f_sigma_n_per_m")
+        if not np.isfinite(fs).all():
+            fs = np.where(np.isfinite(fs), fs, fringe_constant(experiment, None))
+    g2 = disk_constants(cal, diameters, sc, "g2_per_load") if cal else None
+    if g2 is not None and not np.isfinite(g2).any():
+        g2 = None
+    return fs, g2
 
 
 def _frame_inputs(frame: FrameData, ctx: StageContext, plugin: str):
@@ -107,7 +149,7 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "1"
+    version = "2"  # 2: warm start through the pipeline, per-size calibration
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -126,12 +168,26 @@ class PhotoelasticSolver(_ForceSolver):
         max_residual: float = option(0.55, "relative residual above which a disk is flagged "
                                      "converged = false", "")
         alpha_max: float = option(1.2, "bound on |alpha|", "rad")
+        blur_px: float | None = option(None, "Gaussian blur of the optics modelled in the fit "
+                                       "(standard deviation; None: optics.blur_px, else 0)",
+                                       "px")
         fit_intensity: bool = option(True, "fit a per-disk intensity scale and offset", "")
         reconcile_balance: float = option(1.0, "weight of disk balance in the third-law "
                                           "reconciliation", "")
         fringe_constant_n_per_m: float | None = option(None, "override f_sigma", "N/m")
+        warm_start: bool = option(False, "start each disk from its previous solved frame's "
+                                  "solution (same tracked neighbours); the pipeline then "
+                                  "solves each chunk's frames in order (the first cold) "
+                                  "and keeps run.chunk_size chunks whatever the workers", "")
         figure_frame: int = option(0, "frame whose force-network figure is written to "
                                    "RUN_DIR/experiments/<name>/figures (-1: none)", "")
+
+    @property
+    def wants_previous(self) -> str:
+        """``"contacts"`` with ``warm_start`` on: the pipeline then passes the previous
+        solved frame of the chunk as ``FrameData.tables["contacts_previous"]`` (a table
+        a caller passes there is used whatever the option)."""
+        return "contacts" if self.options.warm_start else ""
 
     def prepare(self, ctx: StageContext) -> None:
         fringe_constant(ctx.experiment, self.options.fringe_constant_n_per_m)
@@ -141,7 +197,14 @@ class PhotoelasticSolver(_ForceSolver):
         return SolverSettings(dark=experiment.optics.field == "dark",
                               fit_intensity=o.fit_intensity, balance_weight=o.balance_weight,
                               max_iter=o.max_iter, alpha_max=o.alpha_max,
-                              restart_residual=o.restart_residual, n_restarts=o.restarts)
+                              restart_residual=o.restart_residual, n_restarts=o.restarts,
+                              blur_px=self.blur_px(experiment))
+
+    def blur_px(self, experiment) -> float:
+        """The optics blur (px) modelled in the fit: the option, else ``optics.blur_px``."""
+        if self.options.blur_px is not None:
+            return float(self.options.blur_px)
+        return float(getattr(experiment.optics, "blur_px", None) or 0.0)
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
         disks, fringe = _frame_inputs(frame, ctx, self.name)
@@ -150,14 +213,14 @@ class PhotoelasticSolver(_ForceSolver):
                                   "f_n", "f_t", "x_c", "y_c", "residual", "converged"]),
                                   "contacts", stage="forces")
         exp = ctx.experiment
-        unit = fringe_constant(exp, self.options.fringe_constant_n_per_m) * exp.optics.pixel_size_m
-        cal = load_calibration(exp)
         o = self.options
+        f_sigma, g2_per_load = disk_calibration(exp, disks, o.fringe_constant_n_per_m)
+        unit = f_sigma * exp.optics.pixel_size_m
         res = solve_frame(fringe, disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
                           disks["radius_px"].to_numpy(), _geometry(exp, disks), unit,
                           self.settings(exp), o.contact_tolerance, o.spot_fraction,
                           o.g2_threshold, o.rim_fraction, o.max_residual,
-                          cal.get("g2_per_load"), o.reconcile_balance,
+                          g2_per_load, o.reconcile_balance,
                           previous=frame.tables.get("contacts_previous"),
                           ids=disks["particle"].to_numpy())
         table = contacts_table(frame.frame, disks, res, exp)
@@ -176,7 +239,7 @@ class GSquaredSolver(_ForceSolver):
     contacts by spot G^2); directions along the normals (alpha = 0)."""
 
     name = "gsquared"
-    version = "1"
+    version = "2"  # 2: per-size calibration
     description = "G2-only force estimate per disk and per contact (screening)"
 
     class Options(StageOptions):
@@ -193,7 +256,8 @@ class GSquaredSolver(_ForceSolver):
         disks, fringe = _frame_inputs(frame, ctx, self.name)
         exp = ctx.experiment
         o = self.options
-        unit = fringe_constant(exp, o.fringe_constant_n_per_m) * exp.optics.pixel_size_m
+        f_sigma, g2_per_load = disk_calibration(exp, disks, o.fringe_constant_n_per_m)
+        unit = f_sigma * exp.optics.pixel_size_m
         x, y, r = (disks[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
         cl = detect_contacts(x, y, r, fringe, _geometry(exp, disks), o.contact_tolerance,
                              o.spot_fraction, o.g2_threshold)
@@ -203,10 +267,10 @@ class GSquaredSolver(_ForceSolver):
                                          np.asarray(fracs).reshape(-1, 2),
                                          [cl.beta[cl.of(i)] for i in range(len(x))],
                                          exp.optics.field, o.rim_fraction,
-                                         load_calibration(exp).get("g2_per_load"))
+                                         g2_per_load)
         f_side = np.zeros(cl.disk.size)
         for i in range(len(x)):
-            f_side[cl.of(i)] = guesses[i] * unit
+            f_side[cl.of(i)] = guesses[i] * unit[i]
         a_r, f_r = reconcile(cl.disk, cl.other, cl.beta, np.zeros_like(f_side), f_side,
                              np.ones_like(f_side), 0.0)
         res = {"disk": cl.disk, "other": cl.other, "beta": cl.beta, "alpha": np.zeros_like(f_r),

@@ -6,7 +6,10 @@ lab's CSV/Parquet with columns frame, x_px, y_px, radius_px, force_n, beta_rad a
 optionally size_class). For every disk the reduced force ft of the diametric pair is
 fitted with the photoelastic solver (alpha free, balance enforced); then
 ``f_sigma = F / (ft * pixel_size)`` and ``g2_per_load = mean G^2 / scale^2 / (ft / 2R)``,
-each summarised per size class by its median and a 95 % bootstrap interval.
+each summarised per size class by its median and a 95 % bootstrap interval (with the
+class's ``diameter_m`` when the loads table has that column). The force solvers use
+the constants of each disk's size class (:func:`disk_constants`), falling back to the
+file's global values.
 """
 
 from __future__ import annotations
@@ -26,12 +29,17 @@ from .solver import SolverSettings, pack_batch, solve_batch
 
 
 def calibrate_disks(crops, radius_px, fracs, betas, force_n, pixel_size_m,
-                    dark: bool = True, rim_frac: float = 0.1) -> pd.DataFrame:
-    """Per-disk f_sigma (N/m) and G^2 per unit load from diametric-load crops."""
+                    dark: bool = True, rim_frac: float = 0.1,
+                    blur_px: float = 0.0) -> pd.DataFrame:
+    """Per-disk f_sigma (N/m) and G^2 per unit load from diametric-load crops.
+
+    ``blur_px``: standard deviation (px) of the optics blur modelled in the fit
+    (``optics.blur_px`` of the calibration experiment; 0 = none).
+    """
     bl = [np.array([b, b + np.pi]) for b in betas]
     batch = pack_batch(crops, np.asarray(radius_px, float), np.asarray(fracs, float), bl,
                        rim_frac)
-    out = solve_batch(batch, SolverSettings(dark=dark))
+    out = solve_batch(batch, SolverSettings(dark=dark, blur_px=float(blur_px)))
     rows = []
     for i in range(len(crops)):
         ft = float(out["ft"][i, :2].mean())
@@ -61,8 +69,9 @@ def summarise(per_disk: pd.DataFrame, max_residual: float = 0.3,
     for sc, g in good.groupby("size_class"):
         fs = _interval(g["f_sigma_n_per_m"].to_numpy())
         g2 = _interval(g.loc[g["load"] <= max_load, "g2_per_load"].to_numpy())
+        entry = {"diameter_m": float(g["diameter_m"].median())} if "diameter_m" in g else {}
         out["size_classes"][str(int(sc))] = {
-            "radius_px": float(g["radius_px"].median()), "n_disks": int(len(g)),
+            **entry, "radius_px": float(g["radius_px"].median()), "n_disks": int(len(g)),
             "f_sigma_n_per_m": fs[0], "f_sigma_ci95": [fs[1], fs[2]],
             "g2_per_load": g2[0], "g2_per_load_ci95": [g2[1], g2[2]]}
     all_fs = _interval(good["f_sigma_n_per_m"].to_numpy())
@@ -71,6 +80,55 @@ def summarise(per_disk: pd.DataFrame, max_residual: float = 0.3,
                 "g2_per_load": all_g2[0], "g2_per_load_ci95": [all_g2[1], all_g2[2]],
                 "n_disks": int(len(good)), "n_rejected": int(len(per_disk) - len(good)),
                 "g2_units": "mean G2 / scale^2 per unit (sum ft)/(2R), ft = f/(f_sigma s)"})
+    return out
+
+
+def size_entries(cal: dict, diameters_m) -> dict[int, dict]:
+    """The calibration entry of each size class of an experiment.
+
+    ``cal`` is a calibration dict (:func:`summarise`); ``diameters_m`` the experiment's
+    ``particles.diameters_m`` (the index of a diameter is the ``size_class`` of the
+    trajectories). An entry that records ``diameter_m`` is matched to the experiment
+    diameter nearest to it (within 5 %); an entry without it by its size-class index.
+    Returns {size class index: entry}; classes without an entry are left out.
+    """
+    entries = (cal or {}).get("size_classes") or {}
+    diam = [float(d) for d in (diameters_m or [])]
+    out: dict[int, dict] = {}
+    for key, entry in entries.items():
+        if not isinstance(entry, dict):
+            continue
+        d = entry.get("diameter_m")
+        if d and diam:
+            k = int(np.argmin([abs(x - float(d)) for x in diam]))
+            if abs(diam[k] - float(d)) <= 0.05 * diam[k]:
+                out[k] = entry
+        elif str(key).lstrip("-").isdigit():
+            out.setdefault(int(key), entry)
+    return out
+
+
+def _finite(v) -> float:
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+    return v if np.isfinite(v) and v > 0 else float("nan")
+
+
+def disk_constants(cal: dict, diameters_m, size_class, name: str) -> np.ndarray:
+    """Per-disk calibration constant ``name`` (``f_sigma_n_per_m`` or ``g2_per_load``).
+
+    The constant of each disk's size class (:func:`size_entries`), else the file's
+    global value; NaN where neither is a positive finite number.
+    """
+    sc = np.asarray(size_class, dtype=float).ravel()
+    glob = _finite((cal or {}).get(name))
+    per = {k: _finite(e.get(name)) for k, e in size_entries(cal, diameters_m).items()}
+    out = np.full(sc.size, glob)
+    for k, v in per.items():
+        if np.isfinite(v):
+            out[sc == k] = v
     return out
 
 
@@ -109,9 +167,12 @@ def calibrate_command(experiment_dir, loads_path, out_path):
         fracs.append(fr)
     per = calibrate_disks(crops, loads["radius_px"].to_numpy(), fracs,
                           loads["beta_rad"].to_numpy(), loads["force_n"].to_numpy(),
-                          exp.optics.pixel_size_m, exp.optics.field == "dark")
+                          exp.optics.pixel_size_m, exp.optics.field == "dark",
+                          blur_px=float(exp.optics.blur_px or 0.0))
     per["size_class"] = loads["size_class"].to_numpy()
     per["radius_px"] = loads["radius_px"].to_numpy()
+    if "diameter_m" in loads:
+        per["diameter_m"] = loads["diameter_m"].to_numpy()
     result = summarise(per)
     out = Path(out_path) if out_path else Path(experiment_dir) / "calibration.json"
     out.write_text(json.dumps(result, indent=2))

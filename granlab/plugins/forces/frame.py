@@ -40,8 +40,9 @@ def solve_frame(
 ) -> dict:
     """Solve all disks of one frame.
 
-    ``force_unit_n`` = f_sigma * pixel_size (N per reduced force unit). Returns a dict of
-    per-side arrays: ``disk``, ``other``, ``beta``, ``alpha``, ``f`` (reconciled, N),
+    ``force_unit_n`` = f_sigma * pixel_size (N per reduced force unit; a float or an (n,)
+    array, one per disk, e.g. per-size calibration), ``g2_per_load`` likewise. Returns a
+    dict of per-side arrays: ``disk``, ``other``, ``beta``, ``alpha``, ``f`` (reconciled, N),
     ``alpha_side``, ``f_side`` (one-sided), ``residual``, ``converged`` (of the side's
     disk), plus per-disk ``disk_residual``, ``disk_converged``, ``scale``, ``offset``
     and ``third_law_mismatch`` (per pair, before reconciliation).
@@ -52,6 +53,7 @@ def solve_frame(
     """
     settings = settings or SolverSettings()
     n = len(x_px)
+    unit = np.broadcast_to(np.asarray(force_unit_n, float), (n,))
     cl = contacts if contacts is not None else detect_contacts(
         x_px, y_px, radius_px, fringe, geometry, tol_frac, spot_frac, g2_threshold)
     crops, fracs, betas = [], [], []
@@ -66,7 +68,7 @@ def solve_frame(
                                      g2_per_load)
     alphas, warm = None, None
     if previous is not None and ids is not None and len(previous):
-        p_ft, p_al, warm = previous_guess(np.asarray(ids), cl, previous, force_unit_n)
+        p_ft, p_al, warm = previous_guess(np.asarray(ids), cl, previous, unit)
         alphas = [a if w else None for a, w in zip(p_al, warm)]
         guesses = [p if w else g for p, g, w in zip(p_ft, guesses, warm)]
     batch = pack_batch(crops, np.asarray(radius_px, float), fracs, betas, rim_frac, guesses,
@@ -78,7 +80,7 @@ def solve_frame(
     for i in range(n):
         sides = cl.of(i)
         alpha_side[sides] = out["alpha"][i, :sides.size]
-        f_side[sides] = out["ft"][i, :sides.size] * force_unit_n
+        f_side[sides] = out["ft"][i, :sides.size] * unit[i]
     res = out["residual"]
     conv = np.isfinite(res) & (res <= max_residual)
     side_res = res[cl.disk] if m else np.zeros(0)

@@ -71,21 +71,25 @@ def g2_total_force(mean_g2: float, scale: float, radius_px: float, field: str = 
 def g2_initial_guess(
     crops: list[np.ndarray], radius_px: np.ndarray, frac_xy: np.ndarray,
     betas: list[np.ndarray], field: str = "dark", rim_frac: float = 0.1,
-    g2_per_load: float | None = None,
+    g2_per_load: float | np.ndarray | None = None,
 ) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:
     """Reduced contact forces guessed from G^2: total from the disk's mean G^2, split
     among contacts by the square root of their spot G^2.
 
-    ``g2_per_load``: calibrated mean G^2 per unit Σ ft / (2R) (linear relation); None
-    uses the kernel's own curve. Returns (guesses, mean G^2 per disk, spot G^2 per disk).
+    ``g2_per_load``: calibrated mean G^2 per unit Σ ft / (2R) (linear relation), one
+    value or an (n,) array, one per disk (per-size calibration); None, or a NaN or
+    non-positive entry, uses the kernel's own curve for that disk. Returns (guesses,
+    mean G^2 per disk, spot G^2 per disk).
     """
     guesses, means, spots_all = [], np.zeros(len(crops)), []
+    per_load = np.broadcast_to(np.asarray(np.nan if g2_per_load is None else g2_per_load,
+                                          float), (len(crops),))
     for i, (c, r, fr, b) in enumerate(zip(crops, radius_px, frac_xy, betas)):
         m, spots = disk_g2_stats(c, float(r), (float(fr[0]), float(fr[1])), b, rim_frac)
         inside = c[c > 0]
         scale = float(np.percentile(inside, 98) - np.percentile(inside, 2)) if inside.size else 1.0
-        if g2_per_load:
-            total = m / max(scale, 1e-6) ** 2 / g2_per_load * 2.0 * float(r)
+        if np.isfinite(per_load[i]) and per_load[i] > 0:
+            total = m / max(scale, 1e-6) ** 2 / per_load[i] * 2.0 * float(r)
         else:
             total = g2_total_force(m, scale, float(r), field, rim_frac)
         w = np.sqrt(np.maximum(spots, 0.0)) + 1e-9

@@ -216,3 +216,148 @@ def lm_cartesian(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_i
             break
     ft_o, al_o = to_polar(beta, pv)
     return ft_o, al_o, a, b, cost, ss, it, conv
+
+
+# ---------------------------------------------------------------------------
+# The optics blur (a Gaussian of the image, as in
+# :func:`granlab.core.kernels.photoelastic.disk_model`). Blur is linear, so the model
+# image is the blurred fringe of every pixel inside the disk ("eval" pixels) and the
+# Jacobian columns are blurred the same way; the result is gathered at the fitted pixels.
+# ---------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def gauss_taps(sigma_px):
+    """Normalised 1-D Gaussian taps of standard deviation ``sigma_px`` (px), radius
+    ``int(3 sigma + 0.5)`` (the kernel's ``truncate = 3``)."""
+    rad = int(3.0 * sigma_px + 0.5)
+    taps = np.empty(2 * rad + 1)
+    for j in range(-rad, rad + 1):
+        taps[j + rad] = np.exp(-0.5 * (j / sigma_px) ** 2)
+    return taps / taps.sum()
+
+
+@nb.njit(cache=True, fastmath=True)
+def blur_gather(vals, erow, ecol, frow, fcol, ngrid, taps):
+    """Separable Gaussian blur of values on the disk's pixel grid, zero elsewhere.
+
+    ``vals`` (n_e, c) at the eval pixels (grid row ``erow``, column ``ecol``, of a square
+    grid of side ``ngrid``); returns (n_f, c), the blurred values at the fitted pixels
+    (``frow``, ``fcol``)."""
+    rad = (taps.size - 1) // 2
+    side = ngrid + 2 * rad
+    nc = vals.shape[1]
+    tmp = np.zeros((side * side, nc))
+    for p in range(erow.size):  # horizontal pass, scattered from the eval pixels
+        base = (erow[p] + rad) * side + ecol[p]
+        for j in range(taps.size):
+            w = taps[j]
+            q = base + j
+            for c in range(nc):
+                tmp[q, c] += w * vals[p, c]
+    out = np.zeros((frow.size, nc))
+    for p in range(frow.size):  # vertical pass, gathered at the fitted pixels
+        base = frow[p] * side + fcol[p] + rad
+        for j in range(taps.size):
+            w = taps[j]
+            q = base + j * side
+            for c in range(nc):
+                out[p, c] += w * tmp[q, c]
+    return out
+
+
+@nb.njit(cache=True, fastmath=True)
+def _blurred_model(ma, mb, pv, dark, blur, want_jac):
+    """Blurred reduced fringe at the fitted pixels, and its Jacobian (n_f, 2k) in ``p``.
+
+    ``blur = (erow, ecol, frow, fcol, ngrid, taps)``; ``ma, mb`` on the eval pixels."""
+    erow, ecol, frow, fcol, ngrid, taps = blur
+    fr, a_s, b_s, ds = fringe(ma, mb, pv, dark)
+    k2 = pv.size
+    nc = k2 + 1 if want_jac else 1
+    vals = np.empty((fr.size, nc))
+    for p in range(fr.size):
+        vals[p, 0] = fr[p]
+        if want_jac:
+            d = np.pi * np.sin(2.0 * np.pi * ds[p]) / max(ds[p], 1e-12)
+            if not dark:
+                d = -d
+            ca = d * a_s[p]
+            cb = d * b_s[p]
+            for c in range(k2):
+                vals[p, c + 1] = ca * ma[p, c] + cb * mb[p, c]
+    out = blur_gather(vals, erow, ecol, frow, fcol, ngrid, taps)
+    return out[:, 0].copy(), out[:, 1:]
+
+
+@nb.njit(cache=True)
+def _blurred_cost(ma, mb, bal, data, pv, dark, fit_int, a0, b0, blur):
+    fr, _ = _blurred_model(ma, mb, pv, dark, blur, False)
+    a, b = intensity_fit(fr, data, fit_int, a0, b0)
+    r = b + a * fr - data
+    ss = (r * r).sum()
+    rb = bal @ pv
+    return ss + (rb * rb).sum(), a, b, ss
+
+
+@nb.njit(cache=True)
+def lm_blurred(exs, eys, blur, data, radius, beta, ft, alpha, wb, dark, fit_int, max_iter,
+               amax, tol, a0, b0):
+    """:func:`lm_cartesian` with the optics blur in the model: the fringe is evaluated on
+    the eval pixels ``exs, eys`` (every pixel inside the disk), blurred (``blur`` as in
+    :func:`_blurred_model`) and compared with ``data`` at the fitted pixels. Same returns."""
+    ma, mb = geometry(exs, eys, radius, beta)
+    bal = balance_rows(beta, wb)
+    pv = to_cartesian(beta, ft, alpha)
+    project(beta, pv, amax)
+    n = data.size
+    k2 = pv.size
+    cost, a, b, ss = _blurred_cost(ma, mb, bal, data, pv, dark, fit_int, a0, b0, blur)
+    lam = 1e-3
+    it = 0
+    conv = False
+    while it < max_iter:
+        it += 1
+        fr, jf = _blurred_model(ma, mb, pv, dark, blur, True)
+        jt = np.empty((k2 + 2, n))
+        res = b + a * fr - data
+        for c in range(k2):
+            jt[c] = a * jf[:, c]
+        jt[k2] = fr if fit_int else np.zeros(n)
+        jt[k2 + 1] = 1.0 if fit_int else 0.0
+        h = jt @ jt.T
+        g = jt @ res
+        rb = bal @ pv
+        h[:k2, :k2] += bal.T @ bal
+        g[:k2] += bal.T @ rb
+        improved = False
+        for _ in range(8):
+            hd = h.copy()
+            for c in range(k2 + 2):
+                hd[c, c] += lam * (h[c, c] + 1e-9)
+            step = np.linalg.solve(hd, -g)
+            npv = pv + step[:k2]
+            project(beta, npv, amax)
+            ncost, na, nb_, nss = _blurred_cost(ma, mb, bal, data, npv, dark, fit_int, a0, b0,
+                                                blur)
+            if ncost < cost:
+                rel = (cost - ncost) / max(cost, 1e-300)
+                pv = npv
+                cost = ncost
+                a = na
+                b = nb_
+                ss = nss
+                lam = max(lam / 5.0, 1e-7)
+                improved = True
+                if rel < tol or nss < 1e-12 * n:
+                    conv = True
+                break
+            lam *= 8.0
+        if not improved:
+            conv = True
+            break
+        if conv:
+            break
+    ft_o, al_o = to_polar(beta, pv)
+    return ft_o, al_o, a, b, cost, ss, it, conv
+

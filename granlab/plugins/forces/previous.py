@@ -4,8 +4,11 @@ A disk whose contacts all existed in the previous frame (same neighbour ids, sam
 walls) starts the solver from its previous one-sided solution (``f_side``,
 ``alpha_side``) instead of the G² guess and scans; see ``DiskBatch.warm``. The
 per-frame stage stays stateless: it uses ``FrameData.tables["contacts_previous"]``
-(a ``contacts`` table of the previous frame) when a caller provides it, and
-:func:`solve_frames` does so for a sequence of frames.
+(a ``contacts`` table of the previous frame) when a caller provides it. The pipeline
+does (the ``photoelastic`` stage declares ``wants_previous = "contacts"`` while its
+option ``warm_start`` is on): within a chunk of frames, each frame gets the previous
+solved frame's output; the first frame of a chunk starts cold. :func:`solve_frames`
+does the same for a sequence of frames outside the pipeline.
 """
 
 from __future__ import annotations
@@ -27,12 +30,17 @@ def previous_guess(ids: np.ndarray, cl: ContactList, previous: pd.DataFrame,
     ids : (n,) particle ids of this frame's disks (row order of the solve).
     cl : this frame's contact sides.
     previous : ``contacts`` table of the previous frame (columns ``i``, ``j`` and
-        ``f_side``/``alpha_side`` or ``f``/``alpha``; forces in N).
-    force_unit_n : N per reduced force unit (f_sigma * pixel size).
+        ``f_side``/``alpha_side`` or ``f``/``alpha``; forces in N). Sides of disks
+        flagged ``converged = false`` there are not used (a failed fit is no start).
+    force_unit_n : N per reduced force unit (f_sigma * pixel size): a float, or (n,)
+        one per disk (per-size calibration).
     """
     n = len(ids)
+    unit = np.broadcast_to(np.asarray(force_unit_n, float), (n,))
     f_col = "f_side" if "f_side" in previous else "f"
     a_col = "alpha_side" if "alpha_side" in previous else "alpha"
+    if "converged" in previous:
+        previous = previous[previous["converged"].to_numpy(bool)]
     table = {(int(i), int(j)): (float(f), float(a)) for i, j, f, a in zip(
         previous["i"], previous["j"], previous[f_col], previous[a_col])
         if np.isfinite(f) and np.isfinite(a)}
@@ -45,7 +53,8 @@ def previous_guess(ids: np.ndarray, cl: ContactList, previous: pd.DataFrame,
             continue
         keys = [(int(ids[d]), int(ids[o]) if o >= 0 else int(o)) for o in cl.other[sides]]
         if all(k in table for k in keys):
-            ft0[d] = np.array([table[k][0] for k in keys]) / force_unit_n
+            # floored like the G^2 guess: a start at exactly zero force has no gradient
+            ft0[d] = np.maximum(np.array([table[k][0] for k in keys]) / unit[d], 1e-3)
             al0[d] = np.array([table[k][1] for k in keys])
             warm[d] = True
     return ft0, al0, warm

@@ -7,7 +7,10 @@ iterations run on the Cartesian force components, in which the stress is linear
 (:mod:`granlab.plugins.forces.linear_lm`, geometry from
 :func:`granlab.core.kernels.photoelastic.flamant_geometry`). Disks
 are solved in one compiled call over a packed batch (no Python per disk); frames run
-in parallel through the pipeline's executors.
+in parallel through the pipeline's executors. With ``SolverSettings.blur_px > 0`` every
+polished start ends with a Levenberg–Marquardt pass on the blurred model
+(:func:`granlab.plugins.forces.linear_lm.lm_blurred`), the optics blur of
+:func:`granlab.core.kernels.photoelastic.disk_model`.
 
 Units inside: pixels and the reduced force ``ft = f / (f_sigma * pixel_size)``.
 """
@@ -21,7 +24,14 @@ import numba as nb
 import numpy as np
 
 from granlab.core.kernels.photoelastic import grid_model
-from granlab.plugins.forces.linear_lm import fringe, geometry, lm_cartesian, to_cartesian
+from granlab.plugins.forces.linear_lm import (
+    fringe,
+    gauss_taps,
+    geometry,
+    lm_blurred,
+    lm_cartesian,
+    to_cartesian,
+)
 
 _NO_CONTACT = -1
 # random restarts use a cheaper local scan: every 2nd scan pixel, the fine sweep only
@@ -47,6 +57,12 @@ class DiskBatch:
     warm : (n,) bool or None, disks whose (ft0, alpha0) is a previous solution (e.g. the
         same tracked disk in the previous frame): the solver starts Levenberg–Marquardt
         from it directly and falls back to the scans only if that fit is poor.
+    frow, fcol : (P,) int64, grid row and column of each fitted pixel on the disk's
+        bounding-box grid (:func:`disk_pixel_grid` layout, side ``ngrid``).
+    eoffsets, exs, eys, erow, ecol : the "eval" pixels of each disk (every pixel inside
+        the disk, px, cell axes, and their grid row/column): where the fringe is evaluated
+        before the optics blur (``SolverSettings.blur_px > 0``).
+    ngrid : (n,) int64, side of each disk's bounding-box grid.
     """
 
     offsets: np.ndarray
@@ -59,6 +75,14 @@ class DiskBatch:
     ft0: np.ndarray
     alpha0: np.ndarray
     warm: np.ndarray | None = None
+    frow: np.ndarray | None = None
+    fcol: np.ndarray | None = None
+    eoffsets: np.ndarray | None = None
+    exs: np.ndarray | None = None
+    eys: np.ndarray | None = None
+    erow: np.ndarray | None = None
+    ecol: np.ndarray | None = None
+    ngrid: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -80,7 +104,8 @@ class SolverSettings:
     scan_lo: float = 0.05
     scan_hi: float = 8.0
     scan_stride: int = 3
-    tol: float = 1e-6
+    tol: float = 1e-4
+    blur_px: float = 0.0
 
 
 @nb.njit(cache=True)
@@ -246,7 +271,8 @@ def _local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq,
 @nb.njit(cache=True)
 def _resolved(xs, ys, radius, beta, ft, fringes_per_px):
     """Indices of the pixels where every contact's fringes are resolved: the fringe
-    density 2 ft / (pi rho^2) of a point load stays below ``fringes_per_px``."""
+    density 2 ft / (pi rho^2) of a point load stays below ``fringes_per_px`` (all pixels
+    if fewer than max(32, 4k) would be left)."""
     k = beta.size
     keep = np.ones(xs.size, dtype=np.bool_)
     for m in range(k):
@@ -258,7 +284,10 @@ def _resolved(xs, ys, radius, beta, ft, fringes_per_px):
             dy = ys[p] - cy
             if dx * dx + dy * dy < r2:
                 keep[p] = False
-    return np.flatnonzero(keep)
+    sel = np.flatnonzero(keep)
+    if sel.size < max(32, 4 * k):  # forces so large that hardly a pixel is resolved
+        return np.arange(xs.size)
+    return sel
 
 
 @nb.njit(cache=True)
@@ -270,8 +299,8 @@ def _polish(xs, ys, data, radius, beta, f_init, a_init, wb, dark, fit_int, max_i
     total_it = 0
     for rep in range(2):
         sel = _resolved(xs, ys, radius, beta, f_init, nyquist)
-        if rep == 0:  # a warm start on every 2nd pixel
-            sel = sel[::2]
+        if rep == 0:  # a warm start on every 4th pixel
+            sel = sel[::4]
         lx = xs[sel]
         ly = ys[sel]
         ld = data[sel]
@@ -288,14 +317,34 @@ def _polish(xs, ys, data, radius, beta, f_init, a_init, wb, dark, fit_int, max_i
 
 
 @nb.njit(cache=True)
-def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_iter,
+def _final(res, xs, ys, data, bz, radius, beta, wb, dark, fit_int, max_iter, amax, tol, a0,
+           b0, nyquist):
+    """With the optics blur (``bz[7]``, the taps, not empty): refit a polished result
+    ``res`` (:func:`_polish` layout) with the blurred model on its resolved pixels."""
+    frow, fcol, exs, eys, erow, ecol, ngrid, taps = bz
+    if taps.size == 0:
+        return res
+    sel = _resolved(xs, ys, radius, beta, res[0], nyquist)
+    ld = data[sel]
+    blur = (erow, ecol, frow[sel], fcol[sel], ngrid, taps)
+    ft, al, a, b, cost, ss, it, conv = lm_blurred(exs, eys, blur, ld, radius, beta, res[0],
+                                                  res[1], wb, dark, fit_int, max_iter, amax,
+                                                  tol, a0, b0)
+    var = max(((ld - ld.mean()) ** 2).sum(), 1e-12)
+    return ft, al, a, b, cost / var, ss / var, res[6] + it, conv
+
+
+@nb.njit(cache=True)
+def _solve_disk(xs, ys, data, bz, radius, beta, ft0, alpha0, wb, dark, fit_int, max_iter,
                 amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride, warm):
     k = beta.size
     nyquist = 0.5
     a0, b0 = _intensity_guess(data)
+    fin = (xs, ys, data, bz, radius, beta, wb, dark, fit_int, max_iter, amax, tol, a0, b0,
+           nyquist)
     if warm:
-        w_res = _polish(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_iter,
-                        amax, tol, a0, b0, nyquist)
+        w_res = _final(_polish(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int,
+                               max_iter, amax, tol, a0, b0, nyquist), *fin)
         if np.sqrt(w_res[5]) < restart_res:
             return w_res[0], w_res[1], w_res[2], w_res[3], np.sqrt(w_res[5]), w_res[7], \
                 w_res[6], 1
@@ -308,10 +357,10 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
     sy = ys[::stride].copy()
     sd = data[::stride].copy()
     zero = np.zeros(k)
-    if have_guess:
+    if have_guess:  # blurred fringes have less G^2: the G^2 total is then low
         lo = 0.5 * ft0.sum()
-        hi = 2.0 * ft0.sum()
-        npts = max(scan_n // 2, 5)
+        hi = (2.0 if bz[7].size == 0 else 4.0) * ft0.sum()
+        npts = max(scan_n // 2, 5) if bz[7].size == 0 else scan_n
     else:
         lo = scan_lo * diam * k / 2.0
         hi = scan_hi * diam * k / 2.0
@@ -330,46 +379,48 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
     order = np.argsort(costs)
     f_init, a_init = _local_scans(xs, ys, data, radius, beta, base * totals[order[0]],
                                   a_init0.copy(), a0, b0, dark, 0.6, nyquist, amax, stride, 2)
-    best_ft, best_al, best_a, best_b, best_cost, best_ss, total_it, best_conv = _polish(
-        xs, ys, data, radius, beta, f_init, a_init, wb, dark, fit_int, max_iter, amax, tol,
-        a0, b0, nyquist)
+    ub = _polish(xs, ys, data, radius, beta, f_init, a_init, wb, dark, fit_int, max_iter, amax,
+                 tol, a0, b0, nyquist)
+    best_ft, best_al, best_a, best_b, best_cost, best_ss, total_it, best_conv = _final(ub, *fin)
+    ub_cost = ub[4]
     n_lm = 2 if warm else 1
     if np.sqrt(best_ss) < restart_res or n_restarts <= 0:
         if warm and w_res[4] < best_cost:  # the (poor) warm fit may still be the best
             best_ft, best_al, best_a, best_b, best_cost, best_ss, _, best_conv = w_res
         return best_ft, best_al, best_a, best_b, np.sqrt(best_ss), best_conv, total_it, n_lm
-    # cheap restarts on every 2nd resolved pixel from random balanced guesses; a start
+    # cheap restarts on every 4th resolved pixel from random balanced guesses; a start
     # that clearly beats the best on that subsample is polished on all pixels
-    sub = _resolved(xs, ys, radius, beta, best_ft, nyquist)[::2]
+    sub = _resolved(xs, ys, radius, beta, best_ft, nyquist)[::4]
     qx = xs[sub]
     qy = ys[sub]
     qd = data[sub]
     qvar = max(((qd - qd.mean()) ** 2).sum(), 1e-12)
     wq = wb * np.sqrt(sub.size / xs.size)
-    ref = _fixed_cost(qx, qy, qd, radius, beta, best_ft, best_al, best_a, best_b, dark) / qvar
+    ref = _fixed_cost(qx, qy, qd, radius, beta, ub[0], ub[1], ub[2], ub[3], dark) / qvar
     np.random.seed(1234 + k)
     for s in range(n_restarts):
-        if s == 0:  # rescan each contact from the best fit, then the deterministic
-            f_try = best_ft.copy()  # alternatives, then random balanced guesses
+        n_alt = 2 * (npts - 1) + 1  # deterministic alternatives: the scale scan's
+        if s == 0:  # next-best totals and alpha patterns; then random balanced guesses
+            f_try = best_ft.copy()  # s = 0: rescan each contact from the best fit
             a_try = best_al.copy()
-        elif s < 5:
+        elif s < n_alt:
             a_try = np.empty(k)
             for m in range(k):
                 a_try[m] = 0.2 * (((m + s) % 3) - 1.0)
             f_try = base * totals[order[min((s - 1) // 2 + 1, npts - 1)]] if s % 2 == 1 \
                 else best_ft.copy()
         else:
-            tot = totals[order[np.random.randint(0, min(3, npts))]]
-            tot *= np.exp(0.2 * np.random.randn())
+            # totals over a wide range: a G^2 guess can be off by 2x (blur, saturation)
+            tot = totals[order[0]] * np.exp(np.random.uniform(-0.7, 1.4))
             f_try = _balanced_guess(beta, base * np.exp(0.5 * np.random.randn(k)), k)
             f_try = f_try * (tot / f_try.sum())
             a_try = np.random.uniform(-0.4, 0.4, k)
-        st_s = stride if s < 5 else _RANDOM_SCAN_STRIDE * stride
-        sw_s = 2 if s < 5 else _RANDOM_SCAN_SWEEPS
+        st_s = stride if s < n_alt else _RANDOM_SCAN_STRIDE * stride
+        sw_s = 2 if s < n_alt else _RANDOM_SCAN_SWEEPS
         f_try, a_try = _local_scans(xs, ys, data, radius, beta, f_try, a_try, a0, b0, dark,
                                     0.6, nyquist, amax, st_s, sw_s)
         ft, al, a, b, cost, ss, it, conv = lm_cartesian(qx, qy, qd, radius, beta, f_try, a_try,
-                                                        wq, dark, fit_int, 15, amax, tol, a0, b0)
+                                                        wq, dark, fit_int, 12, amax, tol, a0, b0)
         total_it += it
         if ss / qvar >= ref:
             continue
@@ -377,9 +428,14 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
                       tol, a0, b0, nyquist)
         total_it += res[6]
         n_lm += 1
-        if res[4] < best_cost:
-            best_ft, best_al, best_a, best_b, best_cost, best_ss, _, best_conv = res
-            ref = _fixed_cost(qx, qy, qd, radius, beta, best_ft, best_al, best_a, best_b,
+        if res[4] >= ub_cost:  # not better than the best before the blur pass either
+            continue
+        ub_cost = res[4]
+        fres = _final(res, *fin)
+        total_it += fres[6] - res[6]
+        if fres[4] < best_cost:
+            best_ft, best_al, best_a, best_b, best_cost, best_ss, _, best_conv = fres
+            ref = _fixed_cost(qx, qy, qd, radius, beta, res[0], res[1], res[2], res[3],
                               dark) / qvar
             if np.sqrt(best_ss) < restart_res:
                 break
@@ -391,7 +447,8 @@ def _solve_disk(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int, max_
 @nb.njit(cache=True)
 def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wbal, dark,
                  fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo,
-                 scan_hi, stride, warm):
+                 scan_hi, stride, warm, frow, fcol, eoffsets, exs, eys, erow, ecol, ngrid,
+                 taps):
     n = radius.size
     kmax = beta.shape[1]
     ft_out = np.zeros((n, kmax))
@@ -408,11 +465,15 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
         hi = offsets[i + 1]
         if k == 0 or hi - lo < 8:
             continue
+        elo = eoffsets[i]
+        ehi = eoffsets[i + 1]
+        bz = (frow[lo:hi], fcol[lo:hi], exs[elo:ehi], eys[elo:ehi], erow[elo:ehi],
+              ecol[elo:ehi], ngrid[i], taps)
         wb = wbal * np.sqrt(hi - lo) / (2.0 * radius[i])
-        res = _solve_disk(xs[lo:hi], ys[lo:hi], data[lo:hi], radius[i], beta[i, :k].copy(),
-                          ft0[i, :k].copy(), alpha0[i, :k].copy(), wb, dark, fit_int, max_iter,
-                          amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride,
-                          warm[i])
+        res = _solve_disk(xs[lo:hi], ys[lo:hi], data[lo:hi], bz, radius[i],
+                          beta[i, :k].copy(), ft0[i, :k].copy(), alpha0[i, :k].copy(), wb,
+                          dark, fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n,
+                          scan_lo, scan_hi, stride, warm[i])
         ft_out[i, :k] = res[0]
         al_out[i, :k] = res[1]
         scale[i] = res[2]
@@ -422,6 +483,22 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
         iters[i] = res[6]
         starts[i] = res[7]
     return ft_out, al_out, scale, offset, resid, conv, iters, starts
+
+
+def _blur_arrays(batch: DiskBatch, blur_px: float) -> tuple:
+    """The grid arrays of ``batch`` and the blur taps (empty: no blur) for the solver."""
+    taps = gauss_taps(float(blur_px)) if blur_px > 0 else np.zeros(0)
+    if batch.frow is None or batch.eoffsets is None:
+        if blur_px > 0:
+            raise ValueError("blur_px > 0 needs a batch from pack_batch (grid coordinates)")
+        z = np.zeros(0, np.int64)
+        return (np.zeros(batch.xs.size, np.int64), np.zeros(batch.xs.size, np.int64),
+                np.zeros(batch.n + 1, np.int64), np.zeros(0), np.zeros(0), z, z,
+                np.zeros(batch.n, np.int64), taps)
+    return (batch.frow.astype(np.int64), batch.fcol.astype(np.int64),
+            batch.eoffsets.astype(np.int64), batch.exs.astype(np.float64),
+            batch.eys.astype(np.float64), batch.erow.astype(np.int64),
+            batch.ecol.astype(np.int64), batch.ngrid.astype(np.int64), taps)
 
 
 def solve_batch(batch: DiskBatch, settings: SolverSettings = SolverSettings()) -> dict:
@@ -440,6 +517,7 @@ def solve_batch(batch: DiskBatch, settings: SolverSettings = SolverSettings()) -
         float(s.restart_residual), int(s.n_restarts), int(s.scan_points), float(s.scan_lo),
         float(s.scan_hi), int(s.scan_stride),
         np.zeros(batch.n, np.bool_) if batch.warm is None else batch.warm.astype(np.bool_),
+        *_blur_arrays(batch, s.blur_px),
     )
     keys = ("ft", "alpha", "scale", "offset", "residual", "lm_converged", "iterations",
             "starts")
@@ -463,8 +541,9 @@ def pack_batch(
     n = len(crops)
     kmax = max([len(b) for b in betas] + [1])
     xs, ys, data, offsets = [], [], [], [0]
+    frow, fcol, exs, eys, erow, ecol, eoffsets, ngrid = [], [], [], [], [], [], [0], []
     for c, r, (fx, fy) in zip(crops, radius_px, frac_xy):
-        dx, dy, _ = disk_pixel_grid(float(r), float(fx), float(fy))
+        dx, dy, inside = disk_pixel_grid(float(r), float(fx), float(fy))
         if dx.shape != c.shape:
             raise ValueError(f"crop shape {c.shape} does not match the disk grid {dx.shape}")
         m = (dx**2 + dy**2 <= ((1.0 - rim_frac) * r) ** 2) & np.isfinite(c)
@@ -472,6 +551,16 @@ def pack_batch(
         ys.append(-dy[m])
         data.append(c[m])
         offsets.append(offsets[-1] + int(m.sum()))
+        rows, cols = np.nonzero(m)
+        frow.append(rows)
+        fcol.append(cols)
+        rows, cols = np.nonzero(inside)
+        exs.append(dx[inside])
+        eys.append(-dy[inside])
+        erow.append(rows)
+        ecol.append(cols)
+        eoffsets.append(eoffsets[-1] + rows.size)
+        ngrid.append(dx.shape[0])
     beta = np.zeros((n, kmax))
     f0 = np.zeros((n, kmax))
     a0 = np.zeros((n, kmax))
@@ -485,9 +574,12 @@ def pack_batch(
         if alpha0 is not None and alpha0[i] is not None:
             a0[i, :k] = alpha0[i]
 
-    def cat(v):
-        return np.concatenate(v) if v else np.zeros(0)
+    def cat(v, dtype=float):
+        return np.concatenate(v).astype(dtype) if v else np.zeros(0, dtype)
 
     return DiskBatch(np.asarray(offsets, np.int64), cat(xs), cat(ys), cat(data),
                      np.asarray(radius_px, float), nc, beta, f0, a0,
-                     None if warm is None else np.asarray(warm, bool).reshape(n))
+                     None if warm is None else np.asarray(warm, bool).reshape(n),
+                     cat(frow, np.int64), cat(fcol, np.int64), np.asarray(eoffsets, np.int64),
+                     cat(exs), cat(eys), cat(erow, np.int64), cat(ecol, np.int64),
+                     np.asarray(ngrid, np.int64))

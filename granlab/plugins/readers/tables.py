@@ -200,7 +200,8 @@ class TrackpyTableReader(Reader):
             import pyarrow.parquet as pq
 
             cols = set(pq.read_schema(path).names)
-        return {"x", "y", "frame"} <= cols and "particleID" not in cols
+        # a native granlab table (x_px, y_px in px; x, y in metres) is not a trackpy one
+        return {"x", "y", "frame"} <= cols and not cols & {"particleID", "x_px", "y_px"}
 
     def read_table(self, path: Path, experiment: Experiment) -> pd.DataFrame:
         path = Path(path)

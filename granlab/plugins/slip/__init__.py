@@ -3,7 +3,12 @@
 The relation is fitted across walls in three forms (see :mod:`.relations`): the paper's
 semi-log ``v = a + c ln MAE``, the other semi-log ``ln v = a + c MAE`` and the log-log
 ``ln v = a + c ln MAE``; the form with the smallest AICc (or AIC) is used, or the one
-fixed by the ``form`` option.
+fixed by the ``form`` option. With ``weights: sem`` the walls' standard errors of v_slip
+and MAE (columns ``v_slip_sem``, ``mae_sem``) weight the fit, on top of a fitted
+intrinsic scatter. A measured slip ≤ 0 (a wall that does not slip within its noise) is
+censored: it enters every form at its detection limit (its standard error, or
+``min_slip_fraction`` of the smallest positive slip) with an uncertainty of a factor e,
+and is flagged; ``nonpositive: drop`` leaves such walls out of the fit instead.
 """
 
 from __future__ import annotations
@@ -16,7 +21,8 @@ import pandas as pd
 
 from granlab.core.errors import DataError
 from granlab.core.hookspecs import hookimpl
-from granlab.core.options import StageOptions, option
+from granlab.core.options import option
+from granlab.core.slip import SlipValidationOptions
 from granlab.core.stages import SlipPredictor
 
 from .relations import (
@@ -35,10 +41,10 @@ class FluctuationLogPredictor(SlipPredictor):
     """Fit v_slip against MAE across walls (semi-log / log-log, chosen by AICc)."""
 
     name = "fluctuation-log"
-    version = "1"
+    version = "2"
     description = "v_slip from excess near-wall force fluctuation (MAE), semi-log or log-log"
 
-    class Options(StageOptions):
+    class Options(SlipValidationOptions):
         form: Literal["auto", "semilog", "exp", "loglog"] = option(
             "auto", "relation: auto (best criterion), semilog v=a+c ln MAE, "
             "exp ln v=a+c MAE, loglog ln v=a+c ln MAE")
@@ -49,19 +55,31 @@ class FluctuationLogPredictor(SlipPredictor):
         level: float = option(0.9, "probability content of the prediction interval", gt=0, lt=1)
         min_slip_fraction: float = option(
             0.1, "a non-positive semilog prediction is raised to this fraction of the "
-            "smallest training slip (and flagged clipped)", gt=0, le=1)
+            "smallest positive training slip (and flagged clipped)", gt=0, le=1)
+        weights: Literal["sem", "none"] = option(
+            "none", "none: ordinary least squares; sem: weight walls by their v_slip and "
+            "MAE standard errors plus a fitted intrinsic scatter")
+        nonpositive: Literal["censor", "drop"] = option(
+            "censor", "a measured slip <= 0: censor (enter at the detection limit, "
+            "uncertainty a factor e) or drop the wall from the fit")
 
     # -- fit ------------------------------------------------------------------
     def fit(self, table: pd.DataFrame) -> dict[str, Any]:
         mae, v = _columns(table, need_v=True)
         o = self.options
+        v_sem, mae_sem = _sems(table, o.weights == "sem")
+        v, v_sem, keep, censored = _censor(v, v_sem, o.nonpositive, o.min_slip_fraction)
+        if o.weights == "none":  # ordinary least squares, censored points included
+            v_sem = np.full(v.size, np.nan)
+        mae, v, v_sem, mae_sem = mae[keep], v[keep], v_sem[keep], mae_sem[keep]
+        names_all = table["experiment"].astype(str).to_numpy()
         candidates = (o.form,) if o.form != "auto" else tuple(dict.fromkeys(o.forms))
         fits, skipped = {}, {}
         for form in candidates:
             reason = form_applicable(form, mae, v)
             if reason is None:
                 try:
-                    fits[form] = fit_line(form, mae, v)
+                    fits[form] = fit_line(form, mae, v, v_sem, mae_sem)
                 except ValueError as exc:
                     reason = str(exc)
             if reason is not None:
@@ -98,14 +116,19 @@ class FluctuationLogPredictor(SlipPredictor):
             "min_slip_m_s": float(np.min(v)),
             "forms": forms_out,
             "skipped": skipped,
-            "experiments": [str(e) for e in table["experiment"]],
+            "weights": o.weights,
+            "censored": [str(e) for e in names_all[censored & keep]],
+            "dropped": [str(e) for e in names_all[~keep]],
+            "experiments": [str(e) for e in names_all[keep]],
         }
 
     # -- predict --------------------------------------------------------------
     def predict(self, fitted: Mapping[str, Any], table: pd.DataFrame) -> pd.DataFrame:
         mae, _ = _columns(table, need_v=False)
         line = line_from_dict(fitted["forms"][fitted["form"]])
-        v, lo, hi = predict_line(line, mae, float(fitted.get("level", self.options.level)))
+        _, mae_sem = _sems(table, fitted.get("weights", "none") == "sem")
+        v, lo, hi = predict_line(line, mae, float(fitted.get("level", self.options.level)),
+                                 mae_sem)
         floor = self.options.min_slip_fraction * float(fitted["min_slip_m_s"])
         clipped = ~(v > 0)
         v = np.where(clipped, floor, v)
@@ -116,6 +139,38 @@ class FluctuationLogPredictor(SlipPredictor):
             "v_slip_pred": v, "v_slip_lo": lo, "v_slip_hi": hi,
             "clipped": clipped, "form": fitted["form"],
         })
+
+
+def _sems(table: pd.DataFrame, use: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(v_slip_sem, mae_sem) columns, NaN where absent or unused."""
+    n = len(table)
+    out = []
+    for col in ("v_slip_sem", "mae_sem"):
+        if use and col in table.columns:
+            out.append(pd.to_numeric(table[col], errors="coerce").to_numpy(float))
+        else:
+            out.append(np.full(n, np.nan))
+    return out[0], out[1]
+
+
+def _censor(v: np.ndarray, v_sem: np.ndarray, how: str, fraction: float):
+    """Measured slips <= 0: (v, v_sem, keep mask, censored mask) for the fit."""
+    bad = ~(v > 0)
+    keep = np.ones(v.size, bool)
+    if not bad.any():
+        return v, v_sem, keep, bad
+    if how == "drop":
+        return v, v_sem, ~bad, bad
+    pos = v[~bad]
+    floor = fraction * float(pos.min()) if pos.size else float("nan")
+    limit = np.where(np.isfinite(v_sem) & (v_sem > 0), v_sem, floor)
+    if not np.all(np.isfinite(limit) & (limit > 0)):
+        raise DataError("fluctuation-log: no positive slip and no standard error to set a "
+                        "detection limit for the non-positive slips", plugin="fluctuation-log",
+                        table="slip", column="v_slip")
+    v = np.where(bad, limit, v)
+    v_sem = np.where(bad, limit, v_sem)  # a factor e in ln v
+    return v, v_sem, keep, bad
 
 
 def _columns(table: pd.DataFrame, need_v: bool) -> tuple[np.ndarray, np.ndarray | None]:

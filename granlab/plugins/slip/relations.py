@@ -21,6 +21,15 @@ AIC and AICc is the same; AICc matters when comparing with predictors of other k
 Prediction intervals are the OLS ones in ``y``:
 ŷ ± t_{n−2,(1+level)/2} · s · √(1 + 1/n + (x₀ − x̄)²/Sxx), s² = RSS/(n−2), mapped back to
 v (for the ln v forms the point prediction exp(ŷ) is the median of v).
+
+**Measurement uncertainties** (``v_sem``, ``mae_sem`` given): each wall's variance in
+``y`` is σ_int² + σ_y,i² + c² σ_x,i² — an intrinsic scatter σ_int (fitted, by maximum
+likelihood) plus the wall's own measurement variance, its MAE error carried through the
+slope (effective variance); σ_y = v_sem (semilog) or v_sem/v (ln v forms), σ_x =
+mae_sem/MAE (ln MAE) or mae_sem (MAE). a, c are then the weighted least-squares line,
+their covariance (XᵀWX)⁻¹, and the prediction variance σ_int² n/(n−2) + the line's
+variance at x₀ (+ c² σ_x0² when the predicted wall has an MAE error). Without
+uncertainties the fit is the OLS one above, exactly. k = 3 in both cases.
 """
 
 from __future__ import annotations
@@ -28,7 +37,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, stats
 
 FORMS = ("semilog", "exp", "loglog")
 N_PARAMS = 3  # a, c, sigma
@@ -77,12 +86,19 @@ class LineFit:
     loglik_v: float
     aic: float
     aicc: float
+    #: weighted fit only (NaN/0 for OLS): intrinsic scatter, parameter covariance
+    sigma_int: float = float("nan")
+    cov_aa: float = float("nan")
+    cov_ac: float = float("nan")
+    cov_cc: float = float("nan")
+    weighted: bool = False
 
     def as_dict(self) -> dict[str, float | int | str]:
         return asdict(self)
 
 
-def fit_line(form: str, mae: np.ndarray, v: np.ndarray) -> LineFit:
+def fit_line(form: str, mae: np.ndarray, v: np.ndarray, v_sem: np.ndarray | None = None,
+             mae_sem: np.ndarray | None = None) -> LineFit:
     """Fit one form to ``n`` walls.
 
     Parameters
@@ -92,6 +108,9 @@ def fit_line(form: str, mae: np.ndarray, v: np.ndarray) -> LineFit:
         Excess fluctuation of each wall.
     v : (n,) array, m/s
         Measured slip of each wall.
+    v_sem, mae_sem : (n,) arrays or None
+        Standard errors of v (m/s) and MAE; NaN or None: none known. With any positive
+        one (and n ≥ 3), the weighted fit with intrinsic scatter of the module notes.
 
     Raises
     ------
@@ -109,6 +128,9 @@ def fit_line(form: str, mae: np.ndarray, v: np.ndarray) -> LineFit:
     if n < 2:
         raise ValueError(f"form {form}: needs at least 2 walls, got {n}")
     x, y = _x(form, mae), _y(form, v)
+    sy, sx = _errors(form, mae, v, v_sem, mae_sem)
+    if n > 2 and (np.any(sy > 0) or np.any(sx > 0)):
+        return _fit_weighted(form, x, y, sy, sx, v)
     xm = float(x.mean())
     sxx = float(np.sum((x - xm) ** 2))
     if sxx <= 0:
@@ -137,6 +159,74 @@ def fit_line(form: str, mae: np.ndarray, v: np.ndarray) -> LineFit:
     )
 
 
+def _errors(form: str, mae: np.ndarray, v: np.ndarray, v_sem, mae_sem
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Standard errors in the form's own y and x (0 where unknown)."""
+    def clean(e):
+        if e is None:
+            return np.zeros(mae.size)
+        e = np.asarray(e, float)
+        return np.where(np.isfinite(e) & (e > 0), e, 0.0)
+
+    sy, sx = clean(v_sem), clean(mae_sem)
+    if form != "semilog":
+        sy = sy / v
+    if form != "exp":
+        sx = sx / mae
+    return sy, sx
+
+
+def _wls(x, y, var):
+    """Weighted line: a, c and their covariance (XᵀWX)⁻¹."""
+    w = 1.0 / var
+    X = np.stack([np.ones_like(x), x], axis=1)
+    m = X.T @ (X * w[:, None])
+    cov = np.linalg.inv(m)
+    a, c = cov @ (X.T @ (w * y))
+    return float(a), float(c), cov
+
+
+def _fit_weighted(form, x, y, sy, sx, v) -> LineFit:
+    """ML fit of a line with per-wall errors and an intrinsic scatter (k = 3)."""
+    n = x.size
+    scale = float(np.std(y)) or 1.0
+
+    def solve(log_sig):
+        s_int2 = np.exp(2 * log_sig)
+        c = 0.0
+        for _ in range(8):  # effective variance: the x errors enter through the slope
+            var = s_int2 + sy**2 + c**2 * sx**2
+            a, c_new, cov = _wls(x, y, var)
+            if abs(c_new - c) <= 1e-10 * (1 + abs(c)):
+                c = c_new
+                break
+            c = c_new
+        var = s_int2 + sy**2 + c**2 * sx**2
+        r = y - a - c * x
+        nll = 0.5 * float(np.sum(np.log(2 * np.pi * var) + r**2 / var))
+        return nll, a, c, cov, var, r
+
+    lo, hi = np.log(1e-6 * scale), np.log(10 * scale)
+    res = optimize.minimize_scalar(lambda t: solve(t)[0], bounds=(lo, hi), method="bounded",
+                                   options={"xatol": 1e-6})
+    nll, a, c, cov, var, r = solve(res.x)
+    loglik = -nll
+    if form != "semilog":
+        loglik -= float(np.sum(np.log(v)))
+    k = N_PARAMS
+    aic = 2 * k - 2 * loglik
+    aicc = aic + 2 * k * (k + 1) / (n - k - 1) if n - k - 1 > 0 else float("inf")
+    sig_int = float(np.exp(res.x))
+    xm = float(np.sum(x / var) / np.sum(1 / var))
+    return LineFit(
+        form=form, n=n, a=a, c=c, a_se=float(np.sqrt(cov[0, 0])), c_se=float(np.sqrt(cov[1, 1])),
+        s=float(sig_int * np.sqrt(n / (n - 2))), sigma=sig_int, rss=float(np.sum(r**2)),
+        x_mean=xm, sxx=float(np.sum((x - xm) ** 2)), loglik_v=float(loglik), aic=float(aic),
+        aicc=float(aicc), sigma_int=sig_int, cov_aa=float(cov[0, 0]), cov_ac=float(cov[0, 1]),
+        cov_cc=float(cov[1, 1]), weighted=True,
+    )
+
+
 def akaike_weights(scores: np.ndarray) -> np.ndarray:
     """exp(−Δ/2) normalised; Δ = score − min over finite scores (inf → weight 0)."""
     scores = np.asarray(scores, float)
@@ -149,9 +239,13 @@ def akaike_weights(scores: np.ndarray) -> np.ndarray:
     return w
 
 
-def predict_line(fit: LineFit, mae: np.ndarray, level: float = 0.9
+def predict_line(fit: LineFit, mae: np.ndarray, level: float = 0.9,
+                 mae_sem: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Point prediction and prediction interval of v (m/s) at ``mae``.
+
+    ``mae_sem`` (optional, same shape): the predicted walls' MAE errors, which widen the
+    interval by c² σ_x² in ``y``.
 
     Returns
     -------
@@ -164,7 +258,14 @@ def predict_line(fit: LineFit, mae: np.ndarray, level: float = 0.9
     x = _x(fit.form, mae) if fit.form == "exp" else np.log(np.where(mae > 0, mae, np.nan))
     yhat = fit.a + fit.c * x
     t = stats.t.ppf(0.5 * (1.0 + level), fit.n - 2) if fit.n > 2 else float("nan")
-    half = t * fit.s * np.sqrt(1.0 + 1.0 / fit.n + (x - fit.x_mean) ** 2 / fit.sxx)
+    if fit.weighted:
+        var = fit.s**2 + fit.cov_aa + 2 * x * fit.cov_ac + x**2 * fit.cov_cc
+    else:
+        var = fit.s**2 * (1.0 + 1.0 / fit.n + (x - fit.x_mean) ** 2 / fit.sxx)
+    if mae_sem is not None:
+        _, sx = _errors(fit.form, mae, np.ones_like(mae), None, mae_sem)
+        var = var + fit.c**2 * sx**2
+    half = t * np.sqrt(var)
     lo, hi = yhat - half, yhat + half
     if fit.form == "semilog":
         return yhat, lo, hi
@@ -173,5 +274,6 @@ def predict_line(fit: LineFit, mae: np.ndarray, level: float = 0.9
 
 def line_from_dict(d: dict) -> LineFit:
     """Rebuild a :class:`LineFit` from :meth:`LineFit.as_dict` (e.g. read from JSON)."""
-    names = LineFit.__dataclass_fields__
-    return LineFit(**{k: d[k] for k in names})
+    fields = LineFit.__dataclass_fields__
+    return LineFit(**{k: (float("nan") if d[k] is None else d[k]) if k != "weighted"
+                      else bool(d[k]) for k in fields if k in d})

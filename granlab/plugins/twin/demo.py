@@ -18,9 +18,16 @@ import yaml
 
 from .cell import OUTER_WALLS
 
-FULL = {"walls": list(OUTER_WALLS), "frames": 40, "px_per_d": 40.0, "step_d": 0.2}
+#: the full set: 160 frames at 0.2 d = 32 d of inner-wall travel per wall. The slip and
+#: the MAE of one wall are noise-dominated at 8 d (40 frames: run-to-run std of v_slip
+#: 0.003-0.02 V, of the MAE 0.002-0.009, as large as the contrast between walls); their
+#: standard errors fall as 1/sqrt(travel) (docs/twin.md, benchmarks/RESULTS.md ## twin).
+#: The force solver runs on every 16th frame, so its cost (the demo's largest) stays
+#: that of 10 frames, now 3.2 d apart.
+FULL = {"walls": list(OUTER_WALLS), "frames": 160, "px_per_d": 40.0, "step_d": 0.2,
+        "force_frame_step": 16}
 QUICK = {"walls": ["SI", "smooth", "leafspring"], "frames": 12, "px_per_d": 40.0,
-         "step_d": 0.2}
+         "step_d": 0.2, "force_frame_step": 4}
 #: fringe constant of the demo disks (N/m). At the twin's default 100 N/m the mean disk
 #: shows ~1.2 fringe orders and the green channel is saturated: F/<I> ~ 0.6 in every ring,
 #: the image MAE cannot see the walls, and the force solver is measured 7x less accurate
@@ -31,9 +38,9 @@ DEMO_F_SIGMA_N_PER_M = 300.0
 #: fluctuation options that fit the mini cell's 7 d gap: inner fit region 2 d -> 4.5 d
 #: (4-5 rings of 0.57 d, past the shear band), excess region the last 2.5 d (4 rings)
 DEMO_FLUCTUATIONS = {"fit_start_d": 2.0, "excess_from_outer_d": 2.5}
-#: the force solver runs on every 4th frame (0.8 d of inner-wall travel apart): the
-#: stress average wants decorrelated frames more than many frames, and the solve is the
-#: most expensive step of the demo (~10 ms per disk)
+#: default force-solver frame step (a set's ``force_frame_step`` overrides it): the stress
+#: average wants decorrelated frames more than many frames, and the solve is the most
+#: expensive step of the demo (~10 ms per disk)
 DEMO_FORCE_FRAME_STEP = 4
 
 
@@ -42,7 +49,7 @@ def demo_parameters(quick: bool, seed: int = 0) -> dict:
 
     p = dict(QUICK if quick else FULL)
     p.update(cell="mini", mode="dem", seed=seed, pressure_n_per_m=PRESSURE_N_PER_M,
-             f_sigma_n_per_m=DEMO_F_SIGMA_N_PER_M, generator_version=3)
+             f_sigma_n_per_m=DEMO_F_SIGMA_N_PER_M, generator_version=4)
     return p
 
 
@@ -111,7 +118,8 @@ def write_configs(out: Path, p: dict) -> Path:
     models = ["nonlocal-kk", "local", "kim-kamrin", "bouzid"]
     stages = {"fluctuations": {"options": dict(DEMO_FLUCTUATIONS)},
               "force_solver": {"plugin": "photoelastic",
-                               "frame_step": DEMO_FORCE_FRAME_STEP}}
+                               "frame_step": int(p.get("force_frame_step",
+                                                       DEMO_FORCE_FRAME_STEP))}}
     img = {"experiments": [{"name": w, "path": str((out / w).resolve())} for w in p["walls"]],
            "stages": stages, "models": models}
     for w in p["walls"]:

@@ -1,0 +1,129 @@
+"""The optics blur in the photoelastic solver: the blurred model, and blur-aware fits of
+blurred, noisy kernel-rendered disks (50 px per diameter, 2–6 contacts, |alpha| <= 0.4)."""
+
+import numpy as np
+
+from granlab.core.kernels.photoelastic import _gauss_blur, disk_pixel_grid
+from granlab.plugins.forces.gsq import g2_initial_guess
+from granlab.plugins.forces.linear_lm import blur_gather, gauss_taps
+from granlab.plugins.forces.solver import SolverSettings, pack_batch, solve_batch
+from granlab.plugins.forces.synthetic import synthetic_disks
+
+S, FS = 2e-4, 250.0
+
+
+def _solve(disks, settings):
+    crops = [d["image"] for d in disks]
+    radii = np.array([d["radius_px"] for d in disks])
+    fracs = np.array([[d["x0_frac"], d["y0_frac"]] for d in disks])
+    betas = [d["beta"] for d in disks]
+    guess = g2_initial_guess(crops, radii, fracs, betas)[0]
+    out = solve_batch(pack_batch(crops, radii, fracs, betas, 0.1, guess), settings)
+    ferr, aerr, worst = [], [], []
+    for i, d in enumerate(disks):
+        k = len(d["beta"])
+        e = np.abs(out["ft"][i, :k] * FS * S - d["f"]) / d["f"]
+        ferr += list(e)
+        aerr += list(np.abs(out["alpha"][i, :k] - d["alpha"]))
+        worst.append(e.max())
+    return out, np.array(ferr), np.array(aerr), np.array(worst)
+
+
+def test_blur_gather_is_the_kernels_gaussian_blur():
+    rng = np.random.default_rng(1)
+    radius, fx, fy = 24.6, 0.3, -0.2
+    dx, dy, inside = disk_pixel_grid(radius, fx, fy)
+    field = np.where(inside, rng.uniform(0, 1, dx.shape), 0.0)
+    fit = dx**2 + dy**2 <= (0.9 * radius) ** 2
+    er, ec = np.nonzero(inside)
+    fr, fc = np.nonzero(fit)
+    vals = np.stack([field[inside], 2.0 * field[inside]], axis=1)
+    for sigma in (0.5, 0.8, 1.6):
+        out = blur_gather(vals, er, ec, fr, fc, dx.shape[0], gauss_taps(sigma))
+        ref = _gauss_blur(field, sigma)[fit]
+        np.testing.assert_allclose(out[:, 0], ref, atol=1e-12)
+        np.testing.assert_allclose(out[:, 1], 2.0 * ref, atol=1e-12)
+    assert abs(gauss_taps(0.8).sum() - 1.0) < 1e-12 and gauss_taps(0.8).size == 5
+
+
+def test_blurred_disks_are_recovered_exactly_only_with_the_blur_modelled():
+    disks = synthetic_disks(6, seed=4, pixel_size_m=S, f_sigma_n_per_m=FS, k_range=(2, 4),
+                            blur_px=1.2)
+    blind, fe0, _, _ = _solve(disks, SolverSettings(n_restarts=4))
+    aware, fe1, ae1, _ = _solve(disks, SolverSettings(n_restarts=4, blur_px=1.2))
+    good = aware["residual"] < 1e-3  # disks that reached the global minimum
+    assert good.mean() >= 0.5
+    idx = np.repeat(np.arange(len(disks)), [len(d["beta"]) for d in disks])
+    assert np.median(fe1[good[idx]]) < 1e-4 and np.median(ae1[good[idx]]) < 1e-4
+    # the same disks fitted without the blur: a biased fit, residual far above zero
+    assert np.median(blind["residual"][good]) > 0.05
+    assert np.median(fe0[good[idx]]) > 10 * np.median(fe1[good[idx]])
+
+
+def test_blur_aware_fit_of_noisy_blurred_disks():
+    # the twin's default optics: blur 0.8 px, noise 0.015 of full scale
+    disks = synthetic_disks(20, seed=5, pixel_size_m=S, f_sigma_n_per_m=FS, noise=0.015,
+                            blur_px=0.8)
+    st = SolverSettings(blur_px=0.8)
+    out, ferr, aerr, worst = _solve(disks, st)
+    assert np.median(ferr) <= 0.02  # target 0.10; without the blur model ~0.01
+    assert np.median(aerr) <= 0.01
+    conv = out["residual"] <= 0.35  # the stage's default max_residual
+    # a correct blur-aware fit leaves only the pixel noise: relative residual ~0.05
+    assert np.median(out["residual"][worst < 0.01]) < 0.1
+    # measured (benchmarks/RESULTS.md): 0.8-0.9 converged on 40-disk sets; target 0.95
+    assert conv.mean() >= 0.75
+    # "converged" means right: no converged disk has a force off by more than 10 %
+    assert np.all(worst[conv] < 0.10)
+
+
+def test_stage_models_the_experiments_blur():
+    from scipy.ndimage import gaussian_filter
+
+    from granlab.core.stages import FrameData, StageContext
+    from granlab.plugins.forces import PhotoelasticSolver
+
+    from ._forces_frame import chain_frame, experiment, render_frame, trajectories
+
+    f_n = 0.4  # N: about one fringe order at the disk centres
+    _, disks, contacts = chain_frame(f_n)
+    img = render_frame((80, 140), disks, contacts)
+    img[..., 1] = gaussian_filter(img[..., 1], 1.0, truncate=3.0)
+    exp = experiment(box=(20.0, 120.0, -30.0, 110.0), blur_px=1.0)
+    assert PhotoelasticSolver({}).settings(exp).blur_px == 1.0  # from optics.blur_px
+    assert PhotoelasticSolver({"blur_px": 0.0}).settings(exp).blur_px == 0.0
+    assert PhotoelasticSolver({}).settings(experiment()).blur_px == 0.0  # unset: none
+    frame = FrameData(frame=0, image=img, tables={"trajectories": trajectories(disks, exp)})
+    err = {}
+    for blur in (None, 0.0):
+        stage = PhotoelasticSolver({"blur_px": blur})
+        ctx = StageContext(experiment=exp)
+        stage.prepare(ctx)
+        out = stage.process_frame(frame, ctx)
+        err[blur] = float(np.max(np.abs(out["f_side"] - f_n) / f_n))
+        if blur is None:
+            assert out["converged"].all()
+            assert out["residual"].max() < 0.05
+    assert err[None] < 1e-3 and err[0.0] > 10 * err[None]  # without the blur: biased
+
+
+def test_blurred_model_jacobian_matches_finite_differences():
+    from granlab.plugins.forces.linear_lm import _blurred_model, geometry, to_cartesian
+
+    radius = 25.0
+    dx, dy, inside = disk_pixel_grid(radius, 0.1, 0.2)
+    fit = dx**2 + dy**2 <= (0.9 * radius) ** 2
+    er, ec = np.nonzero(inside)
+    fr_, fc = np.nonzero(fit)
+    blur = (er, ec, fr_, fc, dx.shape[0], gauss_taps(0.8))
+    beta = np.array([0.3, 2.0, 4.1])
+    pv = to_cartesian(beta, np.array([30.0, 45.0, 25.0]), np.array([0.2, -0.3, 0.1]))
+    ma, mb = geometry(dx[inside], -dy[inside], radius, beta)
+    for dark in (True, False):
+        f0, jac = _blurred_model(ma, mb, pv, dark, blur, True)
+        for c in range(pv.size):
+            h = np.zeros(pv.size)
+            h[c] = 1e-6
+            num = (_blurred_model(ma, mb, pv + h, dark, blur, False)[0]
+                   - _blurred_model(ma, mb, pv - h, dark, blur, False)[0]) / 2e-6
+            np.testing.assert_allclose(jac[:, c], num, atol=1e-5 * np.abs(num).max())
