@@ -149,7 +149,7 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "2"  # 2: warm start through the pipeline, per-size calibration
+    version = "3"  # 2: warm start, per-size calibration; 3: neighbour pass
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -179,6 +179,14 @@ class PhotoelasticSolver(_ForceSolver):
                                   "solution (same tracked neighbours); the pipeline then "
                                   "solves each chunk's frames in order (the first cold) "
                                   "and keeps run.chunk_size chunks whatever the workers", "")
+        neighbour_pass: bool = option(True, "re-solve failed disks from their converged "
+                                      "neighbours' sides of the shared contacts (third "
+                                      "law), the other contacts completed to balance; a "
+                                      "new fit is kept where its residual is lower", "")
+        neighbour_rounds: int = option(2, "rounds of the neighbour pass (a disk recovered "
+                                       "in one round seeds its neighbours in the next)", "")
+        neighbour_restarts: int = option(0, "solver restarts of a disk in the neighbour "
+                                         "pass (its LM starts from the third-law guess)", "")
         figure_frame: int = option(0, "frame whose force-network figure is written to "
                                    "RUN_DIR/experiments/<name>/figures (-1: none)", "")
 
@@ -222,7 +230,9 @@ class PhotoelasticSolver(_ForceSolver):
                           o.g2_threshold, o.rim_fraction, o.max_residual,
                           g2_per_load, o.reconcile_balance,
                           previous=frame.tables.get("contacts_previous"),
-                          ids=disks["particle"].to_numpy())
+                          ids=disks["particle"].to_numpy(), neighbour_pass=o.neighbour_pass,
+                          neighbour_rounds=o.neighbour_rounds,
+                          neighbour_restarts=o.neighbour_restarts)
         table = contacts_table(frame.frame, disks, res, exp)
         if ctx.run_dir is not None and frame.frame == o.figure_frame:
             from .figure import draw_force_network

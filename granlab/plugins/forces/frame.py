@@ -9,6 +9,7 @@ from granlab.core.kernels.photoelastic import disk_pixel_grid
 
 from .contacts import ContactList, detect_contacts
 from .gsq import g2_initial_guess
+from .neighbours import neighbour_pass as _neighbour_pass
 from .previous import previous_guess
 from .reconcile import reconcile, third_law_mismatch
 from .solver import SolverSettings, pack_batch, solve_batch
@@ -37,6 +38,8 @@ def solve_frame(
     rim_frac: float = 0.1, max_residual: float = 0.55, g2_per_load: float | None = None,
     reconcile_balance: float = 1.0, contacts: ContactList | None = None,
     previous: pd.DataFrame | None = None, ids: np.ndarray | None = None,
+    neighbour_pass: bool = True, neighbour_rounds: int = 2,
+    neighbour_restarts: int | None = 0,
 ) -> dict:
     """Solve all disks of one frame.
 
@@ -50,6 +53,12 @@ def solve_frame(
     ``previous`` (a ``contacts`` table of the previous frame) with ``ids`` (the particle
     ids of the disks, row order): disks whose contacts all appear in it start from
     their previous solution (:func:`granlab.plugins.forces.previous.previous_guess`).
+
+    ``neighbour_pass``: re-solve the disks that failed (residual > ``max_residual``) from
+    their converged neighbours' sides of the shared contacts (third law), at most
+    ``neighbour_rounds`` rounds with ``neighbour_restarts`` restarts (None: those of
+    ``settings``); see :mod:`granlab.plugins.forces.neighbours`. The counts of that pass
+    are in ``neighbour_pass`` of the result.
     """
     settings = settings or SolverSettings()
     n = len(x_px)
@@ -66,6 +75,7 @@ def solve_frame(
     guesses, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], radius_px, fracs,
                                      betas, "dark" if settings.dark else "bright", rim_frac,
                                      g2_per_load)
+    g2_guess = guesses
     alphas, warm = None, None
     if previous is not None and ids is not None and len(previous):
         p_ft, p_al, warm = previous_guess(np.asarray(ids), cl, previous, unit)
@@ -74,6 +84,11 @@ def solve_frame(
     batch = pack_batch(crops, np.asarray(radius_px, float), fracs, betas, rim_frac, guesses,
                        alphas, warm)
     out = solve_batch(batch, settings)
+    stats = {"rounds": []}
+    if neighbour_pass and n > 1:
+        stats = _neighbour_pass(out, cl, crops, np.asarray(radius_px, float), fracs,
+                                rim_frac, g2_guess, unit, settings, max_residual,
+                                neighbour_rounds, neighbour_restarts)
     m = cl.disk.size
     alpha_side = np.zeros(m)
     f_side = np.zeros(m)
@@ -93,4 +108,4 @@ def solve_frame(
             "alpha_side": alpha_side, "f_side": f_side, "residual": side_res,
             "converged": conv[cl.disk] if m else np.zeros(0, bool), "disk_residual": res,
             "disk_converged": conv, "scale": out["scale"], "offset": out["offset"],
-            "third_law_mismatch": mismatch, "spot_g2": cl.spot_g2}
+            "third_law_mismatch": mismatch, "spot_g2": cl.spot_g2, "neighbour_pass": stats}

@@ -1,0 +1,153 @@
+"""The ``photoelastic`` solver's neighbour pass on digital-twin frames (issue 5).
+
+For each wall (experiment of a twin demo set) and frame: the truth positions as the
+trajectories, the stage's ``process_frame`` with ``neighbour_pass`` off and on (and with
+each ``--restarts`` value for the pass), scored against ``truth/contacts.parquet``:
+converged fraction of the disks, median relative force error (reconciled ``f`` and
+one-sided ``f_side``) and median |Δα| over the true sides, CPU seconds of the solve,
+"converged but wrong" (a converged disk with a true side of > 5 % of the median true force
+off by > 10 % one-sided) and the ceiling: the converged fraction when every disk is started
+at the truth (restarts 0).
+
+    python benchmarks/bench_forces_neighbours.py DEMO_DIR [--walls SI smooth]
+        [--frames 0 4] [--restarts 12 0] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from granlab.core.experiment import load_experiment
+from granlab.core.frames import open_frames, prepare_image
+from granlab.core.geometry import cell_to_px
+from granlab.core.plugins import Registry, make_plugin_manager
+from granlab.core.stages import FrameData, StageContext
+
+
+def frame_inputs(exp, reg, frame: int) -> tuple[FrameData, pd.DataFrame]:
+    img = prepare_image(open_frames(exp, reg).read(frame), exp)
+    tp = pd.read_parquet(exp.directory / "truth" / "particles.parquet")
+    t = tp[tp["frame"] == frame].copy()
+    t["x_px"], t["y_px"] = cell_to_px(t["x"], t["y"], exp.centre_px(), exp.optics.pixel_size_m)
+    t["radius_px"] = t["radius"] / exp.optics.pixel_size_m
+    truth = pd.read_parquet(exp.directory / "truth" / "contacts.parquet")
+    return FrameData(frame, img, {"trajectories": t.reset_index(drop=True)}), \
+        truth[truth["frame"] == frame]
+
+
+def score(c: pd.DataFrame, truth: pd.DataFrame) -> dict:
+    m = truth.merge(c, on=["i", "j"], suffixes=("_true", ""))
+    m = m[m["f_true"] > 1e-3 * m["f_true"].median()]
+    m = m.reset_index(drop=True)
+    rel = np.abs(m["f"] - m["f_true"]) / m["f_true"]
+    rel_side = np.abs(m["f_side"] - m["f_true"]) / m["f_true"]
+    conv = c.groupby("i")["converged"].first()
+    big = m["f_true"] > 0.05 * m["f_true"].median()
+    off = (rel_side[big] > 0.1).groupby(m.loc[big, "i"]).any()
+    wrong = off[off].index.intersection(conv[conv].index)
+    return {"disks": int(conv.size), "converged": float(conv.mean()),
+            "converged_but_wrong": float(len(wrong) / conv.size),
+            "true_sides_matched": int(len(m)), "median_rel_force_error": float(rel.median()),
+            "median_rel_force_error_side": float(rel_side.median()),
+            "median_abs_dalpha_rad": float(np.abs(m["alpha"] - m["alpha_true"]).median())}
+
+
+def truth_start(stage, exp, frame: FrameData, truth: pd.DataFrame) -> pd.Series:
+    """Per disk (particle id): does the fit started at the truth (the detected contacts,
+    true (f, α) where a true side exists, restarts 0) converge? The ceiling of any
+    initial-guess improvement on this frame."""
+    from dataclasses import replace
+
+    from granlab.plugins.forces import _geometry, disk_calibration
+    from granlab.plugins.forces.contacts import detect_contacts
+    from granlab.plugins.forces.frame import crop_disk
+    from granlab.plugins.forces.solver import pack_batch, solve_batch
+
+    d = frame.tables["trajectories"]
+    o = stage.options
+    fringe = frame.channel(exp.optics.fringe_channel).astype(float)
+    fs, _ = disk_calibration(exp, d, o.fringe_constant_n_per_m)
+    unit = fs * exp.optics.pixel_size_m
+    x, y, r = (d[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
+    cl = detect_contacts(x, y, r, fringe, _geometry(exp, d), o.contact_tolerance,
+                         o.spot_fraction, o.g2_threshold)
+    ids = d["particle"].to_numpy()
+    tt = {(int(a), int(b)): (f, al) for a, b, f, al in
+          zip(truth["i"], truth["j"], truth["f"], truth["alpha"])}
+    crops, fracs, betas, f0, a0 = [], [], [], [], []
+    for i in range(len(d)):
+        c, fr = crop_disk(fringe, x[i], y[i], r[i])
+        sides = cl.of(i)
+        keys = [(int(ids[i]), int(ids[j]) if j >= 0 else int(j)) for j in cl.other[sides]]
+        crops.append(c)
+        fracs.append(fr)
+        betas.append(cl.beta[sides])
+        f0.append(np.array([max(tt.get(k, (0.0, 0.0))[0] / unit[i], 1e-3) for k in keys]))
+        a0.append(np.array([tt.get(k, (0.0, 0.0))[1] for k in keys]))
+    batch = pack_batch(crops, r, np.asarray(fracs, float).reshape(-1, 2), betas,
+                       o.rim_fraction, f0, a0, np.ones(len(d), bool))
+    res = solve_batch(batch, replace(stage.settings(exp), n_restarts=0))["residual"]
+    return pd.Series(np.isfinite(res) & (res <= o.max_residual), index=ids)
+
+
+def run(stage_cls, exp, frame: FrameData, options: dict) -> tuple[pd.DataFrame, float]:
+    stage = stage_cls({"figure_frame": -1, **options})
+    ctx = StageContext(experiment=exp)
+    stage.prepare(ctx)
+    t0 = time.process_time()
+    out = stage.process_frame(frame, ctx)
+    return out, time.process_time() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("demo_dir", type=Path)
+    ap.add_argument("--walls", nargs="+", default=["SI", "smooth"])
+    ap.add_argument("--frames", nargs="+", type=int, default=[0, 4])
+    ap.add_argument("--restarts", nargs="+", type=int, default=[12])
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args()
+    reg = Registry(make_plugin_manager())
+    cls = reg.get("force_solver", "photoelastic")
+    out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+           "load_before": os.getloadavg(), "runs": []}
+    for wall in a.walls:
+        exp = load_experiment(a.demo_dir / wall)
+        for fr in a.frames:
+            frame, truth = frame_inputs(exp, reg, fr)
+            if not out["runs"]:  # numba cache load / compile outside the timings
+                small = FrameData(fr, frame.image,
+                                  {"trajectories": frame.tables["trajectories"].head(5)})
+                run(cls, exp, small, {})
+            oracle = truth_start(cls({}), exp, frame, truth)
+            loaded = truth.groupby("i")["f"].max() > 0.05 * truth["f"].median()
+            variants = [("off", {"neighbour_pass": False})] + [
+                (f"on_r{r}", {"neighbour_pass": True, "neighbour_restarts": r})
+                for r in a.restarts]
+            for label, opts in variants:
+                c, cpu = run(cls, exp, frame, opts)
+                s = score(c, truth)
+                conv = c.groupby("i")["converged"].first()
+                fit = oracle[oracle].index
+                s.update(converged_from_truth=float(oracle.mean()),
+                         converged_of_truth_fittable=float(conv.reindex(fit).mean()),
+                         unloaded_disks=int(len(conv) - loaded.reindex(conv.index,
+                                                                      fill_value=False).sum()),
+                         wall=wall, frame=fr, variant=label, cpu_s=cpu,
+                         ms_per_disk=1e3 * cpu / max(s["disks"], 1))
+                out["runs"].append(s)
+                print(json.dumps(s), flush=True)
+    out["load_after"] = os.getloadavg()
+    if a.json:
+        a.json.write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
