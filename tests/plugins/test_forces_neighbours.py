@@ -136,3 +136,39 @@ def test_second_round_seeds_a_disk_from_a_disk_recovered_in_the_first():
     for i in (0, 1):
         k = betas[i].size
         np.testing.assert_allclose(out["ft"][i, :k], truth_ft[i], rtol=0.01)
+
+
+def test_unloaded_disk_counts_converged_and_a_wrong_fit_does_not():
+    # the star (its centre fails from the G^2 start without the neighbour pass) plus a
+    # rattler: a disk touching neighbour 1 with no force on it, flat to within the noise
+    disks, contacts, cl, truth = star(SEED)
+    x1, y1, _ = disks[1]
+    b = float(np.arctan2(-(y1 - 110.0), x1 - 110.0))  # away from the centre
+    shift = 50.0
+    disks = [(x + shift, y + shift, r) for x, y, r in disks]
+    disks.append((x1 + shift + 2 * R * np.cos(b), y1 + shift - 2 * R * np.sin(b), R))
+    contacts = contacts + [[(b + np.pi, 0.0, 0.0)]]
+    rows = list(zip(cl.disk, cl.other, cl.beta)) + [(1, 5, b), (5, 1, b + np.pi)]
+    rows.sort(key=lambda t: (t[0], np.pi - np.mod(np.pi - t[2], 2 * np.pi)))
+    d, o, bb = (np.array(v) for v in zip(*rows))
+    cl = ContactList(d.astype(int), o.astype(int), np.pi - np.mod(np.pi - bb, 2 * np.pi),
+                     np.zeros(d.size))
+    img = render_frame((340, 340), disks, contacts, noise=0.01, seed=3)[..., 1].astype(float)
+    x, y, r = (np.array(v, float) for v in zip(*disks))
+    settings = SolverSettings(balance_weight=0.0, n_restarts=0)
+
+    def solve(factor):
+        return solve_frame(img, x, y, r, {"kind": "none"}, FS * S, settings, contacts=cl,
+                           neighbour_pass=False, unloaded_noise_factor=factor)
+
+    off, on = solve(0.0), solve(3.0)
+    assert not off["disk_converged"][5] and off["disk_residual"][5] > 0.55  # residual ~ 1
+    assert on["disk_unloaded"][5] and on["disk_converged"][5]
+    # background noise: clipped at 0 in the dark field, so below the 0.01 drawn, never above
+    assert 0.002 < on["fringe_noise"] <= 0.01
+    # its fitted forces are negligible next to the loaded disks'
+    assert np.all(on["f_side"][on["disk"] == 5] < 0.05 * truth[2].mean())  # same units
+    # the loaded centre disk in its wrong minimum is still flagged, the others unchanged
+    assert not on["disk_unloaded"][:5].any()
+    assert not on["disk_converged"][0]
+    np.testing.assert_array_equal(on["disk_converged"][:5], off["disk_converged"][:5])

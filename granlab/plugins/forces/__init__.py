@@ -149,7 +149,7 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "3"  # 2: warm start, per-size calibration; 3: neighbour pass
+    version = "4"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -187,6 +187,9 @@ class PhotoelasticSolver(_ForceSolver):
                                        "in one round seeds its neighbours in the next)", "")
         neighbour_restarts: int = option(0, "solver restarts of a disk in the neighbour "
                                          "pass (its LM starts from the third-law guess)", "")
+        unloaded_noise_factor: float = option(
+            3.0, "a disk whose fringe-channel std is at most this many times the background "
+            "pixel noise carries no measurable force and counts as converged (0: off)", "")
         figure_frame: int = option(0, "frame whose force-network figure is written to "
                                    "RUN_DIR/experiments/<name>/figures (-1: none)", "")
 
@@ -232,7 +235,8 @@ class PhotoelasticSolver(_ForceSolver):
                           previous=frame.tables.get("contacts_previous"),
                           ids=disks["particle"].to_numpy(), neighbour_pass=o.neighbour_pass,
                           neighbour_rounds=o.neighbour_rounds,
-                          neighbour_restarts=o.neighbour_restarts)
+                          neighbour_restarts=o.neighbour_restarts,
+                          unloaded_noise_factor=o.unloaded_noise_factor)
         table = contacts_table(frame.frame, disks, res, exp)
         if ctx.run_dir is not None and frame.frame == o.figure_frame:
             from .figure import draw_force_network

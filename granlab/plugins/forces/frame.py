@@ -31,6 +31,46 @@ def crop_disk(image: np.ndarray, x_px: float, y_px: float, radius_px: float):
     return out, (fx, fy)
 
 
+def background_noise(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
+                     radius_px: np.ndarray, margin_px: float = 3.0,
+                     min_pairs: int = 200) -> float:
+    """Pixel noise of the fringe channel from the background: pixels farther than
+    ``margin_px`` from every disk, robust standard deviation of neighbouring-pixel
+    differences (1.4826 MAD / sqrt 2). Never sees fringes; clipping and blur make it an
+    underestimate (so what uses it errs on the safe side). 0 when fewer than
+    ``min_pairs`` background pixel pairs exist.
+
+    ``fringe`` (H, W); ``x_px``, ``y_px``, ``radius_px`` (n,). Returns the noise in the
+    image's intensity units.
+    """
+    import cv2
+
+    near = np.zeros(fringe.shape, np.uint8)
+    for x, y, r in zip(x_px, y_px, radius_px):
+        cv2.circle(near, (int(round(x)), int(round(y))), int(np.ceil(r + margin_px)), 1, -1)
+    bg = (near == 0) & np.isfinite(fringe)
+    pair = bg[:, 1:] & bg[:, :-1]
+    if pair.sum() < min_pairs:
+        return 0.0
+    d = (fringe[:, 1:] - fringe[:, :-1])[pair]
+    return 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0)
+
+
+def _disk_std(crops: list, radius_px: np.ndarray, fracs: np.ndarray,
+              rim_frac: float) -> np.ndarray:
+    """Standard deviation of each crop inside the fitted region (NaN when too few pixels)."""
+    std = np.full(len(crops), np.nan)
+    for i, c in enumerate(crops):
+        _, _, inside = disk_pixel_grid(float(radius_px[i]) * (1.0 - rim_frac),
+                                       float(fracs[i, 0]), float(fracs[i, 1]))
+        h = (c.shape[0] - inside.shape[0]) // 2
+        c = c[h:h + inside.shape[0], h:h + inside.shape[1]] if h > 0 else c
+        m = inside & np.isfinite(c)
+        if m.sum() >= 8:
+            std[i] = float(np.std(c[m]))
+    return std
+
+
 def solve_frame(
     fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
     geometry: dict, force_unit_n: float, settings: SolverSettings | None = None,
@@ -39,7 +79,7 @@ def solve_frame(
     reconcile_balance: float = 1.0, contacts: ContactList | None = None,
     previous: pd.DataFrame | None = None, ids: np.ndarray | None = None,
     neighbour_pass: bool = True, neighbour_rounds: int = 2,
-    neighbour_restarts: int | None = 0,
+    neighbour_restarts: int | None = 0, unloaded_noise_factor: float = 3.0,
 ) -> dict:
     """Solve all disks of one frame.
 
@@ -59,6 +99,11 @@ def solve_frame(
     ``neighbour_rounds`` rounds with ``neighbour_restarts`` restarts (None: those of
     ``settings``); see :mod:`granlab.plugins.forces.neighbours`. The counts of that pass
     are in ``neighbour_pass`` of the result.
+
+    A disk whose fringe-channel standard deviation is at most ``unloaded_noise_factor``
+    times the background pixel noise (:func:`background_noise`) shows no measurable stress:
+    it counts as converged (``disk_unloaded``), since its relative residual is ~1 by
+    construction. 0 switches this off.
     """
     settings = settings or SolverSettings()
     n = len(x_px)
@@ -98,9 +143,19 @@ def solve_frame(
         f_side[sides] = out["ft"][i, :sides.size] * unit[i]
     res = out["residual"]
     conv = np.isfinite(res) & (res <= max_residual)
+    # a disk whose fringe channel is flat to within the pixel noise carries no measurable
+    # force: its relative residual is ~1 by construction (noise / noise), not a failure
+    noise = background_noise(fringe, x_px, y_px, radius_px) if unloaded_noise_factor > 0 \
+        else 0.0
+    std = _disk_std(crops, np.asarray(radius_px, float), fracs, rim_frac)
+    unloaded = (np.isfinite(std) & np.isfinite(res) & (noise > 0)
+                & (std <= unloaded_noise_factor * noise))
     side_res = res[cl.disk] if m else np.zeros(0)
+    # reconciliation weights from the fits: an unloaded disk's fit of noise does not
+    # outweigh its loaded neighbour's side of a weak contact
     w = np.where(conv[cl.disk], 1.0 / (np.nan_to_num(side_res, nan=1.0) + 0.02) ** 2, 1e-3) \
         if m else np.zeros(0)
+    conv = conv | unloaded
     mismatch = third_law_mismatch(cl.disk, cl.other, f_side, alpha_side, cl.beta)
     alpha_r, f_r = reconcile(cl.disk, cl.other, cl.beta, alpha_side, f_side, w,
                              reconcile_balance)
@@ -108,4 +163,5 @@ def solve_frame(
             "alpha_side": alpha_side, "f_side": f_side, "residual": side_res,
             "converged": conv[cl.disk] if m else np.zeros(0, bool), "disk_residual": res,
             "disk_converged": conv, "scale": out["scale"], "offset": out["offset"],
-            "third_law_mismatch": mismatch, "spot_g2": cl.spot_g2, "neighbour_pass": stats}
+            "third_law_mismatch": mismatch, "spot_g2": cl.spot_g2, "neighbour_pass": stats,
+            "disk_unloaded": unloaded, "fringe_noise": noise}
