@@ -15,6 +15,7 @@ finish (their results are kept) and then raises the first error.
 
 from __future__ import annotations
 
+import abc
 import concurrent.futures as cf
 import multiprocessing
 import os
@@ -130,16 +131,17 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
 OnResult = Callable[[ChunkTask, ChunkResult], None]
 
 
-class Executor:
+class Executor(abc.ABC):
     """Runs chunk tasks; ``on_result`` is called in the parent as each chunk finishes."""
 
     name = "base"
     workers = 1
 
+    @abc.abstractmethod
     def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
-        raise NotImplementedError  # pragma: no cover - abstract
+        """Run every task; call ``on_result(task, result)`` as each finishes."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook, nothing to release by default
         pass
 
     def __enter__(self) -> Executor:

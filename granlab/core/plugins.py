@@ -121,6 +121,19 @@ class _RenamedMeta(type):
 _RENAMED: dict[tuple[type, str], type] = {}
 
 
+_RENAMED_METAS: dict[type, type] = {type: _RenamedMeta}
+
+
+def _renamed_meta(meta: type) -> type:
+    """The renamed-class metaclass combined with ``meta`` (``abc.ABCMeta`` for stages),
+    made once per ``meta`` and registered with copyreg like :class:`_RenamedMeta`."""
+    if meta not in _RENAMED_METAS:
+        combined = type("_Renamed" + meta.__name__, (_RenamedMeta, meta), {})
+        copyreg.pickle(combined, _reduce_renamed)
+        _RENAMED_METAS[meta] = combined
+    return _RENAMED_METAS[meta]
+
+
 def renamed_class(cls: type[Stage], name: str) -> type[Stage]:
     """``cls`` registered as ``name``: a subclass whose ``name`` is ``name``.
 
@@ -132,10 +145,7 @@ def renamed_class(cls: type[Stage], name: str) -> type[Stage]:
         cls = cls.__bases__[0]
     key = (cls, name)
     if key not in _RENAMED:
-        meta = type(cls)
-        meta = _RenamedMeta if meta is type else type("_Renamed" + meta.__name__,
-                                                      (_RenamedMeta, meta), {})
-        _RENAMED[key] = meta(cls.__name__, (cls,), {
+        _RENAMED[key] = _renamed_meta(type(cls))(cls.__name__, (cls,), {
             "name": name, "__module__": cls.__module__, "__qualname__": cls.__qualname__,
             "__doc__": cls.__doc__})
     return _RENAMED[key]
@@ -174,6 +184,11 @@ class Registry:
                 f"plugin {plugin!r} registered {cls!r} as a {family}, but it does not derive "
                 f"from granlab.core.stages.{base.__name__}", plugin=plugin,
             )
+        missing = sorted(getattr(cls, "__abstractmethods__", ()))
+        if missing:
+            raise PluginError(
+                f"{cls.__qualname__} from {plugin!r} does not implement "
+                f"{', '.join(missing)} of granlab.core.stages.{base.__name__}", plugin=plugin)
         reg_name = name or cls.name
         if not reg_name:
             raise PluginError(f"{cls.__qualname__} from {plugin!r} has no name", plugin=plugin)

@@ -28,6 +28,7 @@ pyplot); a figure method that raises is a warning in the manifest, not a failed 
 
 from __future__ import annotations
 
+import abc
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -88,8 +89,9 @@ class FrameData:
         return self.image[:, :, _CHANNEL_INDEX[name]]
 
 
-class Stage:
-    """Base of every stage class."""
+class Stage(abc.ABC):  # noqa: B024 - the families below declare the abstract methods
+    """Base of every stage class (an ABC: a subclass that leaves an interface method
+    abstract is refused when it is registered, naming the method)."""
 
     family: ClassVar[str] = ""
     name: ClassVar[str] = ""
@@ -138,9 +140,9 @@ class PerFrameStage(Stage):
     def prepare(self, ctx: StageContext) -> None:
         """Called once, in the parent process, before any frame."""
 
+    @abc.abstractmethod
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
         """Rows of the output table for one frame (must carry a ``frame`` column)."""
-        raise NotImplementedError(f"{type(self).__name__}.process_frame")
 
     def merge(self, parts: Sequence[pd.DataFrame]) -> pd.DataFrame:
         """Combine per-frame or per-chunk tables; default: concatenate in frame order."""
@@ -167,8 +169,9 @@ class Tracker(Stage):
 
     family = "tracker"
 
+    @abc.abstractmethod
     def track(self, particles: pd.DataFrame, ctx: StageContext) -> pd.DataFrame:
-        raise NotImplementedError(f"{type(self).__name__}.track")
+        """Link the particles of all frames: the ``trajectories`` table."""
 
 
 class ForceSolver(PerFrameStage):
@@ -235,10 +238,10 @@ class RheologyModel(Stage):
     parameters: ClassVar[tuple[Parameter, ...]] = ()
     targets: ClassVar[tuple[str, ...]] = ("v_theta",)
 
+    @abc.abstractmethod
     def predict(self, params: Mapping[str, float], data: ExperimentProfiles) -> pd.DataFrame:
         """Predicted profiles on ``data.measured``'s radii: columns ``dr``, ``r`` and any
         of ``v_theta``, ``gamma_dot``, ``g``, ``mu``, ``I``."""
-        raise NotImplementedError(f"{type(self).__name__}.predict")
 
 
 class SlipPredictor(Stage):
@@ -251,31 +254,33 @@ class SlipPredictor(Stage):
 
     family = "slip_predictor"
 
+    @abc.abstractmethod
     def fit(self, table: pd.DataFrame) -> dict[str, Any]:
-        raise NotImplementedError(f"{type(self).__name__}.fit")
+        """Fit the predictor on the walls of ``table``; a JSON-able dict."""
 
+    @abc.abstractmethod
     def predict(self, fitted: Mapping[str, Any], table: pd.DataFrame) -> pd.DataFrame:
         """Columns ``experiment``, ``v_slip_pred``, ``v_slip_lo``, ``v_slip_hi`` (m/s)."""
-        raise NotImplementedError(f"{type(self).__name__}.predict")
 
 
-class FrameSource:
+class FrameSource(abc.ABC):
     """A lazily read sequence of frames (what an image reader opens)."""
 
     path: Path
 
+    @abc.abstractmethod
     def __len__(self) -> int:
-        raise NotImplementedError
+        """Number of frames."""
 
+    @abc.abstractmethod
     def read(self, index: int) -> np.ndarray:
         """Frame ``index`` as (H, W, 3) uint8 or uint16 RGB; DataError if undecodable."""
-        raise NotImplementedError
 
     def label(self, index: int) -> str:
         """File (and page) of frame ``index``, for error messages."""
         return f"{self.path}[{index}]"
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook, nothing to release by default
         pass
 
 
@@ -305,9 +310,9 @@ class ReportSection(Stage):
     order: ClassVar[int] = 100
     title: ClassVar[str] = ""
 
+    @abc.abstractmethod
     def build(self, results: Any) -> dict[str, Any] | None:
         """JSON-able data of the section from a run's results; None if not applicable."""
-        raise NotImplementedError(f"{type(self).__name__}.build")
 
     def figures(self, data: Mapping[str, Any]) -> dict[str, Any]:
         """Matplotlib figures by name, drawn from ``data`` alone."""

@@ -12,7 +12,7 @@ from _coreplugins import CorePlugins, PairSolver, test_registry
 from granlab.core.errors import ConfigError, PluginError
 from granlab.core.hookspecs import hookimpl
 from granlab.core.plugins import Registry, make_plugin_manager
-from granlab.core.stages import Detector, ForceSolver, Parameter, RheologyModel
+from granlab.core.stages import Detector, ForceSolver, Parameter, RheologyModel, Tracker
 
 
 class _Dup:
@@ -54,6 +54,22 @@ def test_class_not_deriving_from_the_family_base_is_refused():
     with pytest.raises(PluginError, match="does not derive"):
         test_registry(_WrongFamily())
 
+
+
+class _HalfTracker(Tracker):
+    name = "half-tracker"  # forgets track()
+
+
+class _Incomplete:
+    @hookimpl
+    def register_trackers(self, register):
+        register(_HalfTracker)
+
+
+def test_class_missing_an_interface_method_is_refused_by_name():
+    with pytest.raises(PluginError, match="_HalfTracker .* does not implement track of "
+                                          "granlab.core.stages.Tracker"):
+        test_registry(_Incomplete())
 
 def test_registration_under_another_name():
     reg = test_registry(_Renamed())
@@ -150,8 +166,14 @@ def test_family_bases_accept_real_subclasses():
         name = "m"
         parameters = (Parameter("a", 1.0, 0.0, 2.0),)
 
+        def predict(self, params, data):
+            return data.measured[["dr", "r"]].assign(v_theta=params["a"])
+
     class S(ForceSolver):
         name = "s"
+
+        def process_frame(self, frame, ctx):
+            return frame.tables["trajectories"].iloc[:0]
 
     class P:
         @hookimpl
