@@ -214,9 +214,13 @@ def main(argv=None):
     res["z4_noisy_ms_per_disk"] = 1e3 * g4n["t_total"] / len(n4)
     res["z4_noisy_converged_fraction"] = convergence(n4, g4n)["converged_fraction"]
     res["frame_1700_s_estimate"] = res["z4_ms_per_disk"] * 1.7
-    # two processes on two cores vs one
+    # two processes on two cores vs one, both timed over the same work (rendering the
+    # chunk's disks + solving them): _solve_chunk's own return is the solve alone
     n2 = max(args.n // 2, 8)
-    t_one = sum(_solve_chunk((s, n2)) for s in (21, 22))
+    t = time.perf_counter()
+    for s in (21, 22):
+        _solve_chunk((s, n2))
+    t_one = time.perf_counter() - t
     with ProcessPoolExecutor(2, initializer=_warm) as ex:
         list(ex.map(_solve_chunk, [(99, 1), (98, 1)]))  # wait for both workers
         t = time.perf_counter()

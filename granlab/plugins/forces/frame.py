@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -43,8 +44,6 @@ def background_noise(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
     ``fringe`` (H, W); ``x_px``, ``y_px``, ``radius_px`` (n,). Returns the noise in the
     image's intensity units.
     """
-    import cv2
-
     near = np.zeros(fringe.shape, np.uint8)
     for x, y, r in zip(x_px, y_px, radius_px):
         cv2.circle(near, (int(round(x)), int(round(y))), int(np.ceil(r + margin_px)), 1, -1)

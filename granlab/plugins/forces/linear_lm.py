@@ -178,8 +178,6 @@ def lm_cartesian(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_i
     bal = balance_rows(beta, wb)
     pv = to_cartesian(beta, ft, alpha)
     project(beta, pv, amax)
-    n = data.size
-    k2 = pv.size
     cost, a, b, ss = cost_at(ma, mb, bal, data, pv, dark, fit_int, a0, b0)
     lam = 1e-3
     it = 0
@@ -187,28 +185,9 @@ def lm_cartesian(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_i
     while it < max_iter:
         it += 1
         h, g = _normal_equations(ma, mb, bal, data, pv, a, b, dark, fit_int)
-        improved = False
-        for _ in range(8):
-            hd = h.copy()
-            for c in range(k2 + 2):
-                hd[c, c] += lam * (h[c, c] + 1e-9)
-            step = np.linalg.solve(hd, -g)
-            npv = pv + step[:k2]
-            project(beta, npv, amax)
-            ncost, na, nb_, nss = cost_at(ma, mb, bal, data, npv, dark, fit_int, a0, b0)
-            if ncost < cost:
-                rel = (cost - ncost) / max(cost, 1e-300)
-                pv = npv
-                cost = ncost
-                a = na
-                b = nb_
-                ss = nss
-                lam = max(lam / 5.0, 1e-7)
-                improved = True
-                if rel < tol or nss < 1e-12 * n:
-                    conv = True
-                break
-            lam *= 8.0
+        pv, cost, a, b, ss, lam, improved, conv = _damped_step(
+            h, g, pv, cost, a, b, ss, lam, beta, amax, ma, mb, bal, data, dark, fit_int,
+            a0, b0, tol, _no_blur())
         if not improved:
             conv = True
             break
@@ -301,6 +280,44 @@ def _blurred_cost(ma, mb, bal, data, pv, dark, fit_int, a0, b0, blur):
 
 
 @nb.njit(cache=True)
+def _no_blur():
+    """The ``blur`` argument of :func:`_damped_step` meaning "no blur" (empty taps)."""
+    z = np.zeros(0, np.int64)
+    return (z, z, z, z, np.int64(0), np.zeros(0))
+
+
+@nb.njit(cache=True)
+def _damped_step(h, g, pv, cost, a, b, ss, lam, beta, amax, ma, mb, bal, data, dark,
+                 fit_int, a0, b0, tol, blur):
+    """One Levenberg–Marquardt step of :func:`lm_cartesian` / :func:`lm_blurred`: up to 8
+    damping levels of the normal equations ``h, g`` until the cost falls (projected onto
+    f >= 0, |alpha| <= amax). Returns (pv, cost, scale, offset, pixel ss, lam, improved,
+    converged); unchanged inputs with ``improved`` False when no level helps. ``blur``
+    with empty taps (:func:`_no_blur`) = the unblurred model."""
+    k2 = pv.size
+    n = data.size
+    blurred = blur[5].size > 0
+    for _ in range(8):
+        hd = h.copy()
+        for c in range(k2 + 2):
+            hd[c, c] += lam * (h[c, c] + 1e-9)
+        step = np.linalg.solve(hd, -g)
+        npv = pv + step[:k2]
+        project(beta, npv, amax)
+        if blurred:
+            ncost, na, nb_, nss = _blurred_cost(ma, mb, bal, data, npv, dark, fit_int, a0,
+                                                b0, blur)
+        else:
+            ncost, na, nb_, nss = cost_at(ma, mb, bal, data, npv, dark, fit_int, a0, b0)
+        if ncost < cost:
+            rel = (cost - ncost) / max(cost, 1e-300)
+            conv = rel < tol or nss < 1e-12 * n
+            return npv, ncost, na, nb_, nss, max(lam / 5.0, 1e-7), True, conv
+        lam *= 8.0
+    return pv, cost, a, b, ss, lam, False, False
+
+
+@nb.njit(cache=True)
 def lm_blurred(exs, eys, blur, data, radius, beta, ft, alpha, wb, dark, fit_int, max_iter,
                amax, tol, a0, b0):
     """:func:`lm_cartesian` with the optics blur in the model: the fringe is evaluated on
@@ -330,29 +347,9 @@ def lm_blurred(exs, eys, blur, data, radius, beta, ft, alpha, wb, dark, fit_int,
         rb = bal @ pv
         h[:k2, :k2] += bal.T @ bal
         g[:k2] += bal.T @ rb
-        improved = False
-        for _ in range(8):
-            hd = h.copy()
-            for c in range(k2 + 2):
-                hd[c, c] += lam * (h[c, c] + 1e-9)
-            step = np.linalg.solve(hd, -g)
-            npv = pv + step[:k2]
-            project(beta, npv, amax)
-            ncost, na, nb_, nss = _blurred_cost(ma, mb, bal, data, npv, dark, fit_int, a0, b0,
-                                                blur)
-            if ncost < cost:
-                rel = (cost - ncost) / max(cost, 1e-300)
-                pv = npv
-                cost = ncost
-                a = na
-                b = nb_
-                ss = nss
-                lam = max(lam / 5.0, 1e-7)
-                improved = True
-                if rel < tol or nss < 1e-12 * n:
-                    conv = True
-                break
-            lam *= 8.0
+        pv, cost, a, b, ss, lam, improved, conv = _damped_step(
+            h, g, pv, cost, a, b, ss, lam, beta, amax, ma, mb, bal, data, dark, fit_int,
+            a0, b0, tol, blur)
         if not improved:
             conv = True
             break
