@@ -143,14 +143,29 @@ def _leaves(obj: Any, prefix: str = "") -> dict[str, float]:
     return {}
 
 
+#: Summary leaves compared by their difference only: model-selection statistics (AIC, BIC
+#: and ΔAIC are meaningful as differences, Akaike weights are probabilities), counts and
+#: fractions. Their relative difference says nothing (a weight of 0.002 against 1.0 reads
+#: as +40 000 %), so they stay out of the relative-difference summary.
+_ABSOLUTE_LEAVES = ("weight", "delta_aic", "aic", "bic", "aicc")
+_ABSOLUTE_PREFIXES = ("n_", "fraction_")
+
+
+def _compared_by_difference(key: str) -> bool:
+    leaf = key.rsplit(".", 1)[-1]
+    return leaf in _ABSOLUTE_LEAVES or leaf.startswith(_ABSOLUTE_PREFIXES)
+
+
 def compare_summaries(doc: dict[str, Any], ref: dict[str, Any]) -> dict[str, Any]:
     """Every numeric ``summary`` value present in both reports: value, reference value,
-    difference and relative difference (by the reference's magnitude)."""
+    difference and relative difference (by the reference's magnitude; ``None`` for the
+    model-selection statistics, counts and fractions, which are compared by difference)."""
     a, b = _leaves(doc.get("summary", {})), _leaves(ref.get("summary", {}))
     rows = []
     for key in sorted(set(a) & set(b)):
         diff = a[key] - b[key]
-        rel = diff / abs(b[key]) if b[key] != 0 else None
+        by_diff = _compared_by_difference(key)
+        rel = diff / abs(b[key]) if b[key] != 0 and not by_diff else None
         rows.append({"path": f"summary.{key}", "value": a[key], "reference": b[key],
                      "difference": diff, "relative": rel})
     rels = [abs(r["relative"]) for r in rows if r["relative"] is not None]
@@ -167,10 +182,12 @@ def _comparison_markdown(cmp: dict[str, Any]) -> str:
     lines = [f"Numbers of this run against the reference run `{cmp['reference_run']}` "
              "(e.g. the same pipeline from the twin's truth tables). Median |relative "
              f"difference| {_g(cmp['median_abs_relative'])}, max "
-             f"{_g(cmp['max_abs_relative'])}.", "",
+             f"{_g(cmp['max_abs_relative'])} (model-selection statistics, counts and fractions are "
+             "compared by their difference only).", "",
              "| quantity | this run | reference | relative difference |", "|---|---|---|---|"]
     for r in cmp["values"]:
-        rel = "–" if r["relative"] is None else f"{r['relative']:+.3g}"
+        rel = (f"Δ {r['difference']:+.3g}" if r["relative"] is None
+               else f"{r['relative']:+.3g}")
         lines.append(f"| `{r['path']}` | {r['value']:.4g} | {r['reference']:.4g} | {rel} |")
     return "\n".join(lines) + "\n"
 

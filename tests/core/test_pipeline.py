@@ -164,12 +164,18 @@ def test_an_experiment_read_from_another_yaml_file_is_named_and_hashed(setup):
     assert "source_file" not in stored and stored["name"] == "e1"
 
 
-def test_frame_step_solves_every_nth_frame_and_stress_uses_solved_frames(setup):
-    root, exp = setup
+def _config_with_frame_step(root, exp, step):
+    """The fixture's config with ``stages.force_solver.frame_step`` set: (path, dict)."""
     cfg_path = write_config(root, [exp])
     cfg = yaml.safe_load(cfg_path.read_text())
-    cfg["stages"]["force_solver"]["frame_step"] = 3
+    cfg["stages"]["force_solver"]["frame_step"] = step
     cfg_path.write_text(yaml.safe_dump(cfg))
+    return cfg_path, cfg
+
+
+def test_frame_step_solves_every_nth_frame_and_stress_uses_solved_frames(setup):
+    root, exp = setup
+    cfg_path, cfg = _config_with_frame_step(root, exp, 3)
     run = _run(cfg_path, root / "run-step")
     contacts = run.table("e1", "contacts")
     assert sorted(contacts["frame"].unique()) == [0, 3, 6, 9]
@@ -186,9 +192,6 @@ def test_frame_step_solves_every_nth_frame_and_stress_uses_solved_frames(setup):
 
 def test_frame_step_must_be_a_positive_integer(setup):
     root, exp = setup
-    cfg_path = write_config(root, [exp])
-    cfg = yaml.safe_load(cfg_path.read_text())
-    cfg["stages"]["force_solver"]["frame_step"] = 0
-    cfg_path.write_text(yaml.safe_dump(cfg))
+    cfg_path, _ = _config_with_frame_step(root, exp, 0)
     with pytest.raises(ConfigError, match="stages.force_solver.frame_step"):
         _run(cfg_path, root / "run-bad")

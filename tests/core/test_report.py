@@ -190,6 +190,14 @@ def test_comparison_with_reference_run(built, tmp_path):
     assert row["reference"] == ref["summary"]["kinematics"]["v_slip_m_s"]["SI"]
     assert row["relative"] == pytest.approx(row["value"] / row["reference"] - 1)
     assert "summary.slip.n_walls" in rows
+    # model-selection statistics, counts and fractions: by difference, not relative
+    by_diff = [r for p, r in rows.items() if p.rsplit(".", 1)[-1] in ("weight", "aic", "n_walls")]
+    assert any(p.endswith(".weight") for p in rows) and by_diff
+    for r in by_diff:
+        assert r["relative"] is None
+        assert r["difference"] == pytest.approx(r["value"] - r["reference"])
+    rels = [abs(r["relative"]) for r in rows.values() if r["relative"] is not None]
+    assert doc["comparison"]["max_abs_relative"] == max(rels)
     assert "Comparison with the reference run" in (out / "report.html").read_text()
     with pytest.warns(RuntimeWarning):
         build_report(run_dir, reg)  # leave the shared fixture as it was

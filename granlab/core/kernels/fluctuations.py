@@ -48,18 +48,25 @@ def _pixel(image, y, x, c):
 
 
 @numba.njit(cache=True, nogil=True)
+def _row_span(rmap, y):
+    """First and one-past-last column of row ``y`` inside the outer ring edge."""
+    w = rmap.shape[1]
+    x0 = 0
+    while x0 < w and rmap[y, x0] < 0:
+        x0 += 1
+    x1 = w
+    while x1 > x0 and rmap[y, x1 - 1] < 0:
+        x1 -= 1
+    return x0, x1
+
+
+@numba.njit(cache=True, nogil=True)
 def _sums(image, fringe_c, particle_c, rmap, row0, col0, threshold, mask, use_mask, n_rings):
     count = np.zeros(n_rings, np.float64)
     s1 = np.zeros(n_rings, np.float64)
     s2 = np.zeros(n_rings, np.float64)
-    h, w = rmap.shape
-    for y in range(h):
-        x0 = 0  # skip the rows' parts outside the outer ring edge
-        while x0 < w and rmap[y, x0] < 0:
-            x0 += 1
-        x1 = w
-        while x1 > x0 and rmap[y, x1 - 1] < 0:
-            x1 -= 1
+    for y in range(rmap.shape[0]):
+        x0, x1 = _row_span(rmap, y)
         for x in range(x0, x1):
             k = rmap[y, x]
             if k < 0:
@@ -80,14 +87,8 @@ def _hist_sums(image, fringe_c, particle_c, rmap, row0, col0, n_rings, n_bins):
     count = np.zeros((n_rings, n_bins), np.float64)
     s1 = np.zeros((n_rings, n_bins), np.float64)
     s2 = np.zeros((n_rings, n_bins), np.float64)
-    h, w = rmap.shape
-    for y in range(h):
-        x0 = 0
-        while x0 < w and rmap[y, x0] < 0:
-            x0 += 1
-        x1 = w
-        while x1 > x0 and rmap[y, x1 - 1] < 0:
-            x1 -= 1
+    for y in range(rmap.shape[0]):
+        x0, x1 = _row_span(rmap, y)
         for x in range(x0, x1):
             k = rmap[y, x]
             if k < 0:
