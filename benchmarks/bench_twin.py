@@ -9,6 +9,11 @@ each); ``--figure DEMO_DIR``: the v(dr) figure of docs/twin.md.
 ``--run-length ROOT --seeds 0 1 [--frames 160]``: generate (or reuse) ``ROOT/s<seed>/<wall>``
 long runs and tabulate how v_slip, the MAE and their standard errors scatter between
 non-overlapping windows of 20/40/80/160 frames (~1 min per wall and seed at 160 frames).
+``--near-wall EXP_DIR [EXP_DIR ...]``: truth statistics next to the outer wall of twin
+experiments (ring counts and force-sum CV by distance from the wall, wall friction
+mobilised, sliding wall contacts, wall-layer speed and its frame-to-frame scatter, leaves)
+and the image F_norm deviation from the inner-region line per ring (docs/twin.md, "Wall
+physics and near-wall fluctuations").
 """
 
 from __future__ import annotations
@@ -187,7 +192,8 @@ def image_mae(exp_dir, options: dict | None = None) -> dict:
                                          ctx))
     prof = stage.conclude(stage.merge(parts), ctx)
     fit = fluctuation_fit(prof, exp, stage.options)
-    return {"mae": fit["mae"], "excess": fit["excess_mean"],
+    dev = prof[fit["column"]].to_numpy() - (fit["intercept"] + fit["slope"] * prof.dr.to_numpy())
+    return {"mae": fit["mae"], "excess": fit["excess_mean"], "dev": dev,
             "F_inner": float(prof.F_norm.iloc[0]), "F_outer": float(prof.F_norm.iloc[-1])}
 
 
@@ -317,6 +323,61 @@ def run_length_table(root, windows=(20, 40, 80, 160)) -> str:
     return "\n".join(lines)
 
 
+def near_wall(exp_dir, ring_d: float = 0.57, rings: int = 5) -> dict:
+    """Truth statistics near the outer wall of one twin experiment (see the module doc):
+    per ring of ``ring_d`` counted from the wall, disks per frame and force-sum CV (std
+    over disks and frames / mean of all disks); the wall's mean |f_t|/f_n, the fraction of
+    wall contacts at the Coulomb limit, the wall layer's (< 0.75 d) mean v/V and the
+    frame-to-frame CV of it."""
+    import json
+    from pathlib import Path
+
+    import pandas as pd
+
+    d = Path(exp_dir)
+    p = pd.read_parquet(d / "truth" / "particles.parquet")
+    c = pd.read_parquet(d / "truth" / "contacts.parquet")
+    t = json.loads((d / "truth" / "truth.json").read_text())
+    cell, mu_w = t["cell"], t["generator"]["dem"]["mu_wall"]
+    ro, dm = cell["outer_radius_m"], cell["mean_diameter_m"]
+    c = c.assign(f=np.hypot(c.f_n, c.f_t))
+    s = c.groupby(["frame", "i"]).f.sum().rename("s").reset_index()
+    p = p.merge(s, left_on=["frame", "particle"], right_on=["frame", "i"], how="left")
+    p = p.fillna({"s": 0.0})
+    r = np.hypot(p.x, p.y)
+    p = p.assign(ring=((ro - r) / (ring_d * dm)).astype(int), vt=(p.x * p.vy - p.y * p.vx) / r)
+    g = p[p.ring < rings].groupby("ring")
+    w = c[c.j == -2]
+    lay = p[(ro - r) < 0.75 * dm].groupby("frame").vt.mean() / 0.011
+    return {"n": (g.s.size() / p.frame.nunique()).to_numpy(),
+            "cv": (g.s.std() / p.s.mean()).to_numpy(),
+            "ft_fn": float((w.f_t.abs() / w.f_n).mean()),
+            "sliding": float((w.f_t.abs() >= 0.98 * mu_w * w.f_n).mean()),
+            "v_layer": float(lay.mean()), "v_layer_cv": float(lay.std() / abs(lay.mean())),
+            "leaf_shape": t["generator"]["dem"].get("leaf_shape", "rigid"),
+            "F_outer": t["figures"]["force_fluct_outer"]}
+
+
+def near_wall_table(exp_dirs) -> str:
+    rows = ["| experiment | disks/frame, rings 0-4 from the wall | force CV, rings 0-4 | "
+            "wall |f_t|/f_n | sliding | wall layer v/V | its CV | F_outer | image dev, last 4 |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for e in exp_dirs:
+        a = near_wall(e)
+        m = image_mae(e, _demo_fluct())
+        rows.append(f"| {e} | {' '.join(f'{x:.0f}' for x in a['n'])} | "
+                    f"{' '.join(f'{x:.2f}' for x in a['cv'])} | {a['ft_fn']:.3f} | "
+                    f"{a['sliding']:.3f} | {a['v_layer']:.4f} | {a['v_layer_cv']:.2f} | "
+                    f"{a['F_outer']:.3f} | {' '.join(f'{x:+.3f}' for x in m['dev'][-4:])} |")
+    return "\n".join(rows)
+
+
+def _demo_fluct() -> dict:
+    from granlab.plugins.twin.demo import DEMO_FLUCTUATIONS
+
+    return DEMO_FLUCTUATIONS
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--demo", action="store_true")
@@ -329,7 +390,12 @@ def main() -> None:
     ap.add_argument("--run-length", metavar="ROOT",
                     help="long runs under ROOT/s<seed>/<wall>: statistics vs window length")
     ap.add_argument("--frames", type=int, default=160, help="frames of the long runs")
+    ap.add_argument("--near-wall", metavar="EXP_DIR", nargs="+",
+                    help="truth and image statistics next to the outer wall")
     args = ap.parse_args()
+    if args.near_wall:
+        print(near_wall_table(args.near_wall))
+        return
     if args.run_length:
         long_runs(args.run_length, args.seeds or [0], args.frames)
         print(run_length_table(args.run_length))

@@ -83,10 +83,12 @@ def test_smooth_slips_more_than_si():
 
 def test_leafspring_leaves_deflect():
     cell = make_cell("mini", "leafspring")
-    m, c = dem_motion(cell, 3, 0.1, np.random.default_rng(2), 40.0, 1.0, FAST)
+    m, c = dem_motion(cell, 3, 0.1, np.random.default_rng(2), 40.0, 1.0,
+                      {**FAST, "leaf_shape": "rigid"})
     fig = m.extra["figures"]
     assert m.extra["n_leaves"] == cell.outer.feature.count
-    # each leaf carries its share of P x leaf length on a 400 N/m spring: a few mm
+    # each rigid leaf carries its share of P x leaf length on a 400 N/m spring: a few mm
+    # (the default cantilever leaves: tests/plugins/test_twin_leaves.py)
     k = cell.outer.spring_constant_n_per_m
     share = 40.0 * 2 * np.pi * cell.outer_radius_m / m.extra["n_leaves"] / k
     assert 0.5 * share < fig["leaf_deflection_mean_m"] < 2.0 * share

@@ -41,6 +41,13 @@ class DemOptions:
     leaf_time_s: float = 0.01  #: relaxation time of an overdamped leaf (leaf_mass_kg = 0)
     leaf_mass_kg: float = 5e-4  #: effective mass of a leaf (0: overdamped leaves)
     leaf_damping_ratio: float = 0.05  #: damping ratio of a leaf's spring-mass oscillator
+    #: how a leaf deflects: ``rigid`` (the leaf's sector moves radially as one piece),
+    #: ``bending`` (a strip pinned at both ends bows by u sin(pi s) across the leaf, its
+    #: first bending mode; u and k at the leaf's centre) or ``cantilever`` (a strip clamped
+    #: at its upstream end, free downstream: u s^2 (3 - s) / 2, the tip-load shape; u and k
+    #: at the tip). s in [0, 1] across the leaf, in the sense of the flow. Default rigid
+    #: (the demo's generator_version 4); docs/twin.md measures the three on the demo walls.
+    leaf_shape: str = "rigid"
     chunk: int = 40  #: steps between neighbour-list / wall updates
     skin_d: float = 0.1  #: neighbour-list skin, in d
 
@@ -53,12 +60,32 @@ def _outline(wall, n: int) -> tuple[np.ndarray, np.ndarray]:
     return r * np.cos(th), r * np.sin(th)
 
 
-def _leaf_index(wall, n: int) -> np.ndarray:
+LEAF_SHAPES = ("rigid", "bending", "cantilever")
+
+
+def _leaf_index(wall, n: int, shape: str = "rigid",
+                sense: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Leaf of each of the ``n`` outline vertices (-1: not a leaf) and the leaf's
+    deflection shape there (see ``DemOptions.leaf_shape``; ``sense`` > 0: the flow at the
+    outer wall goes counter-clockwise)."""
+    if shape not in LEAF_SHAPES:
+        from granlab.core.errors import ConfigError
+
+        raise ConfigError(f"unknown leaf_shape {shape!r} (one of {', '.join(LEAF_SHAPES)})",
+                          field="dem.leaf_shape")
     if wall.rigidity != "compliant" or not wall.feature.count:
-        return np.full(n, -1, np.int64)
+        return np.full(n, -1, np.int64), np.ones(n)
     th = np.linspace(0, 2 * np.pi, n, endpoint=False)
     pitch = 2 * np.pi / wall.feature.count
-    return (np.floor((th + 0.5 * pitch) / pitch).astype(np.int64)) % wall.feature.count
+    pos = (th + 0.5 * pitch) / pitch
+    leaf = np.floor(pos).astype(np.int64) % wall.feature.count
+    if shape == "rigid":
+        return leaf, np.ones(n)
+    frac = pos - np.floor(pos)  # 0 -> 1 counter-clockwise across the leaf
+    if shape == "bending":
+        return leaf, np.sin(np.pi * frac)
+    s = frac if sense > 0 else 1.0 - frac  # from the clamped upstream end
+    return leaf, 0.5 * s**2 * (3.0 - s)
 
 
 class DemState:
@@ -82,7 +109,7 @@ class DemState:
         ox, oy = _outline(cell.outer, nseg)
         self.wbx, self.wby = np.stack([ix, ox]), np.stack([iy, oy])
         self.wlim = np.array([np.hypot(ix, iy).max(), np.hypot(ox, oy).min()])
-        self.wleaf = _leaf_index(cell.outer, nseg)
+        self.wleaf, self.wpsi = _leaf_index(cell.outer, nseg, opts.leaf_shape, sense)
         self.n_leaf = max(int(self.wleaf.max()) + 1, 0)
         self.u_leaf = np.zeros(max(self.n_leaf, 1))
         self.v_leaf = np.zeros(max(self.n_leaf, 1))
@@ -122,7 +149,8 @@ class DemState:
             nrec, self.phi = run_steps(
                 k, self.dt, self.x, self.y, self.vx, self.vy, self.w, self.rad, self.mass,
                 self.inertia, self.pi, self.pj, self.pxi, self.wbx, self.wby, self.wlim, self.wleaf,
-                self.phi, self.omega_in, self.s_out, self.u_leaf, self.slot_seg, self.slot_xi,
+                self.wpsi, self.phi, self.omega_in, self.s_out, self.u_leaf, self.slot_seg,
+                self.slot_xi,
                 o.kn_n_per_m, o.kt_over_kn * o.kn_n_per_m, self.gn_c, self.gn_c, o.mu,
                 o.mu_wall, o.basal_mu * 9.81, 0.01 * o.sim_speed_m_s, rec, *self.rec,
                 self.rec_x, self.rec_y, self.wall_out, self.v_leaf, self._leaf_k,

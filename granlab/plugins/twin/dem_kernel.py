@@ -88,20 +88,27 @@ def _contact_force(dlt, vn, vt, xi, m_eff, kn, kt, gn_c, gt_c, mu, dt):
 
 @njit(cache=True)
 def run_steps(nsteps, dt, x, y, vx, vy, w, rad, mass, inertia,
-              pi, pj, pxi, wbx, wby, wlim, wleaf, phi, omega_in, s_out, u_leaf, wslot_seg, wslot_xi,
+              pi, pj, pxi, wbx, wby, wlim, wleaf, wpsi, phi, omega_in, s_out, u_leaf, wslot_seg,
+              wslot_xi,
               kn, kt, gn_c, gt_c, mu, mu_wall, basal_mu_g, v_reg, record,
               rec_i, rec_j, rec_fx, rec_fy, rec_xc, rec_yc, rec_x, rec_y, wall_out,
               v_leaf, leaf_k, leaf_m, leaf_c):
     """Advance ``nsteps`` semi-implicit Euler steps in place.
 
     ``wlim``: (2,) largest radius of the inner outline, smallest of the outer one.
+    ``wleaf``: (nseg,) leaf of each outer-wall vertex (-1: none); ``wpsi``: (nseg,) the
+    leaf's deflection shape at that vertex (1 everywhere: a rigid leaf moved as one piece;
+    ``sin(pi s)``: a strip pinned at both ends; ``s^2 (3 - s) / 2``: a cantilever clamped
+    at ``s = 0``; ``s`` in [0, 1] across the leaf). The vertex moves out by
+    ``u_leaf[leaf] * wpsi``, and a contact loads its leaf by the radial force times
+    ``wpsi`` there (the generalised force of that shape).
     ``wall_out`` receives [radial force on the outer wall (N), torque on the inner wall
-    (N m), then the radial force on each leaf]. With ``record`` the contacts of the last
-    step are written to ``rec_*`` (force on disk i; ``rec_x, rec_y`` the disk positions
-    they refer to) and their count returned. With ``leaf_m > 0`` each leaf is an
+    (N m), then the generalised force on each leaf]. With ``record`` the contacts of the
+    last step are written to ``rec_*`` (force on disk i; ``rec_x, rec_y`` the disk
+    positions they refer to) and their count returned. With ``leaf_m > 0`` each leaf is an
     oscillator (stiffness ``leaf_k`` N/m, mass ``leaf_m`` kg, damping ``leaf_c`` N s/m,
-    deflection ``u_leaf`` >= 0, velocity ``v_leaf``) advanced every step under the radial
-    force of the disks on it.
+    deflection ``u_leaf`` >= 0, velocity ``v_leaf``) advanced every step under the
+    generalised force of the disks on it.
     """
     n = x.size
     nseg = wbx.shape[1]
@@ -110,6 +117,7 @@ def run_steps(nsteps, dt, x, y, vx, vy, w, rad, mass, inertia,
     tq = np.zeros(n)
     nrec = 0
     two_pi = 2.0 * np.pi
+    psi_min = wpsi.min()
     for step in range(nsteps):
         last = record and step == nsteps - 1
         fx[:] = 0.0
@@ -161,7 +169,7 @@ def run_steps(nsteps, dt, x, y, vx, vy, w, rad, mass, inertia,
                         continue
                     th_loc = thp - phi
                 else:
-                    rw = wlim[1] + s_out + u_leaf.min()
+                    rw = wlim[1] + s_out + u_leaf.min() * psi_min
                     if rp + rad[i] < rw - 1e-9:
                         for sl in range(2):
                             wslot_seg[i, 1, sl] = -1
@@ -184,8 +192,8 @@ def run_steps(nsteps, dt, x, y, vx, vy, w, rad, mass, inertia,
                     else:
                         ra = np.sqrt(ax * ax + ay * ay)
                         rb = np.sqrt(bx * bx + by * by)
-                        ua = s_out + (u_leaf[wleaf[s0]] if wleaf[s0] >= 0 else 0.0)
-                        ub = s_out + (u_leaf[wleaf[s1]] if wleaf[s1] >= 0 else 0.0)
+                        ua = s_out + (u_leaf[wleaf[s0]] * wpsi[s0] if wleaf[s0] >= 0 else 0.0)
+                        ub = s_out + (u_leaf[wleaf[s1]] * wpsi[s1] if wleaf[s1] >= 0 else 0.0)
                         ax, ay = ax * (1 + ua / ra), ay * (1 + ua / ra)
                         bx, by = bx * (1 + ub / rb), by * (1 + ub / rb)
                     qxs[q], qys[q], dd[q] = _seg_closest(x[i], y[i], ax, ay, bx, by)
@@ -231,7 +239,7 @@ def run_steps(nsteps, dt, x, y, vx, vy, w, rad, mass, inertia,
                             wall_out[0] += fr
                             lf = wleaf[seg]
                             if lf >= 0:
-                                wall_out[2 + lf] += fr
+                                wall_out[2 + lf] += fr * wpsi[seg]
                         else:
                             wall_out[1] += -(qxs[q] * gy - qys[q] * gx)
                         if last and fn > 0.0:
