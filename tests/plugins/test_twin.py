@@ -43,7 +43,10 @@ def test_kinematic_files_and_same_bytes(kin):
         assert name in fa
     assert fa == fb
     exp = load_experiment(a)
-    assert exp.geometry.outer_wall == "smooth" and exp.optics.fringe_constant_n_per_m > 0
+    # kinematic mode: the walls are plain circles, so no catalogue wall (= outline) is named
+    assert exp.geometry.outer_wall is None and exp.geometry.inner_wall is None
+    assert "standing in for inner-SI (inner) and smooth (outer)" in exp.notes
+    assert exp.optics.fringe_constant_n_per_m > 0
     validate_table(pd.read_parquet(a / "truth" / "stress_profile.parquet"), "stress_profile")
 
 

@@ -54,6 +54,8 @@ def test_dem_truth_balance_and_jamming(dem_dir):
     assert abs(t["figures"]["outer_pressure_n_per_m"] / 40.0 - 1) < 0.2
     exp = load_experiment(dem_dir)
     assert abs(exp.geometry.outer_radius_m - 0.12) < 0.01
+    # the DEM contacts the real outlines, so the experiment names the catalogue walls
+    assert (exp.geometry.inner_wall, exp.geometry.outer_wall) == ("inner-SI", "SI")
 
 
 def test_dem_same_seed_same_truth(dem_dir, tmp_path):

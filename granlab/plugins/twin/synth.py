@@ -186,7 +186,7 @@ def synth(
         "velocity_profile": {k: profile[k].tolist() for k in ("dr", "v_theta", "dv2", "n")},
     }
     write_experiment(out, name or f"{wall}-{cell}-{mode}", c, motion, px_per_d, ropts, int(seed),
-                     truth, sense, render=write_frames)
+                     truth, sense, render=write_frames, plain_walls=mode == "kinematic")
     if mode == "kinematic":
         st = prescribed_stress(c, pressure_n_per_m, mu_inner)
         st["n_frames"] = frames

@@ -91,12 +91,21 @@ def write_parquet(df: pd.DataFrame, path: Path, meta: dict) -> None:
 
 
 def make_experiment(name: str, cell: Cell, pix: float, centre: tuple, interval_s: float,
-                    opts: RenderOptions, sense: str, notes: str) -> Experiment:
+                    opts: RenderOptions, sense: str, notes: str,
+                    plain_walls: bool = False) -> Experiment:
+    """The experiment.yaml model. ``plain_walls``: the motion touched the walls as plain
+    circles (kinematic mode), so no catalogue wall is named (a named wall means its real
+    outline: the force solver puts wall contacts on it, the detector extends its search
+    by its features)."""
+    inner, outer = (None, None) if plain_walls else (cell.inner.name, cell.outer.name)
+    if plain_walls:
+        notes = (f"{notes} Kinematic twin: the walls are plain circles standing in for "
+                 f"{cell.inner.name} (inner) and {cell.outer.name} (outer).").strip()
     return Experiment(
         name=name,
         geometry=Geometry(kind="annulus", inner_radius_m=cell.inner_radius_m,
                           outer_radius_m=cell.outer_radius_m, centre_px=centre,
-                          inner_wall=cell.inner.name, outer_wall=cell.outer.name),
+                          inner_wall=inner, outer_wall=outer),
         particles=Particles(diameters_m=list(cell.diameters_m), fractions=list(cell.fractions),
                             density_kg_m3=cell.density_kg_m3, thickness_m=cell.thickness_m,
                             count=cell.count),
@@ -114,14 +123,16 @@ def make_experiment(name: str, cell: Cell, pix: float, centre: tuple, interval_s
 
 def write_experiment(out_dir: Path, name: str, cell: Cell, motion: Motion, px_per_d: float,
                      opts: RenderOptions, seed: int, truth: dict, sense: str = "ccw",
-                     render: bool = True) -> Path:
-    """Render and write a full experiment directory; returns it."""
+                     render: bool = True, plain_walls: bool = False) -> Path:
+    """Render and write a full experiment directory; returns it. ``plain_walls``: see
+    :func:`make_experiment`."""
     out = Path(out_dir)
     (out / "frames").mkdir(parents=True, exist_ok=True)
     (out / "truth").mkdir(parents=True, exist_ok=True)
     pix, shape, centre = image_geometry(cell, px_per_d)
     exp = make_experiment(name, dataclasses.replace(cell, count=int(motion.radius.size)),
-                          pix, centre, motion.interval_s, opts, sense, " ".join(cell.notes))
+                          pix, centre, motion.interval_s, opts, sense, " ".join(cell.notes),
+                          plain_walls)
     save_experiment(exp, out)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
     n_frames, n = motion.x.shape
