@@ -174,3 +174,37 @@ def catalogue_summary() -> list[dict]:
             )
         rows.append(row)
     return rows
+
+
+def wall_at_radius(wall: Wall, radius_m: float) -> Wall:
+    """The same wall at another radius: feature shape and spacing kept, count scaled to
+    the nearest integer (how the twin's mini cell rescales the catalogue walls). A radius
+    within a few per cent of the catalogue one keeps the count."""
+    feat = wall.feature
+    count = int(round(feat.count * radius_m / wall.radius_m)) if feat.count else 0
+    return wall.model_copy(update={"radius_m": float(radius_m),
+                                   "feature": feat.model_copy(update={"count": count})})
+
+
+def feature_index(wall: Wall, theta: np.ndarray) -> np.ndarray:
+    """Index (0 .. count-1) of the feature nearest to each angle ``theta`` (rad, wall frame,
+    feature 0 centred at theta = 0); -1 everywhere for a wall without features."""
+    theta = np.asarray(theta, float)
+    f = wall.feature
+    if f.kind == "none" or f.count == 0:
+        return np.full(theta.shape, -1, np.int64)
+    pitch = 2 * np.pi / f.count
+    return np.floor(np.mod(theta + 0.5 * pitch, 2 * np.pi) / pitch).astype(np.int64) % f.count
+
+
+def surface_radius(wall: Wall, theta: np.ndarray, rotation_rad: float = 0.0,
+                   shift_m: float = 0.0, feature_shift_m: np.ndarray | None = None) -> np.ndarray:
+    """Radius (m) of the wall surface at cell-frame angles ``theta`` (rad) when the wall is
+    turned by ``rotation_rad`` (CCW), moved out radially by ``shift_m`` and, per feature,
+    by ``feature_shift_m`` (shape (count,), e.g. the deflection of each leaf of a
+    compliant wall). Shape of ``theta``."""
+    local = np.asarray(theta, float) - rotation_rad
+    r = wall.radius_m + shift_m + feature_offset(wall, local)
+    if feature_shift_m is not None and wall.feature.count:
+        r = r + np.asarray(feature_shift_m, float)[feature_index(wall, local)]
+    return r

@@ -142,5 +142,6 @@ def test_converged_means_right_and_the_converged_fraction():
     conv = out["residual"] <= 0.55
     assert not np.any(conv & (worst > 0.10))  # no converged disk is wrong
     assert not np.any(~conv & (worst < 0.01))  # no right disk is flagged
-    # target 0.95; measured 0.875 on this set, 0.945 mean over the benchmark's 5 x 40 disks
+    # target 0.95; measured 0.875 on this set (with and without the multi-start design),
+    # 0.97 mean over the benchmark's 5 x 40 disks (0.945 without it)
     assert conv.mean() >= 0.85

@@ -30,7 +30,11 @@ def twin_frame(tmp_path_factory):
 def test_twin_contacts_found_and_forces_recovered(twin_frame):
     exp, reg, frame, truth = twin_frame
     assert exp.optics.blur_px == pytest.approx(0.8)  # the render blur, modelled by the fit
-    # the twin's per-disk forces are not in torque balance (see the report): balance off
+    # the twin's per-disk forces are not in torque balance (see the report): balance off.
+    # The kinematic twin contacts the walls as plain circles (radial normals) and so names
+    # no catalogue wall: the default (outline contacts) gives the plain circles here
+    # (tests/plugins/test_forces_walls.py tests the outlines against DEM-like geometry)
+    assert exp.geometry.inner_wall is None and exp.geometry.outer_wall is None
     stage = reg.get("force_solver", "photoelastic")({"balance_weight": 0.0, "restarts": 1})
     ctx = StageContext(experiment=exp)
     stage.prepare(ctx)

@@ -20,18 +20,26 @@ from granlab.core.stages import ForceSolver as _ForceSolver
 from granlab.core.stages import FrameData, StageContext
 
 from .calibrate import disk_constants
-from .contacts import box_from_disks, detect_contacts
+from .contacts import annulus_walls, box_from_disks, detect_contacts
 from .frame import solve_frame
 from .gsq import g2_initial_guess
 from .solver import SolverSettings
 
 
-def _geometry(experiment, disks: pd.DataFrame) -> dict:
+def _geometry(experiment, disks: pd.DataFrame, wall_outline: bool = True,
+              wall_tolerance: float = 0.1) -> dict:
+    """Wall geometry of a frame for :func:`~.contacts.detect_contacts`. An annulus carries
+    its catalogue walls (``wall_outline``; :func:`~.contacts.annulus_walls`) with a contact
+    tolerance of ``wall_tolerance`` x the mean disk radius."""
     g = experiment.geometry
     s = experiment.optics.pixel_size_m
     if g.kind == "annulus":
-        return {"kind": "annulus", "centre_px": experiment.centre_px(),
-                "inner_radius_px": g.inner_radius_m / s, "outer_radius_px": g.outer_radius_m / s}
+        geo = {"kind": "annulus", "centre_px": experiment.centre_px(),
+               "inner_radius_px": g.inner_radius_m / s, "outer_radius_px": g.outer_radius_m / s}
+        geo.update(annulus_walls(experiment, wall_outline))
+        if len(disks):
+            geo["wall_tolerance_px"] = wall_tolerance * float(disks["radius_px"].mean())
+        return geo
     if g.kind == "box":
         if g.box_walls is None or g.box_walls == "fit":
             return box_from_disks(disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
@@ -149,7 +157,8 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "4"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "5"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    # 5: wall contacts from the real wall outline
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -165,6 +174,13 @@ class PhotoelasticSolver(_ForceSolver):
         max_iter: int = option(40, "LM iterations per start", "")
         restarts: int = option(12, "extra starts when the fit is poor", "")
         restart_residual: float = option(0.45, "relative residual above which to restart", "")
+        multistart: int | None = option(None, "cheap starts (quasi-random total, "
+                                        "per-contact shares and alpha, a few LM steps on a "
+                                        "pixel subsample) tried after all restarts failed; "
+                                        "None: 128 without blur_px, 0 with it", "")
+        multistart_keep: int = option(5, "best cheap starts polished on all pixels", "")
+        g2_match: bool = option(False, "first-start total from G2 matched with the disk's "
+                                "own contact geometry and blur (not the global G2 law)", "")
         max_residual: float = option(0.55, "relative residual above which a disk is flagged "
                                      "converged = false", "")
         alpha_max: float = option(1.2, "bound on |alpha|", "rad")
@@ -190,6 +206,12 @@ class PhotoelasticSolver(_ForceSolver):
         unloaded_noise_factor: float = option(
             3.0, "a disk whose fringe-channel std is at most this many times the background "
             "pixel noise carries no measurable force and counts as converged (0: off)", "")
+        wall_outline: bool = option(True, "contacts with an annulus wall from its real "
+                                    "outline (catalogue walls named by the experiment: "
+                                    "innies, outies, leaves; rotation estimated per frame); "
+                                    "off: plain circles with radial normals", "")
+        wall_tolerance: float = option(0.1, "gap tolerance of a wall-outline contact, "
+                                       "fraction of the mean disk radius", "")
         figure_frame: int = option(0, "frame whose force-network figure is written to "
                                    "RUN_DIR/experiments/<name>/figures (-1: none)", "")
 
@@ -209,7 +231,8 @@ class PhotoelasticSolver(_ForceSolver):
                               fit_intensity=o.fit_intensity, balance_weight=o.balance_weight,
                               max_iter=o.max_iter, alpha_max=o.alpha_max,
                               restart_residual=o.restart_residual, n_restarts=o.restarts,
-                              blur_px=self.blur_px(experiment))
+                              multistart=o.multistart, multistart_keep=o.multistart_keep,
+                              g2_match=o.g2_match, blur_px=self.blur_px(experiment))
 
     def blur_px(self, experiment) -> float:
         """The optics blur (px) modelled in the fit: the option, else ``optics.blur_px``."""
@@ -227,8 +250,9 @@ class PhotoelasticSolver(_ForceSolver):
         o = self.options
         f_sigma, g2_per_load = disk_calibration(exp, disks, o.fringe_constant_n_per_m)
         unit = f_sigma * exp.optics.pixel_size_m
+        geo = _geometry(exp, disks, o.wall_outline, o.wall_tolerance)
         res = solve_frame(fringe, disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
-                          disks["radius_px"].to_numpy(), _geometry(exp, disks), unit,
+                          disks["radius_px"].to_numpy(), geo, unit,
                           self.settings(exp), o.contact_tolerance, o.spot_fraction,
                           o.g2_threshold, o.rim_fraction, o.max_residual,
                           g2_per_load, o.reconcile_balance,
@@ -253,7 +277,7 @@ class GSquaredSolver(_ForceSolver):
     contacts by spot G^2); directions along the normals (alpha = 0)."""
 
     name = "gsquared"
-    version = "2"  # 2: per-size calibration
+    version = "3"  # 2: per-size calibration; 3: wall contacts from the real wall outline
     description = "G2-only force estimate per disk and per contact (screening)"
 
     class Options(StageOptions):
@@ -262,6 +286,10 @@ class GSquaredSolver(_ForceSolver):
         g2_threshold: float = option(0.0, "minimum spot G2 to keep a contact", "1/px^2")
         rim_fraction: float = option(0.1, "rim band left out, fraction of R", "")
         fringe_constant_n_per_m: float | None = option(None, "override f_sigma", "N/m")
+        wall_outline: bool = option(True, "contacts with an annulus wall from its real "
+                                    "outline (as photoelastic)", "")
+        wall_tolerance: float = option(0.1, "gap tolerance of a wall-outline contact, "
+                                       "fraction of the mean disk radius", "")
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
         from .frame import crop_disk
@@ -273,7 +301,8 @@ class GSquaredSolver(_ForceSolver):
         f_sigma, g2_per_load = disk_calibration(exp, disks, o.fringe_constant_n_per_m)
         unit = f_sigma * exp.optics.pixel_size_m
         x, y, r = (disks[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
-        cl = detect_contacts(x, y, r, fringe, _geometry(exp, disks), o.contact_tolerance,
+        cl = detect_contacts(x, y, r, fringe, _geometry(exp, disks, o.wall_outline,
+                                                       o.wall_tolerance), o.contact_tolerance,
                              o.spot_fraction, o.g2_threshold)
         crops, fracs = zip(*(crop_disk(fringe, x[i], y[i], r[i]) for i in range(len(x)))) \
             if len(x) else ((), ())

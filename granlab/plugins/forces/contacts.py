@@ -60,25 +60,53 @@ def _spot_at(g2, x, y, rad, beta, spot_frac):
 def wall_candidates(x_px, y_px, radius_px, geometry: dict, tol_px: float):
     """(disk, wall code, beta) of disks touching walls. ``geometry``: ``kind`` and for an
     annulus ``centre_px``, ``inner_radius_px``, ``outer_radius_px``; for a box
-    ``left, right, top, bottom`` (px)."""
-    rows = []
+    ``left, right, top, bottom`` (px).
+
+    An annulus geometry with ``inner_wall`` / ``outer_wall`` (catalogue
+    :class:`~granlab.core.walls.Wall` at the experiment's radius, metres) and
+    ``pixel_size_m`` uses that wall's real outline (:mod:`.wall_outline`): a disk touches
+    it at each local minimum of its distance to the outline within ``radius + tol`` (at
+    most two per wall), beta towards that point; the outline's rotation and, for a
+    compliant wall, each leaf's deflection are estimated from the disks (or taken from
+    ``inner_rotation_rad`` / ``outer_rotation_rad`` when given). A wall given as None, or
+    one without features, is the plain circle with a radial normal."""
     kind = geometry.get("kind", "none")
     if kind == "annulus":
-        cx, cy = geometry["centre_px"]
-        dx, dy = x_px - cx, y_px - cy
-        dist = np.hypot(dx, dy)
-        out_beta = np.arctan2(-dy, dx)  # cell frame angle of the outward radial direction
-        for i in np.flatnonzero(dist - radius_px < geometry["inner_radius_px"] + tol_px):
-            rows.append((i, WALL_INNER, out_beta[i] + np.pi))
-        for i in np.flatnonzero(dist + radius_px > geometry["outer_radius_px"] - tol_px):
-            rows.append((i, WALL_OUTER, out_beta[i]))
-    elif kind == "box":
+        return _annulus_candidates(x_px, y_px, radius_px, geometry, tol_px)
+    rows = []
+    if kind == "box":
         tests = ((x_px - radius_px < geometry["left"] + tol_px, BOX_LEFT, np.pi),
                  (x_px + radius_px > geometry["right"] - tol_px, BOX_RIGHT, 0.0),
                  (y_px - radius_px < geometry["top"] + tol_px, BOX_TOP, np.pi / 2),
                  (y_px + radius_px > geometry["bottom"] - tol_px, BOX_BOTTOM, -np.pi / 2))
         for sel, code, beta in tests:
             rows += [(i, code, beta) for i in np.flatnonzero(sel)]
+    return rows
+
+
+def _annulus_candidates(x_px, y_px, radius_px, geometry: dict, tol_px: float):
+    from .wall_outline import outline_wall_contacts
+
+    cx, cy = geometry["centre_px"]
+    dx, dy = x_px - cx, y_px - cy
+    dist = np.hypot(dx, dy)
+    out_beta = np.arctan2(-dy, dx)  # cell frame angle of the outward radial direction
+    rows = []
+    for code, key, sign in ((WALL_INNER, "inner", -1.0), (WALL_OUTER, "outer", 1.0)):
+        wall = geometry.get(f"{key}_wall")
+        if wall is not None and wall.feature.kind != "none" and wall.feature.count > 0:
+            tol = geometry.get("wall_tolerance_px", tol_px)
+            disk, beta = outline_wall_contacts(
+                dx, -dy, radius_px, wall, geometry["pixel_size_m"], tol,
+                geometry.get(f"{key}_rotation_rad"), geometry.get("wall_max_points", 2),
+                geometry.get("drive_sign", 0.0) if code == WALL_INNER else 0.0)
+            rows += [(int(i), code, float(b)) for i, b in zip(disk, beta)]
+            continue
+        r_wall = geometry[f"{key}_radius_px"]
+        sel = dist - radius_px < r_wall + tol_px if sign < 0 else \
+            dist + radius_px > r_wall - tol_px
+        off = np.pi if sign < 0 else 0.0
+        rows += [(int(i), code, float(out_beta[i] + off)) for i in np.flatnonzero(sel)]
     return rows
 
 
@@ -142,3 +170,28 @@ def box_from_disks(x_px, y_px, radius_px) -> dict:
     return {"kind": "box", "left": float(np.min(x_px - radius_px)),
             "right": float(np.max(x_px + radius_px)), "top": float(np.min(y_px - radius_px)),
             "bottom": float(np.max(y_px + radius_px))}
+
+
+def annulus_walls(experiment, wall_outline: bool = True) -> dict:
+    """Keys that :func:`wall_candidates` adds to an annulus geometry for the real wall
+    outlines: ``inner_wall`` / ``outer_wall`` (the catalogue walls named by the
+    experiment, at its radii, see :func:`granlab.core.walls.wall_at_radius`; None when
+    unnamed, not in the catalogue or ``wall_outline`` is off) and ``pixel_size_m``."""
+    from granlab.core.errors import ConfigError
+    from granlab.core.walls import get_wall, wall_at_radius
+
+    g = experiment.geometry
+    out = {"pixel_size_m": experiment.optics.pixel_size_m, "inner_wall": None,
+           "outer_wall": None,
+           "drive_sign": experiment.drive_sign if experiment.drive.inner_wall_speed_m_s else 0.0}
+    if not wall_outline:
+        return out
+    for key, name, radius in (("inner_wall", g.inner_wall, g.inner_radius_m),
+                              ("outer_wall", g.outer_wall, g.outer_radius_m)):
+        if not name:
+            continue
+        try:
+            out[key] = wall_at_radius(get_wall(name), radius)
+        except ConfigError:
+            out[key] = None  # a lab's own wall: the plain circle
+    return out

@@ -358,3 +358,23 @@ def lm_blurred(exs, eys, blur, data, radius, beta, ft, alpha, wb, dark, fit_int,
     ft_o, al_o = to_polar(beta, pv)
     return ft_o, al_o, a, b, cost, ss, it, conv
 
+
+
+@nb.njit(cache=True)
+def lm_geometry(ma, mb, bal, data, beta, pv, dark, max_iter, amax, tol, a0, b0):
+    """A few Levenberg–Marquardt steps on precomputed geometry ``ma, mb`` and balance
+    rows ``bal``, intensity fixed at (``a0``, ``b0``), from ``pv`` (projected first).
+    For many cheap starts on one disk: the geometry is computed once. Returns
+    (pv, cost, pixel ss)."""
+    pv = pv.copy()
+    project(beta, pv, amax)
+    cost, a, b, ss = cost_at(ma, mb, bal, data, pv, dark, False, a0, b0)
+    lam = 1e-3
+    for _ in range(max_iter):
+        h, g = _normal_equations(ma, mb, bal, data, pv, a, b, dark, False)
+        pv, cost, a, b, ss, lam, improved, conv = _damped_step(
+            h, g, pv, cost, a, b, ss, lam, beta, amax, ma, mb, bal, data, dark, False,
+            a0, b0, tol, _no_blur())
+        if not improved or conv:
+            break
+    return pv, cost, ss

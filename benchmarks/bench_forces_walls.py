@@ -1,0 +1,198 @@
+"""Wall contacts from the real wall outline on digital-twin DEM frames (issue 5).
+
+For each wall (experiment of a twin demo set, DEM mode) and frame, with the truth
+positions as the trajectories, the ``photoelastic`` stage with ``wall_outline`` off (plain
+circles, radial normals) and on, scored against ``truth/contacts.parquet``:
+
+- detection of the wall contacts (codes -1 inner, -2 outer): true, missed, spurious and
+  |Δβ| of the matched ones (a detected side matches the true side of the same disk and
+  wall with the nearest β, within 0.5 rad);
+- the fit started at the truth (detected contacts, true (f, α) of the matched sides,
+  restarts 0): relative residual of the disks that touch a wall in the truth;
+- the stage itself: converged fraction, converged-but-wrong (a converged disk with a
+  matched true side > 5 % of the median true force off by > 10 %, one-sided), median
+  relative error of the reconciled force over matched sides, CPU seconds per frame.
+
+    python benchmarks/bench_forces_walls.py DEMO_DIR [--walls SI smooth] [--frames 0 80]
+        [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from granlab.core.experiment import load_experiment
+from granlab.core.frames import open_frames, prepare_image
+from granlab.core.geometry import cell_to_px
+from granlab.core.plugins import Registry, make_plugin_manager
+from granlab.core.stages import FrameData, StageContext
+
+
+def frame_inputs(exp, reg, frame: int) -> tuple[FrameData, pd.DataFrame]:
+    img = prepare_image(open_frames(exp, reg).read(frame), exp)
+    tp = pd.read_parquet(exp.directory / "truth" / "particles.parquet")
+    t = tp[tp["frame"] == frame].copy()
+    t["x_px"], t["y_px"] = cell_to_px(t["x"], t["y"], exp.centre_px(), exp.optics.pixel_size_m)
+    t["radius_px"] = t["radius"] / exp.optics.pixel_size_m
+    truth = pd.read_parquet(exp.directory / "truth" / "contacts.parquet")
+    return FrameData(frame, img, {"trajectories": t.reset_index(drop=True)}), \
+        truth[truth["frame"] == frame].reset_index(drop=True)
+
+
+def match_sides(i, j, beta, truth: pd.DataFrame, max_dbeta: float = 0.5) -> np.ndarray:
+    """For each true side, the index of the detected side (arrays ``i``, ``j``, ``beta``,
+    particle ids) of the same disk and other with the nearest β, or -1; each detected
+    side used once."""
+    out = np.full(len(truth), -1)
+    by_key: dict = {}
+    for k, key in enumerate(zip(i, j)):
+        by_key.setdefault((int(key[0]), int(key[1])), []).append(k)
+    used: set = set()
+    for t, (ti, tj, tb) in enumerate(zip(truth["i"], truth["j"], truth["beta"])):
+        cand = [k for k in by_key.get((int(ti), int(tj)), []) if k not in used]
+        if not cand:
+            continue
+        d = np.abs(np.angle(np.exp(1j * (np.asarray(beta)[cand] - tb))))
+        if d.min() <= max_dbeta:
+            out[t] = cand[int(np.argmin(d))]
+            used.add(int(out[t]))
+    return out
+
+
+def detection(i, j, beta, truth: pd.DataFrame) -> dict:
+    res = {}
+    for code, name in ((-1, "inner"), (-2, "outer")):
+        tw = truth[truth["j"] == code].reset_index(drop=True)
+        sel = np.flatnonzero(np.asarray(j) == code)
+        m = match_sides(np.asarray(i)[sel], np.asarray(j)[sel], np.asarray(beta)[sel], tw)
+        ok = m >= 0
+        db = np.abs(np.angle(np.exp(1j * (np.asarray(beta)[sel][m[ok]] - tw["beta"][ok]))))
+        res[name] = {"true": int(len(tw)), "missed": int((~ok).sum()),
+                     "spurious": int(sel.size - ok.sum()),
+                     "median_abs_dbeta": float(np.median(db)) if db.size else float("nan"),
+                     "p90_abs_dbeta": float(np.quantile(db, 0.9)) if db.size else float("nan")}
+    return res
+
+
+def truth_start(stage, exp, frame: FrameData, truth: pd.DataFrame) -> tuple[pd.Series, dict]:
+    """Relative residual per disk (particle id) of the fit started at the truth, and the
+    detection counts, with the stage's contact detection."""
+    from granlab.plugins.forces import _geometry, disk_calibration
+    from granlab.plugins.forces.contacts import detect_contacts
+    from granlab.plugins.forces.frame import crop_disk
+    from granlab.plugins.forces.solver import pack_batch, solve_batch
+
+    d = frame.tables["trajectories"]
+    o = stage.options
+    fringe = frame.channel(exp.optics.fringe_channel).astype(float)
+    fs, _ = disk_calibration(exp, d, o.fringe_constant_n_per_m)
+    unit = fs * exp.optics.pixel_size_m
+    x, y, r = (d[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
+    cl = detect_contacts(x, y, r, fringe, _geometry(exp, d, o.wall_outline, o.wall_tolerance),
+                         o.contact_tolerance, o.spot_fraction, o.g2_threshold)
+    ids = d["particle"].to_numpy()
+    ci = ids[cl.disk]
+    cj = np.where(cl.other >= 0, ids[np.maximum(cl.other, 0)], cl.other)
+    m = match_sides(ci, cj, cl.beta, truth)
+    f_true = np.full(cl.disk.size, 0.0)
+    a_true = np.zeros(cl.disk.size)
+    f_true[m[m >= 0]] = truth["f"].to_numpy()[m >= 0]
+    a_true[m[m >= 0]] = truth["alpha"].to_numpy()[m >= 0]
+    crops, fracs, betas, f0, a0 = [], [], [], [], []
+    for k in range(len(d)):
+        c, fr = crop_disk(fringe, x[k], y[k], r[k])
+        sides = cl.of(k)
+        crops.append(c)
+        fracs.append(fr)
+        betas.append(cl.beta[sides])
+        f0.append(np.maximum(f_true[sides] / unit[k], 1e-3))
+        a0.append(a_true[sides])
+    batch = pack_batch(crops, r, np.asarray(fracs, float).reshape(-1, 2), betas,
+                       o.rim_fraction, f0, a0, np.ones(len(d), bool))
+    res = solve_batch(batch, replace(stage.settings(exp), n_restarts=0))["residual"]
+    return pd.Series(res, index=ids), detection(ci, cj, cl.beta, truth)
+
+
+def score(c: pd.DataFrame, truth: pd.DataFrame) -> dict:
+    m = match_sides(c["i"].to_numpy(), c["j"].to_numpy(), c["beta"].to_numpy(), truth)
+    ok = m >= 0
+    t = truth[ok].reset_index(drop=True)
+    p = c.iloc[m[ok]].reset_index(drop=True)
+    keep = t["f"] > 1e-3 * truth["f"].median()
+    rel = (np.abs(p["f"] - t["f"]) / t["f"])[keep]
+    rel_side = (np.abs(p["f_side"] - t["f"]) / t["f"])[keep]
+    conv = c.groupby("i")["converged"].first()
+    big = (t["f"] > 0.05 * truth["f"].median())[keep]
+    off = (rel_side[big] > 0.1).groupby(t.loc[keep, "i"][big]).any()
+    wrong = off[off].index.intersection(conv[conv].index)
+    wall_disks = truth.loc[truth["j"] < 0, "i"].unique()
+    return {"disks": int(conv.size), "converged": float(conv.mean()),
+            "converged_wall_disks": float(conv.reindex(wall_disks).mean()),
+            "converged_but_wrong": float(len(wrong) / conv.size),
+            "true_sides_unmatched": int((~ok).sum()),
+            "median_rel_force_error": float(rel.median()),
+            "median_rel_force_error_side": float(rel_side.median())}
+
+
+def run(stage, exp, frame: FrameData) -> tuple[pd.DataFrame, float]:
+    ctx = StageContext(experiment=exp)
+    stage.prepare(ctx)
+    t0 = time.process_time()
+    out = stage.process_frame(frame, ctx)
+    return out, time.process_time() - t0
+
+
+def one(cls, exp, frame, truth, outline: bool) -> dict:
+    stage = cls({"figure_frame": -1, "wall_outline": outline})
+    res, det = truth_start(stage, exp, frame, truth)
+    wall_disks = truth.loc[truth["j"] < 0, "i"].unique()
+    rw = res.reindex(wall_disks)
+    c, cpu = run(stage, exp, frame)
+    s = score(c, truth)
+    s.update(detection=det, wall_disks=int(len(wall_disks)),
+             truth_start_wall_residual_median=float(np.nanmedian(rw)),
+             truth_start_wall_converged=float((rw <= stage.options.max_residual).mean()),
+             truth_start_converged=float((res <= stage.options.max_residual).mean()),
+             cpu_s=cpu)
+    return s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("demo_dir", type=Path)
+    ap.add_argument("--walls", nargs="+", default=["SI", "smooth"])
+    ap.add_argument("--frames", nargs="+", type=int, default=[0, 80])
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args()
+    reg = Registry(make_plugin_manager())
+    cls = reg.get("force_solver", "photoelastic")
+    out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+           "load_before": os.getloadavg(), "runs": []}
+    for wall in a.walls:
+        exp = load_experiment(a.demo_dir / wall)
+        for fr in a.frames:
+            frame, truth = frame_inputs(exp, reg, fr)
+            if not out["runs"]:  # numba cache load / compile outside the timings
+                small = FrameData(fr, frame.image,
+                                  {"trajectories": frame.tables["trajectories"].head(5)})
+                run(cls({"figure_frame": -1}), exp, small)
+            for outline in (False, True):
+                s = one(cls, exp, frame, truth, outline)
+                s.update(wall=wall, frame=fr, wall_outline=outline)
+                out["runs"].append(s)
+                print(json.dumps(s), flush=True)
+    out["load_after"] = os.getloadavg()
+    if a.json:
+        a.json.write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

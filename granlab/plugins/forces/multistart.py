@@ -1,0 +1,79 @@
+"""Many cheap starts for one disk (numba): a quasi-random design over the total force,
+the per-contact shares and the force angles, each refined by a few Levenberg–Marquardt
+steps on a pixel subsample with the geometry computed once; the best few are returned
+for polishing by :mod:`granlab.plugins.forces.disk_solve`.
+
+Units: pixels (cell axes, y up) and the reduced force ``ft = f / (f_sigma * pixel_size)``.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from granlab.plugins.forces.linear_lm import (
+    balance_rows,
+    geometry,
+    lm_geometry,
+    to_cartesian,
+    to_polar,
+)
+from granlab.plugins.forces.scans import balanced_guess
+
+_PRIMES = np.array([2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59, 61, 67,
+                    71, 73, 79, 83, 89, 97, 101, 103, 107, 109, 113, 127])
+
+
+@nb.njit(cache=True)
+def halton(index, base):
+    """Radical inverse of ``index`` (>= 1) in ``base``: one Halton coordinate in (0, 1)."""
+    f = 1.0
+    r = 0.0
+    i = index
+    while i > 0:
+        f = f / base
+        r = r + f * (i % base)
+        i = i // base
+    return r
+
+
+@nb.njit(cache=True)
+def design_start(index, beta, base, lo, hi, share_spread, alpha_half):
+    """Start ``index`` of the Halton design: total log-uniform in [lo, hi], shares
+    ``base * exp(share_spread * u)`` (u uniform in [-1, 1]) balanced, alpha uniform in
+    [-alpha_half, alpha_half]. Returns (ft, alpha), each (k,)."""
+    k = beta.size
+    t = lo * (hi / lo) ** halton(index, 2)
+    w = np.empty(k)
+    al = np.empty(k)
+    for m in range(k):
+        w[m] = base[m] * np.exp(share_spread * (2.0 * halton(index, _PRIMES[1 + m]) - 1.0))
+        al[m] = alpha_half * (2.0 * halton(index, _PRIMES[1 + k + m]) - 1.0)
+    f = balanced_guess(beta, w, k)
+    return f * (t / f.sum()), al
+
+
+@nb.njit(cache=True)
+def cheap_starts(xs, ys, data, radius, beta, base, lo, hi, wb, dark, amax, tol, a0, b0,
+                 n_starts, n_iter, n_keep, share_spread, alpha_half):
+    """``n_starts`` design starts, each ``n_iter`` LM steps on the pixels ``xs, ys``
+    (a subsample; ``wb`` the balance weight for it); returns the ``n_keep`` best as
+    (ft, alpha) arrays of shape (n_keep, k), best first."""
+    k = beta.size
+    ma, mb = geometry(xs, ys, radius, beta)
+    bal = balance_rows(beta, wb)
+    costs = np.empty(n_starts)
+    pvs = np.empty((n_starts, 2 * k))
+    for s in range(n_starts):
+        f, al = design_start(s + 1, beta, base, lo, hi, share_spread, alpha_half)
+        pv, cost, _ = lm_geometry(ma, mb, bal, data, beta, to_cartesian(beta, f, al), dark,
+                                  n_iter, amax, tol, a0, b0)
+        costs[s] = cost
+        pvs[s] = pv
+    order = np.argsort(costs)
+    n_out = min(n_keep, n_starts)
+    f_out = np.empty((n_out, k))
+    a_out = np.empty((n_out, k))
+    for j in range(n_out):
+        f_out[j], a_out[j] = to_polar(beta, pvs[order[j]])
+    return f_out, a_out
