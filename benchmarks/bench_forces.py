@@ -10,7 +10,10 @@ Convergence is checked against the truth on several seeds: the fraction of conve
 disks with a force off by more than 10 %, and of right disks flagged unconverged.
 
     OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/bench_forces.py \
-        [--n 40] [--n-pepe 8] [--seeds 1,11,3,5,7] [--json out.json]
+        [--n 40] [--n-pepe 8] [--seeds 1,11,3,5,7] [--json out.json] \
+        [--settings '{"n_restarts": 12, "restart_noise_factor": 0}']
+
+``--settings``: SolverSettings fields (JSON) overriding the defaults in every granlab solve.
 """
 
 from __future__ import annotations
@@ -79,6 +82,7 @@ RESTARTS = SolverSettings().n_restarts
 MAX_RESIDUAL = PhotoelasticSolver.Options.model_fields["max_residual"].default
 NOISY = {"noise": 0.015, "blur_px": 0.8}
 _clock = time.process_time  # CPU time: the machine is shared
+EXTRA: dict = {}  # SolverSettings overrides (--settings)
 
 
 def run_granlab(disks, restarts=None, blur_px=0.0):
@@ -88,8 +92,10 @@ def run_granlab(disks, restarts=None, blur_px=0.0):
     t_g2 = _clock() - t0
     batch = pack_batch(crops, radii, fracs, betas, 0.1, guess)
     t1 = _clock()
-    out = solve_batch(batch, SolverSettings(n_restarts=RESTARTS if restarts is None else restarts,
-                                            blur_px=blur_px))
+    kw = {"n_restarts": RESTARTS, **EXTRA}
+    if restarts is not None:
+        kw["n_restarts"] = restarts
+    out = solve_batch(batch, SolverSettings(blur_px=blur_px, **kw))
     t_solve = _clock() - t1
     k = [len(b) for b in betas]
     f = [out["ft"][i, :k[i]] * FS * S for i in range(len(disks))]
@@ -176,7 +182,9 @@ def main(argv=None):
     ap.add_argument("--seeds", default="1,11,3,5,7")
     ap.add_argument("--json", default=None)
     ap.add_argument("--pepe-only", action="store_true", help="only the pepe comparison")
+    ap.add_argument("--settings", default="{}", help="SolverSettings overrides, JSON")
     args = ap.parse_args(argv)
+    EXTRA.update(json.loads(args.settings))
     res = {}
     _warm()
     if args.pepe_only:
@@ -228,7 +236,8 @@ def main(argv=None):
         t_two = time.perf_counter() - t
     res["speedup_2_processes"] = t_one / t_two
     res["pepe"] = compare_pepe(args)
-    res["restarts"] = RESTARTS
+    res["restarts"] = EXTRA.get("n_restarts", RESTARTS)
+    res["settings_overrides"] = EXTRA
     s_disk = res["z4_ms_per_disk"] / 1e3
     res["paper_scale"] = {"cpu_hours": s_disk * 1700 * 2000 / 3600,
                           "dask_wall_hours": {str(n): s_disk * 1700 * 2000 / 3600 / n

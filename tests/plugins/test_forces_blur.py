@@ -68,11 +68,12 @@ def test_blur_aware_fit_of_noisy_blurred_disks():
     out, ferr, aerr, worst = _solve(disks, st)
     assert np.median(ferr) <= 0.02  # target 0.10; without the blur model ~0.01
     assert np.median(aerr) <= 0.01
-    conv = out["residual"] <= 0.35  # the stage's default max_residual
+    conv = out["residual"] <= 0.35  # stricter than the stage's default max_residual (0.55)
     # a correct blur-aware fit leaves only the pixel noise: relative residual ~0.05
     assert np.median(out["residual"][worst < 0.01]) < 0.1
-    # measured (benchmarks/RESULTS.md): 0.8-0.9 converged on 40-disk sets; target 0.95
-    assert conv.mean() >= 0.75
+    # measured: 0.9 on these 20 disks (0.8 before the noise-aware restarts, 40 restarts
+    # and the x8 blurred scale scan; benchmarks/RESULTS.md: 0.94 on 5 x 40 disks)
+    assert conv.mean() >= 0.85
     # "converged" means right: no converged disk has a force off by more than 10 %
     assert np.all(worst[conv] < 0.10)
 
@@ -127,3 +128,55 @@ def test_blurred_model_jacobian_matches_finite_differences():
             num = (_blurred_model(ma, mb, pv + h, dark, blur, False)[0]
                    - _blurred_model(ma, mb, pv - h, dark, blur, False)[0]) / 2e-6
             np.testing.assert_allclose(jac[:, c], num, atol=1e-5 * np.abs(num).max())
+
+
+def _grid(radius=24.0):
+    dx, dy, inside = disk_pixel_grid(radius, 0.0, 0.0)
+    rows, cols = np.nonzero(inside)
+    return dx[inside], -dy[inside], rows, cols, dx.shape[0]
+
+
+def test_grid_noise_estimates_white_noise_and_ignores_smooth_fields():
+    from granlab.plugins.forces.scans import grid_noise
+
+    x, y, rows, cols, n = _grid()
+    rng = np.random.default_rng(3)
+    smooth = 0.3 + 1e-3 * x**2 - 2e-3 * x * y + 5e-5 * y**3  # degree < 4 in x and in y
+    assert grid_noise(smooth, rows, cols, n) < 1e-9
+    for sigma in (0.01, 0.05):
+        est = grid_noise(smooth + rng.normal(0.0, sigma, x.size), rows, cols, n)
+        assert abs(est / sigma - 1.0) < 0.1
+    # on blurred, noisy rendered disks (noise 0.015 added after the blur): the fringes
+    # inflate it a little (median of 10 disks measured 0.016)
+    disks = synthetic_disks(10, seed=3, pixel_size_m=S, f_sigma_n_per_m=FS, noise=0.015,
+                            blur_px=0.8)
+    b = pack_batch([d["image"] for d in disks], np.array([d["radius_px"] for d in disks]),
+                   np.array([[d["x0_frac"], d["y0_frac"]] for d in disks]),
+                   [d["beta"] for d in disks])
+    est = [grid_noise(b.data[lo:hi], b.frow[lo:hi], b.fcol[lo:hi], b.ngrid[i])
+           for i, (lo, hi) in enumerate(zip(b.offsets[:-1], b.offsets[1:]))]
+    assert 0.9 * 0.015 < np.median(est) < 1.3 * 0.015
+
+
+def test_noise_aware_restarts_recover_accepted_partial_fits():
+    from granlab.plugins.forces.disk_solve import restart_threshold
+
+    x, y, rows, cols, n = _grid()
+    vals = np.random.default_rng(0).normal(0.5, 0.1, x.size)
+    bz = (rows, cols, x, y, rows, cols, n, np.zeros(0))
+    assert restart_threshold(vals, bz, 0.45, 0.0) == 0.45  # off: the plain threshold
+    assert restart_threshold(vals, bz, 0.45, 3.0) == 0.45  # pure noise: capped
+    fringes = 0.2 * vals + 0.5 * np.sin(x / 4.0)  # pixel noise 0.02 on a smooth pattern
+    expect = 3.0 * 0.02 / np.std(fringes)  # ~0.17
+    assert abs(restart_threshold(fringes, bz, 0.45, 3.0) / expect - 1.0) < 0.15
+    # two noisy 5-contact disks whose fit stops at a partial minimum (one contact off by
+    # 12-13 %, residual 0.41-0.45 < restart_residual, accepted as converged) without the
+    # noise-aware trigger; with it the restarts go on and reach the truth
+    disks = synthetic_disks(40, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS, noise=0.015,
+                            blur_px=0.8)
+    for i in (21, 31):
+        plain, _, _, w0 = _solve([disks[i]], SolverSettings(blur_px=0.8,
+                                                           restart_noise_factor=0.0))
+        aware, _, _, w1 = _solve([disks[i]], SolverSettings(blur_px=0.8))
+        assert plain["residual"][0] < 0.45 and w0[0] > 0.1
+        assert aware["residual"][0] < 0.1 and w1[0] < 0.01

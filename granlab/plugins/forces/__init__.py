@@ -157,8 +157,9 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "5"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
-    # 5: wall contacts from the real wall outline
+    version = "6"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
+    # trigger, blurred scale scan x0.5-x8
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -172,8 +173,13 @@ class PhotoelasticSolver(_ForceSolver):
         rim_fraction: float = option(0.1, "rim band left out of the fit, fraction of R", "")
         balance_weight: float = option(3.0, "weight of the force/torque balance rows", "")
         max_iter: int = option(40, "LM iterations per start", "")
-        restarts: int = option(12, "extra starts when the fit is poor", "")
+        restarts: int = option(40, "extra starts when the fit is poor", "")
         restart_residual: float = option(0.45, "relative residual above which to restart", "")
+        restart_noise_factor: float = option(
+            3.0, "also restart (at most 12 times) while the relative residual exceeds this "
+            "many times the one the disk's own pixel noise explains (noise from its mixed "
+            "4th differences; floor 0.02, capped by restart_residual; 0: off); acceptance "
+            "(max_residual) unchanged", "")
         multistart: int | None = option(None, "cheap starts (quasi-random total, "
                                         "per-contact shares and alpha, a few LM steps on a "
                                         "pixel subsample) tried after all restarts failed; "
@@ -231,6 +237,7 @@ class PhotoelasticSolver(_ForceSolver):
                               fit_intensity=o.fit_intensity, balance_weight=o.balance_weight,
                               max_iter=o.max_iter, alpha_max=o.alpha_max,
                               restart_residual=o.restart_residual, n_restarts=o.restarts,
+                              restart_noise_factor=o.restart_noise_factor,
                               multistart=o.multistart, multistart_keep=o.multistart_keep,
                               g2_match=o.g2_match, blur_px=self.blur_px(experiment))
 

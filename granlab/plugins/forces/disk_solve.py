@@ -26,6 +26,7 @@ from granlab.plugins.forces.scans import (
     fixed_cost,
     g2_matched_total,
     grid_g2,
+    grid_noise,
     intensity_guess,
     local_scans,
     resolved,
@@ -38,6 +39,26 @@ _RANDOM_SCAN_SWEEPS = 1
 # the multi-start design: per-contact shares within exp(+-1) of the G^2 split, |alpha| <= 0.4
 _MULTI_SHARE_SPREAD = 1.0
 _MULTI_ALPHA = 0.4
+# the noise-aware restart threshold never goes below this relative residual
+_NOISE_FLOOR = 0.02
+# restarts spent on a fit that is below ``restart_res`` but above the noise-aware threshold
+# (a partial fit, or on real images model error, which the noise estimate cannot tell apart)
+_NOISE_RESTARTS = 12
+
+
+@nb.njit(cache=True)
+def restart_threshold(data, bz, restart_res, noise_factor):
+    """Relative residual below which a fit stops restarting: ``noise_factor`` times the
+    residual a right fit would have from the disk's pixel noise (:func:`grid_noise` over
+    the data's standard deviation), at least ``_NOISE_FLOOR``, capped by ``restart_res``
+    (which alone is used if ``noise_factor`` <= 0 or the batch has no pixel grid)."""
+    if noise_factor <= 0.0 or bz[6] <= 0 or data.size < 16:
+        return restart_res
+    sd = data.std()
+    if sd <= 0.0:
+        return restart_res
+    rel = grid_noise(data, bz[0], bz[1], bz[6]) / sd
+    return min(restart_res, max(noise_factor * rel, _NOISE_FLOOR))
 
 
 @nb.njit(cache=True)
@@ -108,9 +129,10 @@ def g2_total(xs, ys, data, bz, radius, beta, ft0, dark, a0):
 
 @nb.njit(cache=True)
 def scale_scan(xs, ys, data, bz, radius, beta, ft0, alpha0, dark, a0, b0, scan_n, scan_lo,
-               scan_hi, stride, g2_match):
+               scan_hi, stride, g2_match, blur_hi):
     """1-D scan of the total force along the balanced G^2 split (alpha from ``alpha0``
-    if a guess is given, else 0) on every ``stride``-th pixel. Returns (base split,
+    if a guess is given, else 0) on every ``stride``-th pixel; with a G^2 guess the
+    totals span x0.5-x2 of it (x0.5-x``blur_hi`` with the optics blur). Returns (base split,
     scanned totals, their cost order, alpha of the scan)."""
     k = beta.size
     blurred = bz[7].size > 0
@@ -119,7 +141,7 @@ def scale_scan(xs, ys, data, bz, radius, beta, ft0, alpha0, dark, a0, b0, scan_n
     base = base / base.sum()
     if have_guess:  # blurred fringes have less G^2: the G^2 total is then low
         lo = 0.5 * ft0.sum()
-        hi = (4.0 if blurred else 2.0) * ft0.sum()
+        hi = (blur_hi if blurred else 2.0) * ft0.sum()
         npts = scan_n if blurred else max(scan_n // 2, 5)
         if g2_match and bz[6] > 0:  # the total from G^2 with this disk's own geometry
             t_g2 = g2_total(xs, ys, data, bz, radius, beta, ft0, dark, a0)
@@ -167,25 +189,28 @@ def restart_guess(s, k, beta, base, totals, order, best_ft, best_al):
 @nb.njit(cache=True)
 def solve_disk(xs, ys, data, bz, radius, beta, ft0, alpha0, wb, dark, fit_int, max_iter,
                amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride, warm,
-               n_multi, multi_keep, multi_iter, g2_match):
+               n_multi, multi_keep, multi_iter, g2_match, noise_factor, blur_hi):
     """Fit one disk: (warm start,) first start, deterministic restarts, then the cheap
     multi-start design (:func:`granlab.plugins.forces.multistart.cheap_starts`), until
-    the relative residual is below ``restart_res``. Returns (ft, alpha, scale, offset,
+    the relative residual is below ``restart_res`` (or the lower noise-aware threshold of
+    :func:`restart_threshold`, ``noise_factor`` > 0). Returns (ft, alpha, scale, offset,
     relative residual, LM converged, iterations, polished starts)."""
     k = beta.size
     nyquist = 0.5
     a0, b0 = intensity_guess(data)
+    plain_res = restart_res  # the plain threshold: past it, restarts are capped
+    restart_res = restart_threshold(data, bz, restart_res, noise_factor)
     fin = (xs, ys, data, bz, radius, beta, wb, dark, fit_int, max_iter, amax, tol, a0, b0,
            nyquist)
     if warm:
         w_res = final_pass(polish(xs, ys, data, radius, beta, ft0, alpha0, wb, dark, fit_int,
                                   max_iter, amax, tol, a0, b0, nyquist), *fin)
-        if np.sqrt(w_res[5]) < restart_res:
+        if np.sqrt(w_res[5]) < plain_res:  # a warm start: the plain threshold (speed)
             return w_res[0], w_res[1], w_res[2], w_res[3], np.sqrt(w_res[5]), w_res[7], \
                 w_res[6], 1
     base, totals, order, a_scan = scale_scan(xs, ys, data, bz, radius, beta, ft0, alpha0,
                                              dark, a0, b0, scan_n, scan_lo, scan_hi, stride,
-                                             g2_match)
+                                             g2_match, blur_hi)
     f_init, a_init = local_scans(xs, ys, data, radius, beta, base * totals[order[0]],
                                  a_scan.copy(), a0, b0, dark, 0.6, nyquist, amax, stride, 2)
     ub = polish(xs, ys, data, radius, beta, f_init, a_init, wb, dark, fit_int, max_iter, amax,
@@ -213,6 +238,8 @@ def solve_disk(xs, ys, data, bz, radius, beta, ft0, alpha0, wb, dark, fit_int, m
     ms_a = np.zeros((0, k))
     n_alt = 2 * (totals.size - 1) + 1
     for s in range(n_restarts + n_keep):
+        if s >= _NOISE_RESTARTS and np.sqrt(best_ss) < plain_res:
+            break  # below the plain threshold, only the noise-aware one: few restarts
         if s < n_restarts:
             f_try, a_try = restart_guess(s, k, beta, base, totals, order, best_ft, best_al)
             f_try, a_try = local_scans(xs, ys, data, radius, beta, f_try, a_try, a0, b0, dark,

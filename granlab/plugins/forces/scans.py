@@ -261,3 +261,33 @@ def g2_matched_total(ds, g2_data, dark, lo, hi, n, frow, fcol, ngrid, erow, ecol
         prev_t = t
         prev_g = g
     return best_t
+
+
+@nb.njit(cache=True)
+def grid_noise(vals, row, col, ngrid):
+    """Pixel noise (standard deviation) of values given at grid pixels (``row``, ``col``)
+    of a square grid of side ``ngrid``: the median absolute value of the mixed fourth
+    difference d^4/dx^2 dy^2 (3x3 stencil [1 -2 1] x [1 -2 1], over the pixels whose 8
+    neighbours all have values), scaled for white Gaussian noise (1.4826 / 6). The
+    stencil cancels every polynomial of degree < 4 in x or y, so the fringes (smooth on
+    most of the disk) add little; 0 if under 16 pixels qualify."""
+    img = np.full((ngrid + 2, ngrid + 2), np.nan)
+    for p in range(vals.size):
+        img[row[p] + 1, col[p] + 1] = vals[p]
+    dev = np.empty(vals.size)
+    cnt = 0
+    for p in range(vals.size):
+        i = row[p] + 1
+        j = col[p] + 1
+        d = 0.0
+        for di in range(-1, 2):
+            wi = 1.0 if di != 0 else -2.0
+            for dj in range(-1, 2):
+                wj = 1.0 if dj != 0 else -2.0
+                d += wi * wj * img[i + di, j + dj]
+        if np.isfinite(d):
+            dev[cnt] = abs(d)
+            cnt += 1
+    if cnt < 16:
+        return 0.0
+    return 1.4826 * np.median(dev[:cnt]) / 6.0

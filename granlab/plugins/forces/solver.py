@@ -97,7 +97,7 @@ class SolverSettings:
     max_iter: int = 40
     alpha_max: float = 1.2
     restart_residual: float = 0.45
-    n_restarts: int = 12
+    n_restarts: int = 40
     scan_points: int = 20
     scan_lo: float = 0.05
     scan_hi: float = 8.0
@@ -108,6 +108,8 @@ class SolverSettings:
     multistart_keep: int = 5
     multistart_iter: int = 6
     g2_match: bool = False
+    restart_noise_factor: float = 3.0
+    blur_scan_hi: float = 8.0
 
 
 @nb.njit(cache=True)
@@ -136,7 +138,7 @@ def _multistart_per_disk(offsets, data, ncontact, n_multi):
 def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wbal, dark,
                  fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo,
                  scan_hi, stride, warm, frow, fcol, eoffsets, exs, eys, erow, ecol, ngrid,
-                 taps, n_multi, multi_keep, multi_iter, g2_match):
+                 taps, n_multi, multi_keep, multi_iter, g2_match, noise_factor, blur_hi):
     n = radius.size
     kmax = beta.shape[1]
     ft_out = np.zeros((n, kmax))
@@ -163,7 +165,7 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
                          beta[i, :k].copy(), ft0[i, :k].copy(), alpha0[i, :k].copy(), wb,
                          dark, fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n,
                          scan_lo, scan_hi, stride, warm[i], multi[i], multi_keep, multi_iter,
-                         g2_match)
+                         g2_match, noise_factor, blur_hi)
         ft_out[i, :k] = res[0]
         al_out[i, :k] = res[1]
         scale[i] = res[2]
@@ -218,7 +220,8 @@ def solve_batch(batch: DiskBatch, settings: SolverSettings = SolverSettings()) -
         float(s.scan_hi), int(s.scan_stride),
         np.zeros(batch.n, np.bool_) if batch.warm is None else batch.warm.astype(np.bool_),
         *_blur_arrays(batch, s.blur_px), multistart_starts(s), int(s.multistart_keep),
-        int(s.multistart_iter), bool(s.g2_match),
+        int(s.multistart_iter), bool(s.g2_match), float(s.restart_noise_factor),
+        float(s.blur_scan_hi),
     )
     keys = ("ft", "alpha", "scale", "offset", "residual", "lm_converged", "iterations",
             "starts")
