@@ -160,7 +160,8 @@ def _loo_slip(predictor, table: pd.DataFrame) -> pd.DataFrame:
         parts.append(pred)
     out = pd.concat(parts, ignore_index=True)
     return out.rename(columns={"v_slip_pred": "v_slip_loo", "v_slip_lo": "v_slip_loo_lo",
-                               "v_slip_hi": "v_slip_loo_hi", "clipped": "loo_clipped"})
+                               "v_slip_hi": "v_slip_loo_hi", "clipped": "loo_clipped",
+                               "identified": "loo_identified"})
 
 
 def _curve(predictor, fitted, table: pd.DataFrame, n: int) -> dict[str, list] | None:
@@ -187,6 +188,9 @@ def summarize(per_wall: pd.DataFrame) -> dict[str, Any]:
             fraction_slip_within_factor=float(np.mean(f <= SLIP_FACTOR)),
             slip_factor_median=float(np.nanmedian(f)), slip_factor_max=float(np.nanmax(f)),
         )
+    if "loo_identified" in per_wall:  # left-out fits whose slope differs from zero
+        ident = per_wall["loo_identified"].astype("boolean").fillna(False).to_numpy(bool)
+        out["n_loo_identified"] = int(ident.sum())
     if "rmse_log_v_loo" in per_wall:
         ratio = per_wall["rmse_ratio"].to_numpy(float)
         out.update(

@@ -352,14 +352,15 @@ def step_slip(eng: Engine, rec: dict) -> None:
         rec["status"] = "skipped: needs >= 2 experiments with fluctuations and kinematics"
         return
     choice = eng.cfg.stages["slip_predictor"]
-    eng.create("slip_predictor")  # the plugin must exist and accept its options
+    predictor = eng.create("slip_predictor")  # the plugin must exist and accept its options
     options = {"plugin": choice.plugin, "options": choice.options_dict(),
                "models": [m.name for m in eng.cfg.models]}
+    token = {**options, "version": predictor.version}  # a new predictor version: re-run
     inputs = sorted(json.dumps(eng.store.results(n).get("_keys", {}), sort_keys=True)
                     for n in ready)
     model_keys = eng.manifest["steps"].get("rheology", {}).get("model_keys", {})
     inputs += [f"{m}={k}" for m, k in sorted(model_keys.items())]
-    key = stage_key("slip", options, inputs)
+    key = stage_key("slip", token, inputs)
     prev = eng.previous.get("steps", {}).get("slip", {})
     out = eng.store.path("slip", "slip.json")
     if prev.get("key") == key and out.is_file():

@@ -82,6 +82,9 @@ def test_loo_profiles_and_errors(slip_run):
     f = np.array([walls[w]["slip_factor"] for w in WALLS])
     assert s["n_slip_within_factor"] == int(np.sum(f <= 1.5))
     assert s["n_walls"] == 6
+    # the left-out fits carry the predictor's "identified" flag; the summary counts them
+    ident = [bool(walls[w]["loo_identified"]) for w in WALLS]
+    assert s["n_loo_identified"] == sum(ident)
     assert result["model"]["name"] == "toy-decay"
 
 

@@ -10,7 +10,12 @@ from scipy import stats
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.plugins import Registry, make_plugin_manager
 from granlab.plugins.slip import FluctuationLogPredictor
-from granlab.plugins.slip.relations import akaike_weights, fit_line, predict_line
+from granlab.plugins.slip.relations import (
+    akaike_weights,
+    fit_line,
+    predict_line,
+    slope_identified,
+)
 
 MAE = np.array([0.09, 0.05, 0.03, 0.015, 0.008, 0.004])
 NAMES = [f"w{i}" for i in range(MAE.size)]
@@ -123,6 +128,26 @@ def test_two_walls_exact_line_without_interval():
     out = p.predict(fitted, pd.DataFrame({"experiment": ["x"], "mae": [0.02]}))
     assert out["v_slip_pred"].iloc[0] == pytest.approx(_truth("semilog", np.array([0.02]))[0])
     assert np.isnan(out["v_slip_lo"].iloc[0]) and np.isnan(out["v_slip_hi"].iloc[0])
+
+
+def test_slope_identified_only_when_the_data_determine_it():
+    rng = np.random.default_rng(5)
+    v = _truth("loglog", MAE) * np.exp(rng.normal(0, 0.05, MAE.size))
+    fit = fit_line("loglog", MAE, v)
+    assert slope_identified(fit, 0.9)  # a clear trend over six walls
+    t90 = stats.t.ppf(0.95, MAE.size - 2)
+    assert abs(fit.c) > t90 * fit.c_se
+    # no trend: slip alternating around a constant, independent of the MAE
+    flat = 1e-3 * np.exp(np.array([0.3, -0.3, 0.3, -0.3, 0.3, -0.3]))
+    assert not slope_identified(fit_line("loglog", MAE, flat), 0.9)
+    # two walls: the line passes through both, its slope has no error estimate
+    two = fit_line("semilog", MAE[:2], _truth("semilog", MAE[:2]))
+    assert not slope_identified(two, 0.9)
+    p = FluctuationLogPredictor()
+    out = p.predict(p.fit(_table(v)), _table(v))
+    assert out["identified"].all()
+    out2 = p.predict(p.fit(_table(_truth("semilog", MAE[:2]), MAE[:2])), _table(v))
+    assert not out2["identified"].any()
 
 
 def test_weighted_fit_discounts_an_uncertain_wall():

@@ -130,16 +130,17 @@ def _rng(r: list[float] | None) -> str:
 
 _CRIT = {"aicc": "AICc", "aic": "AIC"}
 _WALL_KEYS = ("experiment", "mae", "v_slip", "v_slip_sem", "v_slip_pred", "v_slip_lo",
-              "v_slip_hi", "v_slip_loo", "v_slip_loo_lo", "v_slip_loo_hi", "slip_factor",
-              "loo_form", "loo_clipped", "rmse_log_v_loo", "rmse_log_v_ref", "rmse_ratio",
-              "v_outer_factor_loo", "v_outer_factor_ref", "v_outer_measured")
+              "v_slip_hi", "identified", "v_slip_loo", "v_slip_loo_lo", "v_slip_loo_hi",
+              "slip_factor", "loo_form", "loo_clipped", "loo_identified", "rmse_log_v_loo",
+              "rmse_log_v_ref", "rmse_ratio", "v_outer_factor_loo", "v_outer_factor_ref",
+              "v_outer_measured")
 
 
 class SlipSection(ReportSection):
     """v_slip against MAE, the fitted relation, leave-one-wall-out predictions."""
 
     name = "slip"
-    version = "1"
+    version = "2"
     order = 60
     title = "Slip prediction"
     description = "v_slip vs MAE with the fitted relation and LOO predictions; LOO errors"
@@ -244,6 +245,14 @@ class SlipSection(ReportSection):
             parts.append(f"- LOO slip within a factor {fmt(s.get('slip_factor_target'))}: "
                          f"**{s['n_slip_within_factor']} of {s['n_walls']}** walls "
                          f"(median factor {fmt(s.get('slip_factor_median'))}).")
+        if "n_loo_identified" in s:
+            full = [w.get("identified") for w in data["walls"] if "identified" in w]
+            on_all = ("" if not full else
+                      f" (the fit to all walls: {'yes' if full[0] else 'no'})")
+            parts.append(f"- Left-out fits whose slope differs from zero (t test at the "
+                         f"interval level): **{s['n_loo_identified']} of {s['n_walls']}**"
+                         f"{on_all}; a fit whose slope does not differ from zero predicts "
+                         "by extrapolating a slope its walls do not determine.")
         if "n_rmse_within_factor" in s:
             parts.append(f"- Model `{model}` with the predicted slip: RMSE of ln v within "
                          f"{fmt(s.get('rmse_factor_target'))}× the measured-slip RMSE for "

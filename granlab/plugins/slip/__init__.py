@@ -32,6 +32,7 @@ from .relations import (
     form_applicable,
     line_from_dict,
     predict_line,
+    slope_identified,
 )
 
 __all__ = ["FluctuationLogPredictor"]
@@ -41,7 +42,7 @@ class FluctuationLogPredictor(SlipPredictor):
     """Fit v_slip against MAE across walls (semi-log / log-log, chosen by AICc)."""
 
     name = "fluctuation-log"
-    version = "2"
+    version = "3"  # 3: "identified" column (slope differs from zero)
     description = "v_slip from excess near-wall force fluctuation (MAE), semi-log or log-log"
 
     class Options(SlipValidationOptions):
@@ -134,10 +135,12 @@ class FluctuationLogPredictor(SlipPredictor):
         v = np.where(clipped, floor, v)
         lo = np.clip(lo, 0.0, None)
         hi = np.maximum(hi, v)
+        level = float(fitted.get("level", self.options.level))
         return pd.DataFrame({
             "experiment": table["experiment"].astype(str).to_numpy(),
             "v_slip_pred": v, "v_slip_lo": lo, "v_slip_hi": hi,
             "clipped": clipped, "form": fitted["form"],
+            "identified": slope_identified(line, level),
         })
 
 

@@ -34,6 +34,7 @@ uncertainties the fit is the OLS one above, exactly. k = 3 in both cases.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -270,6 +271,17 @@ def predict_line(fit: LineFit, mae: np.ndarray, level: float = 0.9,
     if fit.form == "semilog":
         return yhat, lo, hi
     return np.exp(yhat), np.exp(lo), np.exp(hi)
+
+
+def slope_identified(fit: LineFit, level: float = 0.9) -> bool:
+    """Whether the slope differs from zero at ``level`` (two-sided t test, n − 2 degrees of
+    freedom): |c| > t_{n−2,(1+level)/2} · se(c). False with n ≤ 2 walls (the line passes
+    through both points, its slope has no error estimate) or an undefined error: the
+    relation then predicts by extrapolating a slope the data do not determine."""
+    se = math.sqrt(fit.cov_cc) if fit.weighted and fit.cov_cc >= 0 else fit.c_se
+    if fit.n <= 2 or not (math.isfinite(se) and se > 0 and math.isfinite(fit.c)):
+        return False
+    return abs(fit.c) > stats.t.ppf(0.5 * (1.0 + level), fit.n - 2) * se
 
 
 def line_from_dict(d: dict) -> LineFit:
