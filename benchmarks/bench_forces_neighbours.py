@@ -23,23 +23,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _demo_frames import frame_inputs, timed_solve, warm_up
 
 from granlab.core.experiment import load_experiment
-from granlab.core.frames import open_frames, prepare_image
-from granlab.core.geometry import cell_to_px
 from granlab.core.plugins import Registry, make_plugin_manager
-from granlab.core.stages import FrameData, StageContext
-
-
-def frame_inputs(exp, reg, frame: int) -> tuple[FrameData, pd.DataFrame]:
-    img = prepare_image(open_frames(exp, reg).read(frame), exp)
-    tp = pd.read_parquet(exp.directory / "truth" / "particles.parquet")
-    t = tp[tp["frame"] == frame].copy()
-    t["x_px"], t["y_px"] = cell_to_px(t["x"], t["y"], exp.centre_px(), exp.optics.pixel_size_m)
-    t["radius_px"] = t["radius"] / exp.optics.pixel_size_m
-    truth = pd.read_parquet(exp.directory / "truth" / "contacts.parquet")
-    return FrameData(frame, img, {"trajectories": t.reset_index(drop=True)}), \
-        truth[truth["frame"] == frame]
+from granlab.core.stages import FrameData
 
 
 def score(c: pd.DataFrame, truth: pd.DataFrame) -> dict:
@@ -98,12 +86,7 @@ def truth_start(stage, exp, frame: FrameData, truth: pd.DataFrame) -> pd.Series:
 
 
 def run(stage_cls, exp, frame: FrameData, options: dict) -> tuple[pd.DataFrame, float]:
-    stage = stage_cls({"figure_frame": -1, **options})
-    ctx = StageContext(experiment=exp)
-    stage.prepare(ctx)
-    t0 = time.process_time()
-    out = stage.process_frame(frame, ctx)
-    return out, time.process_time() - t0
+    return timed_solve(stage_cls({"figure_frame": -1, **options}), exp, frame)
 
 
 def main() -> None:
@@ -123,9 +106,7 @@ def main() -> None:
         for fr in a.frames:
             frame, truth = frame_inputs(exp, reg, fr)
             if not out["runs"]:  # numba cache load / compile outside the timings
-                small = FrameData(fr, frame.image,
-                                  {"trajectories": frame.tables["trajectories"].head(5)})
-                run(cls, exp, small, {})
+                warm_up(cls({"figure_frame": -1}), exp, frame)
             oracle = truth_start(cls({}), exp, frame, truth)
             loaded = truth.groupby("i")["f"].max() > 0.05 * truth["f"].median()
             variants = [("off", {"neighbour_pass": False})] + [

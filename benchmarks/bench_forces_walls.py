@@ -28,23 +28,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _demo_frames import frame_inputs, timed_solve, warm_up
 
 from granlab.core.experiment import load_experiment
-from granlab.core.frames import open_frames, prepare_image
-from granlab.core.geometry import cell_to_px
 from granlab.core.plugins import Registry, make_plugin_manager
-from granlab.core.stages import FrameData, StageContext
-
-
-def frame_inputs(exp, reg, frame: int) -> tuple[FrameData, pd.DataFrame]:
-    img = prepare_image(open_frames(exp, reg).read(frame), exp)
-    tp = pd.read_parquet(exp.directory / "truth" / "particles.parquet")
-    t = tp[tp["frame"] == frame].copy()
-    t["x_px"], t["y_px"] = cell_to_px(t["x"], t["y"], exp.centre_px(), exp.optics.pixel_size_m)
-    t["radius_px"] = t["radius"] / exp.optics.pixel_size_m
-    truth = pd.read_parquet(exp.directory / "truth" / "contacts.parquet")
-    return FrameData(frame, img, {"trajectories": t.reset_index(drop=True)}), \
-        truth[truth["frame"] == frame].reset_index(drop=True)
+from granlab.core.stages import FrameData
 
 
 def match_sides(i, j, beta, truth: pd.DataFrame, max_dbeta: float = 0.5) -> np.ndarray:
@@ -142,20 +130,12 @@ def score(c: pd.DataFrame, truth: pd.DataFrame) -> dict:
             "median_rel_force_error_side": float(rel_side.median())}
 
 
-def run(stage, exp, frame: FrameData) -> tuple[pd.DataFrame, float]:
-    ctx = StageContext(experiment=exp)
-    stage.prepare(ctx)
-    t0 = time.process_time()
-    out = stage.process_frame(frame, ctx)
-    return out, time.process_time() - t0
-
-
 def one(cls, exp, frame, truth, outline: bool) -> dict:
     stage = cls({"figure_frame": -1, "wall_outline": outline})
     res, det = truth_start(stage, exp, frame, truth)
     wall_disks = truth.loc[truth["j"] < 0, "i"].unique()
     rw = res.reindex(wall_disks)
-    c, cpu = run(stage, exp, frame)
+    c, cpu = timed_solve(stage, exp, frame)
     s = score(c, truth)
     s.update(detection=det, wall_disks=int(len(wall_disks)),
              truth_start_wall_residual_median=float(np.nanmedian(rw)),
@@ -181,9 +161,7 @@ def main() -> None:
         for fr in a.frames:
             frame, truth = frame_inputs(exp, reg, fr)
             if not out["runs"]:  # numba cache load / compile outside the timings
-                small = FrameData(fr, frame.image,
-                                  {"trajectories": frame.tables["trajectories"].head(5)})
-                run(cls({"figure_frame": -1}), exp, small)
+                warm_up(cls({"figure_frame": -1}), exp, frame)
             for outline in (False, True):
                 s = one(cls, exp, frame, truth, outline)
                 s.update(wall=wall, frame=fr, wall_outline=outline)
