@@ -176,7 +176,18 @@ def lm_cartesian(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_i
     pixel ss, iterations, converged) like the polar solver did."""
     ma, mb = geometry(xs, ys, radius, beta)
     bal = balance_rows(beta, wb)
-    pv = to_cartesian(beta, ft, alpha)
+    pv, cost, a, b, ss, it, conv = _lm_loop(ma, mb, bal, data, beta,
+                                            to_cartesian(beta, ft, alpha), dark, fit_int,
+                                            max_iter, amax, tol, a0, b0)
+    ft_o, al_o = to_polar(beta, pv)
+    return ft_o, al_o, a, b, cost, ss, it, conv
+
+
+@nb.njit(cache=True)
+def _lm_loop(ma, mb, bal, data, beta, pv, dark, fit_int, max_iter, amax, tol, a0, b0):
+    """The unblurred LM iterations on geometry ``ma, mb`` and balance rows ``bal`` from
+    ``pv`` (projected first): (pv, cost, scale, offset, pixel ss, iterations, converged)."""
+    pv = pv.copy()
     project(beta, pv, amax)
     cost, a, b, ss = cost_at(ma, mb, bal, data, pv, dark, fit_int, a0, b0)
     lam = 1e-3
@@ -193,8 +204,7 @@ def lm_cartesian(xs, ys, data, radius, beta, ft, alpha, wb, dark, fit_int, max_i
             break
         if conv:
             break
-    ft_o, al_o = to_polar(beta, pv)
-    return ft_o, al_o, a, b, cost, ss, it, conv
+    return pv, cost, a, b, ss, it, conv
 
 
 # ---------------------------------------------------------------------------
@@ -366,15 +376,6 @@ def lm_geometry(ma, mb, bal, data, beta, pv, dark, max_iter, amax, tol, a0, b0):
     rows ``bal``, intensity fixed at (``a0``, ``b0``), from ``pv`` (projected first).
     For many cheap starts on one disk: the geometry is computed once. Returns
     (pv, cost, pixel ss)."""
-    pv = pv.copy()
-    project(beta, pv, amax)
-    cost, a, b, ss = cost_at(ma, mb, bal, data, pv, dark, False, a0, b0)
-    lam = 1e-3
-    for _ in range(max_iter):
-        h, g = _normal_equations(ma, mb, bal, data, pv, a, b, dark, False)
-        pv, cost, a, b, ss, lam, improved, conv = _damped_step(
-            h, g, pv, cost, a, b, ss, lam, beta, amax, ma, mb, bal, data, dark, False,
-            a0, b0, tol, _no_blur())
-        if not improved or conv:
-            break
+    pv, cost, _, _, ss, _, _ = _lm_loop(ma, mb, bal, data, beta, pv, dark, False, max_iter,
+                                        amax, tol, a0, b0)
     return pv, cost, ss
