@@ -20,6 +20,7 @@ from granlab.core.walls import (
     area_between,
     get_wall,
     mean_disk_area,
+    wall_at_radius,
 )
 
 INNER_WALL = "inner-SI"
@@ -86,14 +87,10 @@ class Cell:
 
 
 def scale_wall(wall: Wall, radius_m: float) -> Wall:
-    """The same wall at another radius: feature shape and spacing kept, count scaled."""
-    feat = wall.feature
-    count = int(round(feat.count * radius_m / wall.radius_m)) if feat.count else 0
-    return wall.model_copy(update={
-        "radius_m": radius_m,
-        "feature": feat.model_copy(update={"count": count}),
-        "particle_count": None,
-    })
+    """The same wall at another radius (:func:`granlab.core.walls.wall_at_radius`, the
+    rescaling the force solver applies to an experiment's named walls too), without the
+    catalogue's particle count."""
+    return wall_at_radius(wall, radius_m).model_copy(update={"particle_count": None})
 
 
 def make_cell(cell: str, wall: str, count: int | None = None, phi: float | None = None) -> Cell:
