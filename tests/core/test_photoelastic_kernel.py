@@ -83,3 +83,14 @@ def test_force_directions_convention():
     # alpha = 0 points along the inward normal; alpha > 0 rotates counter-clockwise
     d = pe.force_directions(np.array([0.0, 0.0]), np.array([0.0, np.pi / 2]))
     np.testing.assert_allclose(d, [[-1.0, 0.0], [0.0, -1.0]], atol=1e-12)
+
+
+def test_sin_pi_matches_numpy_over_many_periods_and_signs():
+    from granlab.core.kernels.photoelastic import sin_pi
+
+    rng = np.random.default_rng(5)
+    x = np.concatenate([rng.normal(0, 30, 4000), np.arange(-8, 8.5, 0.5), [1e-12, -1e-12]])
+    got = np.array([sin_pi(v) for v in x])
+    assert np.max(np.abs(got - np.sin(np.pi * x))) < 2e-9
+    # the sign flips every integer: sin(pi (n + 1/2)) = (-1)^n
+    assert [round(sin_pi(n + 0.5)) for n in range(-3, 3)] == [-1, 1, -1, 1, -1, 1]

@@ -114,6 +114,27 @@ import numba as nb  # noqa: E402
 _TWO_OVER_PI = 2.0 / np.pi
 
 
+# Taylor coefficients of sin(z) / z in z^2 up to z^12: |error| < 7e-10 for |z| <= pi/2
+_SIN_TAYLOR = (1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0,
+               -1.0 / 39916800.0, 1.0 / 6227020800.0)
+
+
+@nb.njit(cache=True, fastmath=True)
+def sin_pi(x):
+    """sin(pi x) of a float ``x``, to within 1e-9: x reduced to [-1/2, 1/2] about the
+    nearest integer n, a degree-13 Taylor polynomial, sign (-1)^n. A polynomial, not the
+    libm call, so that the solver's pixel loops (phase -> fringe, millions of evaluations
+    per disk) vectorise; the renderer of the twin keeps ``np.sin``."""
+    n = np.floor(x + 0.5)
+    z = np.pi * (x - n)
+    z2 = z * z
+    c = _SIN_TAYLOR
+    p = z * (c[0] + z2 * (c[1] + z2 * (c[2] + z2 * (c[3] + z2 * (c[4] + z2 * (c[5]
+                                                                        + z2 * c[6]))))))
+    odd = n - 2.0 * np.floor(0.5 * n)  # 0 or 1
+    return p * (1.0 - 2.0 * odd)
+
+
 @nb.njit(cache=True, fastmath=True)
 def grid_model(xs, ys, radius_px, beta, alpha, ft, rho_min, dark, want_jac):
     """Reduced intensity sin^2/cos^2 of the phase on flat pixel arrays, and the

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from granlab.core.kernels.photoelastic import flamant_geometry
+from granlab.core.kernels.photoelastic import flamant_geometry, sin_pi
 
 
 @nb.njit(cache=True)
@@ -58,7 +58,9 @@ def fringe(ma, mb, pv, dark):
     a_s = ma @ pv
     b_s = mb @ pv
     ds = np.sqrt(a_s * a_s + b_s * b_s)
-    s = np.sin(np.pi * ds)
+    s = np.empty(ds.size)
+    for p in range(ds.size):
+        s[p] = sin_pi(ds[p])
     fr = s * s if dark else 1.0 - s * s
     return fr, a_s, b_s, ds
 
@@ -152,7 +154,7 @@ def _normal_equations(ma, mb, bal, data, pv, a, b, dark, fit_int):
     res = np.empty(n)
     for p in range(n):
         res[p] = b + a * fr[p] - data[p]
-        d = np.pi * np.sin(2.0 * np.pi * ds[p]) / max(ds[p], 1e-12)
+        d = np.pi * sin_pi(2.0 * ds[p]) / max(ds[p], 1e-12)
         if not dark:
             d = -d
         ca = a * d * a_s[p]
@@ -268,7 +270,7 @@ def _blurred_model(ma, mb, pv, dark, blur, want_jac):
     for p in range(fr.size):
         vals[p, 0] = fr[p]
         if want_jac:
-            d = np.pi * np.sin(2.0 * np.pi * ds[p]) / max(ds[p], 1e-12)
+            d = np.pi * sin_pi(2.0 * ds[p]) / max(ds[p], 1e-12)
             if not dark:
                 d = -d
             ca = d * a_s[p]

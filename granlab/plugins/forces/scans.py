@@ -10,7 +10,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from granlab.core.kernels.photoelastic import grid_model
+from granlab.core.kernels.photoelastic import grid_model, sin_pi
 from granlab.plugins.forces.linear_lm import blur_gather
 
 
@@ -52,7 +52,7 @@ def scaled_cost(ds1, data, t, a, b, dark):
     """Pixel sum of squares of ``b + a * fringe`` at the phase ``t * ds1``."""
     c = 0.0
     for p in range(ds1.size):
-        s = np.sin(np.pi * t * ds1[p])
+        s = sin_pi(t * ds1[p])
         v = s * s if dark else 1.0 - s * s
         r = b + a * v - data[p]
         c += r * r
@@ -160,7 +160,7 @@ def local_scans(xs, ys, data, radius, beta, ft, alpha, a, b, dark, near_r, nyq, 
                     for p in range(cnt):
                         aa = ao[p] + t * ga[p]
                         bb = bo[p] + t * gb[p]
-                        sn = np.sin(np.pi * np.sqrt(aa * aa + bb * bb))
+                        sn = sin_pi(np.sqrt(aa * aa + bb * bb))
                         v = sn * sn if dark else 1.0 - sn * sn
                         r = b + a * v - ld[p]
                         c += r * r
@@ -229,7 +229,7 @@ def _unit_fringe_g2(ds, t, dark, frow, fcol, ngrid, erow, ecol, taps):
     vals = np.empty((n, 1)) if taps.size > 0 else np.empty((0, 1))
     fr = np.empty(n)
     for p in range(n):
-        s = np.sin(np.pi * t * ds[p])
+        s = sin_pi(t * ds[p])
         fr[p] = s * s if dark else 1.0 - s * s
     if taps.size > 0:
         vals[:, 0] = fr
