@@ -155,13 +155,20 @@ def solve_fluidity(
     g : (n_nodes,) float, 1/s
     """
     args = (a, b, mu_s, d_m, rho_a_kg_m2, g_inner, g_outer, bc_inner, bc_outer)
-    r = uniform_grid(r_inner, r_outer, n_nodes)
-    g = fluidity_fd(r, mu_fn(r), pressure_fn(r), *args)
+    r, _, g = _fd_on_grid(r_inner, r_outer, n_nodes, mu_fn, pressure_fn, args)
     if not richardson:
         return r, g
-    rf = uniform_grid(r_inner, r_outer, 2 * n_nodes - 1)
-    gf = fluidity_fd(rf, mu_fn(rf), pressure_fn(rf), *args)
+    _, _, gf = _fd_on_grid(r_inner, r_outer, 2 * n_nodes - 1, mu_fn, pressure_fn, args)
     return r, (4.0 * gf[::2] - g) / 3.0
+
+
+def _fd_on_grid(r_inner: float, r_outer: float, n_nodes: int, mu_fn: ProfileFn,
+                pressure_fn: ProfileFn, args: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(r, mu, g) of :func:`fluidity_fd` on the uniform grid of ``n_nodes`` nodes;
+    ``args`` = (a, b, mu_s, d_m, rho_a_kg_m2, g_inner, g_outer, bc_inner, bc_outer)."""
+    r = uniform_grid(r_inner, r_outer, n_nodes)
+    mu = mu_fn(r)
+    return r, mu, fluidity_fd(r, mu, pressure_fn(r), *args)
 
 
 def nonlocal_speed_profile(
@@ -197,14 +204,10 @@ def nonlocal_speed_profile(
     ``I``, ``mu`` and the grid fields ``r_grid``, ``g_grid``, ``gamma_dot_grid``.
     """
     args = (a, b, mu_s, d_m, rho_a_kg_m2, g_inner, g_outer, bc_inner, bc_outer)
-    r = uniform_grid(r_inner, r_outer, n_nodes)
-    mu = mu_fn(r)
-    g = fluidity_fd(r, mu, pressure_fn(r), *args)
+    r, mu, g = _fd_on_grid(r_inner, r_outer, n_nodes, mu_fn, pressure_fn, args)
     w = inverse_speed_integral(r, mu * g)
     if richardson:
-        rf = uniform_grid(r_inner, r_outer, 2 * n_nodes - 1)
-        muf = mu_fn(rf)
-        gf = fluidity_fd(rf, muf, pressure_fn(rf), *args)
+        rf, muf, gf = _fd_on_grid(r_inner, r_outer, 2 * n_nodes - 1, mu_fn, pressure_fn, args)
         wf = inverse_speed_integral(rf, muf * gf)
         g = (4.0 * gf[::2] - g) / 3.0
         w = (4.0 * wf[::2] - w) / 3.0
