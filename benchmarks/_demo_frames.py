@@ -6,12 +6,19 @@ from any directory: Python puts the script's folder on ``sys.path``).
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
 import time
+from collections.abc import Iterator
+from pathlib import Path
 
 import pandas as pd
 
+from granlab.core.experiment import load_experiment
 from granlab.core.frames import open_frames, prepare_image
 from granlab.core.geometry import cell_to_px
+from granlab.core.plugins import Registry, make_plugin_manager
 from granlab.core.stages import FrameData, StageContext
 
 
@@ -42,3 +49,43 @@ def warm_up(stage, exp, frame: FrameData) -> None:
     small = FrameData(frame.frame, frame.image,
                       {"trajectories": frame.tables["trajectories"].head(5)})
     timed_solve(stage, exp, small)
+
+
+def demo_args(doc: str, frames: list[int], **extra) -> argparse.Namespace:
+    """The benchmarks' command line: DEMO_DIR, --walls, --frames, --json, and ``extra``
+    (name -> argparse keywords, e.g. ``restarts={"nargs": "+", "type": int}``)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("demo_dir", type=Path)
+    ap.add_argument("--walls", nargs="+", default=["SI", "smooth"])
+    ap.add_argument("--frames", nargs="+", type=int, default=frames)
+    for name, kw in extra.items():
+        ap.add_argument(f"--{name}", **kw)
+    ap.add_argument("--json", type=Path, default=None)
+    return ap.parse_args()
+
+
+def demo_frames(a: argparse.Namespace) -> Iterator[tuple]:
+    """(stage class, wall, frame number, experiment, FrameData, true contacts) of every
+    wall x frame of ``a`` (:func:`demo_args`); numba is warmed up before the first."""
+    reg = Registry(make_plugin_manager())
+    cls = reg.get("force_solver", "photoelastic")
+    first = True
+    for wall in a.walls:
+        exp = load_experiment(a.demo_dir / wall)
+        for fr in a.frames:
+            frame, truth = frame_inputs(exp, reg, fr)
+            if first:  # numba cache load / compile outside the timings
+                warm_up(cls({"figure_frame": -1}), exp, frame)
+                first = False
+            yield cls, wall, fr, exp, frame, truth
+
+
+def new_record() -> dict:
+    return {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "load_before": os.getloadavg(), "runs": []}
+
+
+def finish_record(out: dict, path: Path | None) -> None:
+    out["load_after"] = os.getloadavg()
+    if path:
+        path.write_text(json.dumps(out, indent=1))

@@ -15,18 +15,12 @@ at the truth (restarts 0).
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from _demo_frames import frame_inputs, timed_solve, warm_up
+from _demo_frames import demo_args, demo_frames, finish_record, new_record, timed_solve
 
-from granlab.core.experiment import load_experiment
-from granlab.core.plugins import Registry, make_plugin_manager
 from granlab.core.stages import FrameData
 
 
@@ -90,44 +84,28 @@ def run(stage_cls, exp, frame: FrameData, options: dict) -> tuple[pd.DataFrame, 
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("demo_dir", type=Path)
-    ap.add_argument("--walls", nargs="+", default=["SI", "smooth"])
-    ap.add_argument("--frames", nargs="+", type=int, default=[0, 4])
-    ap.add_argument("--restarts", nargs="+", type=int, default=[12])
-    ap.add_argument("--json", type=Path, default=None)
-    a = ap.parse_args()
-    reg = Registry(make_plugin_manager())
-    cls = reg.get("force_solver", "photoelastic")
-    out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-           "load_before": os.getloadavg(), "runs": []}
-    for wall in a.walls:
-        exp = load_experiment(a.demo_dir / wall)
-        for fr in a.frames:
-            frame, truth = frame_inputs(exp, reg, fr)
-            if not out["runs"]:  # numba cache load / compile outside the timings
-                warm_up(cls({"figure_frame": -1}), exp, frame)
-            oracle = truth_start(cls({}), exp, frame, truth)
-            loaded = truth.groupby("i")["f"].max() > 0.05 * truth["f"].median()
-            variants = [("off", {"neighbour_pass": False})] + [
-                (f"on_r{r}", {"neighbour_pass": True, "neighbour_restarts": r})
-                for r in a.restarts]
-            for label, opts in variants:
-                c, cpu = run(cls, exp, frame, opts)
-                s = score(c, truth)
-                conv = c.groupby("i")["converged"].first()
-                fit = oracle[oracle].index
-                s.update(converged_from_truth=float(oracle.mean()),
-                         converged_of_truth_fittable=float(conv.reindex(fit).mean()),
-                         unloaded_disks=int(len(conv) - loaded.reindex(conv.index,
-                                                                      fill_value=False).sum()),
-                         wall=wall, frame=fr, variant=label, cpu_s=cpu,
-                         ms_per_disk=1e3 * cpu / max(s["disks"], 1))
-                out["runs"].append(s)
-                print(json.dumps(s), flush=True)
-    out["load_after"] = os.getloadavg()
-    if a.json:
-        a.json.write_text(json.dumps(out, indent=1))
+    a = demo_args(__doc__, [0, 4], restarts={"nargs": "+", "type": int, "default": [12]})
+    out = new_record()
+    for cls, wall, fr, exp, frame, truth in demo_frames(a):
+        oracle = truth_start(cls({}), exp, frame, truth)
+        loaded = truth.groupby("i")["f"].max() > 0.05 * truth["f"].median()
+        variants = [("off", {"neighbour_pass": False})] + [
+            (f"on_r{r}", {"neighbour_pass": True, "neighbour_restarts": r})
+            for r in a.restarts]
+        for label, opts in variants:
+            c, cpu = run(cls, exp, frame, opts)
+            s = score(c, truth)
+            conv = c.groupby("i")["converged"].first()
+            fit = oracle[oracle].index
+            s.update(converged_from_truth=float(oracle.mean()),
+                     converged_of_truth_fittable=float(conv.reindex(fit).mean()),
+                     unloaded_disks=int(len(conv) - loaded.reindex(conv.index,
+                                                                  fill_value=False).sum()),
+                     wall=wall, frame=fr, variant=label, cpu_s=cpu,
+                     ms_per_disk=1e3 * cpu / max(s["disks"], 1))
+            out["runs"].append(s)
+            print(json.dumps(s), flush=True)
+    finish_record(out, a.json)
 
 
 if __name__ == "__main__":

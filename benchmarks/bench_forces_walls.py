@@ -19,19 +19,13 @@ circles, radial normals) and on, scored against ``truth/contacts.parquet``:
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from _demo_frames import frame_inputs, timed_solve, warm_up
+from _demo_frames import demo_args, demo_frames, finish_record, new_record, timed_solve
 
-from granlab.core.experiment import load_experiment
-from granlab.core.plugins import Registry, make_plugin_manager
 from granlab.core.stages import FrameData
 
 
@@ -146,30 +140,15 @@ def one(cls, exp, frame, truth, outline: bool) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("demo_dir", type=Path)
-    ap.add_argument("--walls", nargs="+", default=["SI", "smooth"])
-    ap.add_argument("--frames", nargs="+", type=int, default=[0, 80])
-    ap.add_argument("--json", type=Path, default=None)
-    a = ap.parse_args()
-    reg = Registry(make_plugin_manager())
-    cls = reg.get("force_solver", "photoelastic")
-    out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-           "load_before": os.getloadavg(), "runs": []}
-    for wall in a.walls:
-        exp = load_experiment(a.demo_dir / wall)
-        for fr in a.frames:
-            frame, truth = frame_inputs(exp, reg, fr)
-            if not out["runs"]:  # numba cache load / compile outside the timings
-                warm_up(cls({"figure_frame": -1}), exp, frame)
-            for outline in (False, True):
-                s = one(cls, exp, frame, truth, outline)
-                s.update(wall=wall, frame=fr, wall_outline=outline)
-                out["runs"].append(s)
-                print(json.dumps(s), flush=True)
-    out["load_after"] = os.getloadavg()
-    if a.json:
-        a.json.write_text(json.dumps(out, indent=1))
+    a = demo_args(__doc__, [0, 80])
+    out = new_record()
+    for cls, wall, fr, exp, frame, truth in demo_frames(a):
+        for outline in (False, True):
+            s = one(cls, exp, frame, truth, outline)
+            s.update(wall=wall, frame=fr, wall_outline=outline)
+            out["runs"].append(s)
+            print(json.dumps(s), flush=True)
+    finish_record(out, a.json)
 
 
 if __name__ == "__main__":
