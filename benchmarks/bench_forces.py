@@ -175,6 +175,27 @@ def compare_pepe(args) -> dict:
             "granlab_force_err_median": gfe, "granlab_alpha_err_median": gae}
 
 
+def z4_timing(n, seeds) -> dict:
+    """Pooled ms/disk and converged fraction of the 4-contact disks among 3n per seed,
+    noise-free and noisy; per seed too."""
+    out = {}
+    for label, kw, blur in (("z4", {}, 0.0), ("z4_noisy", NOISY, 0.8)):
+        t_all, n_all, conv, per = 0.0, 0, [], {}
+        for seed in [7] + [s for s in seeds if s != 7]:
+            d4 = [d for d in synthetic_disks(3 * n, seed=seed, pixel_size_m=S,
+                                             f_sigma_n_per_m=FS, **kw) if len(d["beta"]) == 4]
+            g = run_granlab(d4, blur_px=blur)
+            t_all += g["t_total"]
+            n_all += len(d4)
+            conv += list(g["residual"] <= MAX_RESIDUAL)
+            per[str(seed)] = 1e3 * g["t_total"] / len(d4)
+        out[f"{label}_ms_per_disk"] = 1e3 * t_all / n_all
+        out[f"{label}_n_disks"] = n_all
+        out[f"{label}_ms_per_disk_per_seed"] = per
+        out[f"{label}_converged_fraction"] = float(np.mean(conv))
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=40)
@@ -210,17 +231,9 @@ def main(argv=None):
                 "force_err_median": errors(disks, g0["f"], g0["a"])[0], **convergence(disks, g0),
                 "ms_per_disk": 1e3 * g0["t_total"] / args.n}
         print(label, json.dumps(res[label]), flush=True)
-    # z = 4 timing
-    d4 = [d for d in synthetic_disks(3 * args.n, seed=7, pixel_size_m=S, f_sigma_n_per_m=FS)
-          if len(d["beta"]) == 4][: max(args.n // 2, 5)]
-    g4 = run_granlab(d4)
-    res["z4_ms_per_disk"] = 1e3 * g4["t_total"] / len(d4)
-    res["z4_converged_fraction"] = convergence(d4, g4)["converged_fraction"]
-    n4 = [d for d in synthetic_disks(3 * args.n, seed=7, pixel_size_m=S, f_sigma_n_per_m=FS,
-                                     **NOISY) if len(d["beta"]) == 4][: max(args.n // 2, 5)]
-    g4n = run_granlab(n4, blur_px=0.8)
-    res["z4_noisy_ms_per_disk"] = 1e3 * g4n["t_total"] / len(n4)
-    res["z4_noisy_converged_fraction"] = convergence(n4, g4n)["converged_fraction"]
+    # z = 4 timing: every 4-contact disk of 3n disks per seed, pooled over the seeds (one
+    # seed's 3n disks hold only ~15-20: too few for a mean over a long-tailed distribution)
+    res.update(z4_timing(args.n, seeds))
     res["frame_1700_s_estimate"] = res["z4_ms_per_disk"] * 1.7
     # two processes on two cores vs one, both timed over the same work (rendering the
     # chunk's disks + solving them): _solve_chunk's own return is the solve alone

@@ -71,9 +71,10 @@ def test_blur_aware_fit_of_noisy_blurred_disks():
     conv = out["residual"] <= 0.35  # stricter than the stage's default max_residual (0.55)
     # a correct blur-aware fit leaves only the pixel noise: relative residual ~0.05
     assert np.median(out["residual"][worst < 0.01]) < 0.1
-    # measured: 0.9 on these 20 disks (0.8 before the noise-aware restarts, 40 restarts
-    # and the x8 blurred scale scan; benchmarks/RESULTS.md: 0.94 on 5 x 40 disks)
-    assert conv.mean() >= 0.85
+    # measured: 0.95 on these 20 disks (0.9 before the blurred-ranked multi-start design,
+    # 0.8 before the noise-aware restarts, 40 restarts and the x8 blurred scale scan;
+    # benchmarks/RESULTS.md: 0.965 on 5 x 40 disks at the stage's max_residual)
+    assert conv.mean() >= 0.9
     # "converged" means right: no converged disk has a force off by more than 10 %
     assert np.all(worst[conv] < 0.10)
 
@@ -180,3 +181,67 @@ def test_noise_aware_restarts_recover_accepted_partial_fits():
         aware, _, _, w1 = _solve([disks[i]], SolverSettings(blur_px=0.8))
         assert plain["residual"][0] < 0.45 and w0[0] > 0.1
         assert aware["residual"][0] < 0.1 and w1[0] < 0.01
+
+
+def test_blurred_design_recovers_disks_every_restart_misses():
+    # 6-contact noisy blurred disks carrying ~4-6x their G^2 total: the first start and
+    # all 40 restarts end in far-wrong minima (residual 1.1-1.2, forces ~97 % off); the
+    # blurred-ranked design (starts fitted on the sparse fringes) reaches the truth
+    cases = [(synthetic_disks(40, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS, noise=0.015,
+                              blur_px=0.8)[18]),
+             (synthetic_disks(40, seed=5, pixel_size_m=S, f_sigma_n_per_m=FS, noise=0.015,
+                              blur_px=0.8)[19])]
+    for d in cases:
+        off, _, _, w0 = _solve([d], SolverSettings(blur_px=0.8, blur_multistart=0))
+        on, _, _, w1 = _solve([d], SolverSettings(blur_px=0.8,
+                                                  blur_multistart_max_fraction=1.0))
+        assert off["residual"][0] > 0.9 and w0[0] > 0.5
+        assert on["residual"][0] < 0.1 and w1[0] < 0.01
+        assert on["starts"][0] > off["starts"][0]
+        # alone in its batch the disk is 100 % of the batch failing: above the default
+        # max fraction (0.25), so the design does not run (a model problem, not a start one)
+        capped, _, _, _ = _solve([d], SolverSettings(blur_px=0.8))
+        np.testing.assert_array_equal(capped["ft"], off["ft"])
+        assert capped["starts"][0] == off["starts"][0]
+
+
+def test_blurred_design_replaces_an_accepted_partial_fit():
+    # a partial fit (residual 0.40 < restart_residual, one force 16 % off: "converged but
+    # wrong") above the noise-aware threshold is not a failure for the batch's fraction,
+    # and the design refits it to the truth
+    d = synthetic_disks(40, seed=7, pixel_size_m=S, f_sigma_n_per_m=FS, noise=0.015,
+                        blur_px=0.8)[25]
+    off, _, _, w0 = _solve([d], SolverSettings(blur_px=0.8, blur_multistart=0))
+    on, _, _, w1 = _solve([d], SolverSettings(blur_px=0.8))
+    assert 0.3 < off["residual"][0] < 0.45 and w0[0] > 0.1
+    assert on["residual"][0] < 0.1 and w1[0] < 0.01
+
+
+def test_blurred_design_leaves_unblurred_fits_alone():
+    disks = synthetic_disks(6, seed=2, pixel_size_m=S, f_sigma_n_per_m=FS, k_range=(4, 6))
+    a, _, _, _ = _solve(disks, SolverSettings())
+    b, _, _, _ = _solve(disks, SolverSettings(blur_multistart=0))
+    for key in ("ft", "alpha", "residual", "starts"):
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_blurred_relative_cost_is_zero_at_the_truth_only():
+    from granlab.plugins.forces.linear_lm import geometry, to_cartesian
+    from granlab.plugins.forces.multistart import blurred_rel_cost
+
+    d = synthetic_disks(1, seed=3, pixel_size_m=S, f_sigma_n_per_m=FS, k_range=(4, 4),
+                        blur_px=0.8)[0]
+    b = pack_batch([d["image"]], np.array([d["radius_px"]]),
+                   np.array([[d["x0_frac"], d["y0_frac"]]]), [d["beta"]])
+    bz = (b.frow, b.fcol, b.exs, b.eys, b.erow, b.ecol, b.ngrid[0], gauss_taps(0.8))
+    ema, emb = geometry(b.exs, b.eys, d["radius_px"], d["beta"])
+    ft = d["f"] / (FS * S)
+    a0 = float(b.data.max())
+
+    def cost(f):
+        pv = to_cartesian(d["beta"], f, d["alpha"])
+        return blurred_rel_cost(ema, emb, b.xs, b.ys, b.data, bz, d["radius_px"], d["beta"],
+                                pv, 1.0, True, a0, 0.0, 1)
+
+    assert cost(ft) < 1e-8  # the blurred model is the renderer: exact at the truth
+    assert cost(1.2 * ft) > 1e-2

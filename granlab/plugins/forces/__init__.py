@@ -157,9 +157,9 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "6"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "7"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
-    # trigger, blurred scale scan x0.5-x8
+    # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -185,6 +185,20 @@ class PhotoelasticSolver(_ForceSolver):
                                         "pixel subsample) tried after all restarts failed; "
                                         "None: 128 without blur_px, 0 with it", "")
         multistart_keep: int = option(5, "best cheap starts polished on all pixels", "")
+        blur_multistart: int = option(
+            128, "with blur_px > 0: cheap starts for the disks still failing after the "
+            "batch's restarts (a second pass), their LM steps and polish on the pixels of "
+            "sparse fringes (< 0.15 per px), ranked with the blurred model (0: off)", "")
+        blur_multistart_keep: int = option(8, "best blurred-ranked cheap starts polished "
+                                           "(the 3 best of them by the blurred cost refitted "
+                                           "with the blur)", "")
+        blur_multistart_max_fraction: float = option(
+            0.25, "blurred-ranked starts only in a batch (frame) where at most this "
+            "fraction of the disks failed (more points at the model, e.g. forces out of "
+            "balance, not at the starts)", "")
+        blur_multistart_min_residual: float = option(
+            0.3, "blurred-ranked starts only for disks whose relative residual is above "
+            "this and the restart threshold", "")
         g2_match: bool = option(False, "first-start total from G2 matched with the disk's "
                                 "own contact geometry and blur (not the global G2 law)", "")
         max_residual: float = option(0.55, "relative residual above which a disk is flagged "
@@ -239,7 +253,11 @@ class PhotoelasticSolver(_ForceSolver):
                               restart_residual=o.restart_residual, n_restarts=o.restarts,
                               restart_noise_factor=o.restart_noise_factor,
                               multistart=o.multistart, multistart_keep=o.multistart_keep,
-                              g2_match=o.g2_match, blur_px=self.blur_px(experiment))
+                              g2_match=o.g2_match, blur_px=self.blur_px(experiment),
+                              blur_multistart=o.blur_multistart,
+                              blur_multistart_keep=o.blur_multistart_keep,
+                              blur_multistart_max_fraction=o.blur_multistart_max_fraction,
+                              blur_multistart_min_residual=o.blur_multistart_min_residual)
 
     def blur_px(self, experiment) -> float:
         """The optics blur (px) modelled in the fit: the option, else ``optics.blur_px``."""

@@ -282,7 +282,7 @@ def _blurred_model(ma, mb, pv, dark, blur, want_jac):
 
 
 @nb.njit(cache=True)
-def _blurred_cost(ma, mb, bal, data, pv, dark, fit_int, a0, b0, blur):
+def blurred_cost(ma, mb, bal, data, pv, dark, fit_int, a0, b0, blur):
     fr, _ = _blurred_model(ma, mb, pv, dark, blur, False)
     a, b = intensity_fit(fr, data, fit_int, a0, b0)
     r = b + a * fr - data
@@ -317,7 +317,7 @@ def _damped_step(h, g, pv, cost, a, b, ss, lam, beta, amax, ma, mb, bal, data, d
         npv = pv + step[:k2]
         project(beta, npv, amax)
         if blurred:
-            ncost, na, nb_, nss = _blurred_cost(ma, mb, bal, data, npv, dark, fit_int, a0,
+            ncost, na, nb_, nss = blurred_cost(ma, mb, bal, data, npv, dark, fit_int, a0,
                                                 b0, blur)
         else:
             ncost, na, nb_, nss = cost_at(ma, mb, bal, data, npv, dark, fit_int, a0, b0)
@@ -341,7 +341,7 @@ def lm_blurred(exs, eys, blur, data, radius, beta, ft, alpha, wb, dark, fit_int,
     project(beta, pv, amax)
     n = data.size
     k2 = pv.size
-    cost, a, b, ss = _blurred_cost(ma, mb, bal, data, pv, dark, fit_int, a0, b0, blur)
+    cost, a, b, ss = blurred_cost(ma, mb, bal, data, pv, dark, fit_int, a0, b0, blur)
     lam = 1e-3
     it = 0
     conv = False

@@ -16,7 +16,9 @@ Modules: this one packs the batch and loops over its disks;
 :mod:`granlab.plugins.forces.disk_solve` is the per-disk driver (starts, restarts, the
 blurred final pass, the cheap multi-start design of
 :mod:`granlab.plugins.forces.multistart`); :mod:`granlab.plugins.forces.scans` holds the
-guesses, costs, per-contact scans and the geometry-matched G^2 total it uses.
+guesses, costs, per-contact scans and the geometry-matched G^2 total it uses; with the
+optics blur, :mod:`granlab.plugins.forces.blur_rescue` is a second pass over the solved
+batch for the disks that all starts missed (the blurred-ranked multi-start design).
 
 Units inside: pixels and the reduced force ``ft = f / (f_sigma * pixel_size)``.
 """
@@ -28,6 +30,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from granlab.plugins.forces.blur_rescue import rescue_batch
 from granlab.plugins.forces.disk_solve import solve_disk
 from granlab.plugins.forces.linear_lm import gauss_taps
 from granlab.plugins.forces.scans import intensity_guess
@@ -110,6 +113,10 @@ class SolverSettings:
     g2_match: bool = False
     restart_noise_factor: float = 3.0
     blur_scan_hi: float = 8.0
+    blur_multistart: int = 128
+    blur_multistart_keep: int = 8
+    blur_multistart_max_fraction: float = 0.25
+    blur_multistart_min_residual: float = 0.3
 
 
 @nb.njit(cache=True)
@@ -138,7 +145,8 @@ def _multistart_per_disk(offsets, data, ncontact, n_multi):
 def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wbal, dark,
                  fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo,
                  scan_hi, stride, warm, frow, fcol, eoffsets, exs, eys, erow, ecol, ngrid,
-                 taps, n_multi, multi_keep, multi_iter, g2_match, noise_factor, blur_hi):
+                 taps, n_multi, multi_keep, multi_iter, g2_match, noise_factor, blur_hi,
+                 n_blur_multi, blur_multi_keep, blur_multi_frac, blur_multi_min):
     n = radius.size
     kmax = beta.shape[1]
     ft_out = np.zeros((n, kmax))
@@ -174,7 +182,15 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
         conv[i] = res[5]
         iters[i] = res[6]
         starts[i] = res[7]
-    return ft_out, al_out, scale, offset, resid, conv, iters, starts
+    out = (ft_out, al_out, scale, offset, resid, conv, iters, starts)
+    if n_blur_multi > 0 and taps.size > 0 and n_restarts > 0:  # the blurred design
+        rescue_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, wbal, dark,
+                     fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo,
+                     scan_hi, stride, frow, fcol, eoffsets, exs, eys, erow, ecol, ngrid, taps,
+                     multi_iter, g2_match, noise_factor, blur_hi,
+                     _multistart_per_disk(offsets, data, ncontact, n_blur_multi),
+                     blur_multi_keep, blur_multi_frac, blur_multi_min, out)
+    return out
 
 
 def _blur_arrays(batch: DiskBatch, blur_px: float) -> tuple:
@@ -221,7 +237,8 @@ def solve_batch(batch: DiskBatch, settings: SolverSettings = SolverSettings()) -
         np.zeros(batch.n, np.bool_) if batch.warm is None else batch.warm.astype(np.bool_),
         *_blur_arrays(batch, s.blur_px), multistart_starts(s), int(s.multistart_keep),
         int(s.multistart_iter), bool(s.g2_match), float(s.restart_noise_factor),
-        float(s.blur_scan_hi),
+        float(s.blur_scan_hi), int(s.blur_multistart), int(s.blur_multistart_keep),
+        float(s.blur_multistart_max_fraction), float(s.blur_multistart_min_residual),
     )
     keys = ("ft", "alpha", "scale", "offset", "residual", "lm_converged", "iterations",
             "starts")
