@@ -72,13 +72,7 @@ def cheap_starts(xs, ys, data, radius, beta, base, lo, hi, wb, dark, amax, tol, 
                                   n_iter, amax, tol, a0, b0)
         costs[s] = cost
         pvs[s] = pv
-    order = np.argsort(costs)
-    n_out = min(n_keep, n_starts)
-    f_out = np.empty((n_out, k))
-    a_out = np.empty((n_out, k))
-    for j in range(n_out):
-        f_out[j], a_out[j] = to_polar(beta, pvs[order[j]])
-    return f_out, a_out
+    return best_starts(beta, pvs, costs, n_keep)
 
 
 @nb.njit(cache=True)
@@ -109,8 +103,16 @@ def blurred_starts(xs, ys, data, bz, radius, beta, base, lo, hi, wb, dark, amax,
         pvs[s] = pv
         costs[s] = blurred_rel_cost(ema, emb, xs, ys, data, bz, radius, beta, pv, wb, dark,
                                     a0, b0, rank_stride)
+    return best_starts(beta, pvs, costs, n_keep)
+
+
+@nb.njit(cache=True)
+def best_starts(beta, pvs, costs, n_keep):
+    """The ``n_keep`` lowest-cost of the Cartesian starts ``pvs`` (n, 2k) as (ft, alpha),
+    each (n_keep, k), best first."""
+    k = beta.size
     order = np.argsort(costs)
-    n_out = min(n_keep, n_starts)
+    n_out = min(n_keep, costs.size)
     f_out = np.empty((n_out, k))
     a_out = np.empty((n_out, k))
     for j in range(n_out):
