@@ -20,6 +20,7 @@ import numpy as np
 from granlab.plugins.forces.disk_solve import (
     _MULTI_ALPHA,
     _MULTI_SHARE_SPREAD,
+    disk_view,
     final_pass,
     polish,
     restart_threshold,
@@ -113,25 +114,19 @@ def rescue_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, wbal, dark,
         return
     for i in range(radius.size):
         k = ncontact[i]
-        lo = offsets[i]
-        hi = offsets[i + 1]
-        if budget[i] <= 0 or k == 0 or hi - lo < 8 or not np.isfinite(resid[i]):
+        if budget[i] <= 0 or k == 0 or offsets[i + 1] - offsets[i] < 8 \
+                or not np.isfinite(resid[i]):
             continue
-        bz = (frow[lo:hi], fcol[lo:hi], exs[eoffsets[i]:eoffsets[i + 1]],
-              eys[eoffsets[i]:eoffsets[i + 1]], erow[eoffsets[i]:eoffsets[i + 1]],
-              ecol[eoffsets[i]:eoffsets[i + 1]], ngrid[i], taps)
-        d = data[lo:hi]
+        px, py, d, bz, wb = disk_view(i, offsets, xs, ys, data, radius, frow, fcol, eoffsets,
+                                      exs, eys, erow, ecol, ngrid, taps, wbal)
         thr = restart_threshold(d, bz, restart_res, noise_factor)
         if resid[i] < max(thr, min_res):
             continue
-        px = xs[lo:hi]
-        py = ys[lo:hi]
         b = beta[i, :k].copy()
         a0, b0 = intensity_guess(d)
         base, totals, _, _ = scale_scan(px, py, d, bz, radius[i], b, ft0[i, :k].copy(),
                                         np.zeros(k), dark, a0, b0, scan_n, scan_lo, scan_hi,
                                         stride, g2_match, blur_hi)
-        wb = wbal * np.sqrt(hi - lo) / (2.0 * radius[i])
         best = (ft_out[i, :k].copy(), al_out[i, :k].copy(), scale[i], offset[i], 0.0,
                 resid[i] ** 2, 0, conv[i])
         best, it, n_pol = blurred_design(best, px, py, d, bz, radius[i], b, base,

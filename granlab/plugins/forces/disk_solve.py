@@ -47,6 +47,23 @@ _NOISE_RESTARTS = 12
 
 
 @nb.njit(cache=True)
+def disk_view(i, offsets, xs, ys, data, radius, frow, fcol, eoffsets, exs, eys, erow, ecol,
+              ngrid, taps, wbal):
+    """Disk ``i`` of a packed batch (:class:`granlab.plugins.forces.solver.DiskBatch`
+    arrays): its pixels (xs, ys, data), the grid/blur tuple ``bz`` that
+    :func:`solve_disk` takes, and its balance-row weight (``wbal`` scaled by the square
+    root of its pixel count over its diameter)."""
+    lo = offsets[i]
+    hi = offsets[i + 1]
+    elo = eoffsets[i]
+    ehi = eoffsets[i + 1]
+    bz = (frow[lo:hi], fcol[lo:hi], exs[elo:ehi], eys[elo:ehi], erow[elo:ehi],
+          ecol[elo:ehi], ngrid[i], taps)
+    wb = wbal * np.sqrt(hi - lo) / (2.0 * radius[i])
+    return xs[lo:hi], ys[lo:hi], data[lo:hi], bz, wb
+
+
+@nb.njit(cache=True)
 def restart_threshold(data, bz, restart_res, noise_factor):
     """Relative residual below which a fit stops restarting: ``noise_factor`` times the
     residual a right fit would have from the disk's pixel noise (:func:`grid_noise` over

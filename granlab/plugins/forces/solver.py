@@ -31,7 +31,7 @@ import numba as nb
 import numpy as np
 
 from granlab.plugins.forces.blur_rescue import rescue_batch
-from granlab.plugins.forces.disk_solve import solve_disk
+from granlab.plugins.forces.disk_solve import disk_view, solve_disk
 from granlab.plugins.forces.linear_lm import gauss_taps
 from granlab.plugins.forces.scans import intensity_guess
 
@@ -126,13 +126,15 @@ def _multistart_per_disk(offsets, data, ncontact, n_multi):
     median: such a disk shows a small fraction of a fringe order (or none: unloaded), where
     the landscape has no competing minima for the design to find."""
     n = ncontact.size
+    out = np.zeros(n, np.int64)
+    if n_multi <= 0:
+        return out
     contrast = np.zeros(n)
     for i in range(n):
         if ncontact[i] > 0 and offsets[i + 1] - offsets[i] >= 8:
             contrast[i] = intensity_guess(data[offsets[i]:offsets[i + 1]])[0]
-    out = np.zeros(n, np.int64)
     loaded = contrast[contrast > 0]
-    if loaded.size == 0 or n_multi <= 0:
+    if loaded.size == 0:
         return out
     cut = _MULTI_MIN_CONTRAST * np.median(loaded)
     for i in range(n):
@@ -160,17 +162,12 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
     multi = _multistart_per_disk(offsets, data, ncontact, n_multi)
     for i in range(n):
         k = ncontact[i]
-        lo = offsets[i]
-        hi = offsets[i + 1]
-        if k == 0 or hi - lo < 8:
+        if k == 0 or offsets[i + 1] - offsets[i] < 8:
             continue
-        elo = eoffsets[i]
-        ehi = eoffsets[i + 1]
-        bz = (frow[lo:hi], fcol[lo:hi], exs[elo:ehi], eys[elo:ehi], erow[elo:ehi],
-              ecol[elo:ehi], ngrid[i], taps)
-        wb = wbal * np.sqrt(hi - lo) / (2.0 * radius[i])
-        res = solve_disk(xs[lo:hi], ys[lo:hi], data[lo:hi], bz, radius[i],
-                         beta[i, :k].copy(), ft0[i, :k].copy(), alpha0[i, :k].copy(), wb,
+        px, py, d, bz, wb = disk_view(i, offsets, xs, ys, data, radius, frow, fcol, eoffsets,
+                                      exs, eys, erow, ecol, ngrid, taps, wbal)
+        res = solve_disk(px, py, d, bz, radius[i], beta[i, :k].copy(), ft0[i, :k].copy(),
+                         alpha0[i, :k].copy(), wb,
                          dark, fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n,
                          scan_lo, scan_hi, stride, warm[i], multi[i], multi_keep, multi_iter,
                          g2_match, noise_factor, blur_hi)
