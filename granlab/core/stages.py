@@ -38,6 +38,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pandas as pd
 
+from .errors import PluginError
 from .experiment import Experiment
 from .options import StageOptions, validate_options
 
@@ -297,10 +298,17 @@ class Reader(Stage):
         return path.suffix.lower() in cls.suffixes
 
     def open(self, path: Path) -> FrameSource:
-        raise NotImplementedError(f"{type(self).__name__}.open")
+        """The frames of ``path`` (image readers override this)."""
+        raise self._wrong_kind("images", path)
 
     def read_table(self, path: Path, experiment: Experiment) -> pd.DataFrame:
-        raise NotImplementedError(f"{type(self).__name__}.read_table")
+        """The granlab table ``produces`` read from ``path`` (table readers override this)."""
+        raise self._wrong_kind("table", path)
+
+    def _wrong_kind(self, wanted: str, path: Path) -> PluginError:
+        return PluginError(f"reader {self.name!r} (kind {self.kind!r}) cannot read this file "
+                           f"as {wanted}", plugin=self.name, path=str(path),
+                           hint=f"name a reader of kind {wanted!r} for it")
 
 
 class ReportSection(Stage):

@@ -189,3 +189,28 @@ def test_family_bases_accept_real_subclasses():
     assert reg.names("rheology_model") == ["m"]
     assert reg.names("force_solver") == ["pair-test", "s"]
     assert {r.source for r in reg.registrations()} == {"extra"}
+
+
+def test_reader_of_the_wrong_kind_names_itself_and_the_file(tmp_path):
+    from granlab.core.stages import Reader
+
+    class CsvContacts(Reader):
+        name = "csv-contacts"
+        kind = "table"
+        produces = "contacts"
+        suffixes = (".csv",)
+
+    path = tmp_path / "frames.tif"
+    with pytest.raises(PluginError) as err:
+        CsvContacts({}).open(path)
+    assert err.value.plugin == "csv-contacts" and err.value.path == str(path)
+    assert "'table'" in str(err.value) and "as images" in str(err.value)
+
+    class Tiffs(Reader):
+        name = "tiffs"
+        suffixes = (".tif",)
+
+    with pytest.raises(PluginError, match="as table") as err:
+        Tiffs({}).read_table(path, None)
+    assert err.value.plugin == "tiffs"
+    assert pickle.loads(pickle.dumps(err.value)).path == str(path)
