@@ -13,6 +13,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from granlab.core.experiment import load_experiment
@@ -89,3 +90,43 @@ def finish_record(out: dict, path: Path | None) -> None:
     out["load_after"] = os.getloadavg()
     if path:
         path.write_text(json.dumps(out, indent=1))
+
+
+def detected_contacts(stage, exp, frame: FrameData) -> tuple:
+    """The stage's contact detection on ``frame``: (disks, fringe channel, force unit per
+    disk (N per reduced force), contact list of
+    :func:`granlab.plugins.forces.contacts.detect_contacts`)."""
+    from granlab.plugins.forces import _geometry, disk_calibration
+    from granlab.plugins.forces.contacts import detect_contacts
+
+    d = frame.tables["trajectories"]
+    o = stage.options
+    fringe = frame.channel(exp.optics.fringe_channel).astype(float)
+    fs, _ = disk_calibration(exp, d, o.fringe_constant_n_per_m)
+    x, y, r = (d[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
+    cl = detect_contacts(x, y, r, fringe, _geometry(exp, d, o.wall_outline, o.wall_tolerance),
+                         o.contact_tolerance, o.spot_fraction, o.g2_threshold)
+    return d, fringe, fs * exp.optics.pixel_size_m, cl
+
+
+def residual_from_sides(stage, exp, d, fringe, unit, cl, f_side_n, alpha_side) -> np.ndarray:
+    """Relative residual per disk of the stage's fit started at the given force (N, floored
+    at 1e-3 reduced) and angle of every detected side, restarts 0."""
+    from dataclasses import replace
+
+    from granlab.plugins.forces.frame import crop_disk
+    from granlab.plugins.forces.solver import pack_batch, solve_batch
+
+    x, y, r = (d[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
+    crops, fracs, betas, f0, a0 = [], [], [], [], []
+    for k in range(len(d)):
+        c, fr = crop_disk(fringe, x[k], y[k], r[k])
+        sides = cl.of(k)
+        crops.append(c)
+        fracs.append(fr)
+        betas.append(cl.beta[sides])
+        f0.append(np.maximum(f_side_n[sides] / unit[k], 1e-3))
+        a0.append(alpha_side[sides])
+    batch = pack_batch(crops, r, np.asarray(fracs, float).reshape(-1, 2), betas,
+                       stage.options.rim_fraction, f0, a0, np.ones(len(d), bool))
+    return solve_batch(batch, replace(stage.settings(exp), n_restarts=0))["residual"]

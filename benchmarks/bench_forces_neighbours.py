@@ -19,7 +19,15 @@ import json
 
 import numpy as np
 import pandas as pd
-from _demo_frames import demo_args, demo_frames, finish_record, new_record, timed_solve
+from _demo_frames import (
+    demo_args,
+    demo_frames,
+    detected_contacts,
+    finish_record,
+    new_record,
+    residual_from_sides,
+    timed_solve,
+)
 
 from granlab.core.stages import FrameData
 
@@ -45,38 +53,15 @@ def truth_start(stage, exp, frame: FrameData, truth: pd.DataFrame) -> pd.Series:
     """Per disk (particle id): does the fit started at the truth (the detected contacts,
     true (f, α) where a true side exists, restarts 0) converge? The ceiling of any
     initial-guess improvement on this frame."""
-    from dataclasses import replace
-
-    from granlab.plugins.forces import _geometry, disk_calibration
-    from granlab.plugins.forces.contacts import detect_contacts
-    from granlab.plugins.forces.frame import crop_disk
-    from granlab.plugins.forces.solver import pack_batch, solve_batch
-
-    d = frame.tables["trajectories"]
-    o = stage.options
-    fringe = frame.channel(exp.optics.fringe_channel).astype(float)
-    fs, _ = disk_calibration(exp, d, o.fringe_constant_n_per_m)
-    unit = fs * exp.optics.pixel_size_m
-    x, y, r = (d[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
-    cl = detect_contacts(x, y, r, fringe, _geometry(exp, d), o.contact_tolerance,
-                         o.spot_fraction, o.g2_threshold)
+    d, fringe, unit, cl = detected_contacts(stage, exp, frame)
     ids = d["particle"].to_numpy()
     tt = {(int(a), int(b)): (f, al) for a, b, f, al in
           zip(truth["i"], truth["j"], truth["f"], truth["alpha"])}
-    crops, fracs, betas, f0, a0 = [], [], [], [], []
-    for i in range(len(d)):
-        c, fr = crop_disk(fringe, x[i], y[i], r[i])
-        sides = cl.of(i)
-        keys = [(int(ids[i]), int(ids[j]) if j >= 0 else int(j)) for j in cl.other[sides]]
-        crops.append(c)
-        fracs.append(fr)
-        betas.append(cl.beta[sides])
-        f0.append(np.array([max(tt.get(k, (0.0, 0.0))[0] / unit[i], 1e-3) for k in keys]))
-        a0.append(np.array([tt.get(k, (0.0, 0.0))[1] for k in keys]))
-    batch = pack_batch(crops, r, np.asarray(fracs, float).reshape(-1, 2), betas,
-                       o.rim_fraction, f0, a0, np.ones(len(d), bool))
-    res = solve_batch(batch, replace(stage.settings(exp), n_restarts=0))["residual"]
-    return pd.Series(np.isfinite(res) & (res <= o.max_residual), index=ids)
+    keys = [(int(ids[i]), int(ids[j]) if j >= 0 else int(j)) for i, j in zip(cl.disk, cl.other)]
+    f_true = np.array([tt.get(k, (0.0, 0.0))[0] for k in keys])
+    a_true = np.array([tt.get(k, (0.0, 0.0))[1] for k in keys])
+    res = residual_from_sides(stage, exp, d, fringe, unit, cl, f_true, a_true)
+    return pd.Series(np.isfinite(res) & (res <= stage.options.max_residual), index=ids)
 
 
 def run(stage_cls, exp, frame: FrameData, options: dict) -> tuple[pd.DataFrame, float]:

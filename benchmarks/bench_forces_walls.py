@@ -20,11 +20,18 @@ circles, radial normals) and on, scored against ``truth/contacts.parquet``:
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pandas as pd
-from _demo_frames import demo_args, demo_frames, finish_record, new_record, timed_solve
+from _demo_frames import (
+    demo_args,
+    demo_frames,
+    detected_contacts,
+    finish_record,
+    new_record,
+    residual_from_sides,
+    timed_solve,
+)
 
 from granlab.core.stages import FrameData
 
@@ -67,19 +74,7 @@ def detection(i, j, beta, truth: pd.DataFrame) -> dict:
 def truth_start(stage, exp, frame: FrameData, truth: pd.DataFrame) -> tuple[pd.Series, dict]:
     """Relative residual per disk (particle id) of the fit started at the truth, and the
     detection counts, with the stage's contact detection."""
-    from granlab.plugins.forces import _geometry, disk_calibration
-    from granlab.plugins.forces.contacts import detect_contacts
-    from granlab.plugins.forces.frame import crop_disk
-    from granlab.plugins.forces.solver import pack_batch, solve_batch
-
-    d = frame.tables["trajectories"]
-    o = stage.options
-    fringe = frame.channel(exp.optics.fringe_channel).astype(float)
-    fs, _ = disk_calibration(exp, d, o.fringe_constant_n_per_m)
-    unit = fs * exp.optics.pixel_size_m
-    x, y, r = (d[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
-    cl = detect_contacts(x, y, r, fringe, _geometry(exp, d, o.wall_outline, o.wall_tolerance),
-                         o.contact_tolerance, o.spot_fraction, o.g2_threshold)
+    d, fringe, unit, cl = detected_contacts(stage, exp, frame)
     ids = d["particle"].to_numpy()
     ci = ids[cl.disk]
     cj = np.where(cl.other >= 0, ids[np.maximum(cl.other, 0)], cl.other)
@@ -88,18 +83,7 @@ def truth_start(stage, exp, frame: FrameData, truth: pd.DataFrame) -> tuple[pd.S
     a_true = np.zeros(cl.disk.size)
     f_true[m[m >= 0]] = truth["f"].to_numpy()[m >= 0]
     a_true[m[m >= 0]] = truth["alpha"].to_numpy()[m >= 0]
-    crops, fracs, betas, f0, a0 = [], [], [], [], []
-    for k in range(len(d)):
-        c, fr = crop_disk(fringe, x[k], y[k], r[k])
-        sides = cl.of(k)
-        crops.append(c)
-        fracs.append(fr)
-        betas.append(cl.beta[sides])
-        f0.append(np.maximum(f_true[sides] / unit[k], 1e-3))
-        a0.append(a_true[sides])
-    batch = pack_batch(crops, r, np.asarray(fracs, float).reshape(-1, 2), betas,
-                       o.rim_fraction, f0, a0, np.ones(len(d), bool))
-    res = solve_batch(batch, replace(stage.settings(exp), n_restarts=0))["residual"]
+    res = residual_from_sides(stage, exp, d, fringe, unit, cl, f_true, a_true)
     return pd.Series(res, index=ids), detection(ci, cj, cl.beta, truth)
 
 
