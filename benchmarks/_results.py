@@ -62,8 +62,9 @@ def target(what: str, goal: str, measured: str, met: bool) -> dict[str, Any]:
     return {"what": what, "target": goal, "measured": measured, "met": bool(met)}
 
 
-def machine() -> str:
-    """This machine in words: cores, CPU model, architecture, OS, Python (no host name)."""
+def machine(load: bool = True) -> str:
+    """This machine in words: cores, CPU model, architecture, OS, Python and (``load``)
+    the 1-minute load average now; no host name."""
     model = ""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -74,7 +75,10 @@ def machine() -> str:
         model = platform.processor()
     cpu = f"{os.cpu_count()}-core {model or platform.processor() or 'CPU'}"
     py = ".".join(platform.python_version_tuple()[:2])
-    return f"{cpu} ({platform.machine()}), {platform.system()}, Python {py}"
+    text = f"{cpu} ({platform.machine()}), {platform.system()}, Python {py}"
+    if load and hasattr(os, "getloadavg"):
+        text += f", load {os.getloadavg()[0]:.1f}"
+    return text
 
 
 def portable_arg(arg: str) -> str:
@@ -170,9 +174,21 @@ def write_result(name: str, title: str, command: str | None,
     out = Path(path) if path else RESULTS_DIR / f"{name}.json"
     validate(doc, str(out))
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(doc, indent=1, ensure_ascii=False, default=_plain) + "\n")
+    out.write_text(dumps(doc) + "\n")
     print(f"wrote {out}; regenerate the page with python benchmarks/make_results.py")
     return out
+
+
+def dumps(obj: Any, indent: str = "") -> str:
+    """JSON text with one line per list of plain values (a table row), readable in diffs."""
+    step = indent + " "
+    if isinstance(obj, Mapping):
+        items = [f"{step}{json.dumps(str(k))}: {dumps(v, step)}" for k, v in obj.items()]
+        return "{\n" + ",\n".join(items) + f"\n{indent}}}" if items else "{}"
+    if isinstance(obj, list | tuple) and any(isinstance(v, Mapping | list | tuple) for v in obj):
+        items = [step + dumps(v, step) for v in obj]
+        return "[\n" + ",\n".join(items) + f"\n{indent}]"
+    return json.dumps(obj, ensure_ascii=False, default=_plain)
 
 
 def _plain(obj: Any) -> Any:

@@ -11,6 +11,9 @@ at the truth (restarts 0).
 
     python benchmarks/bench_forces_neighbours.py DEMO_DIR [--walls SI smooth]
         [--frames 0 4] [--restarts 12 0] [--json out.json]
+
+``--json`` keeps every number of every run; the per-frame summary goes to
+benchmarks/results/forces_neighbours.json for the results page.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from _demo_frames import (
     residual_from_sides,
     timed_solve,
 )
+from _results import table, write_result
 
 from granlab.core.stages import FrameData
 
@@ -91,6 +95,31 @@ def main() -> None:
             out["runs"].append(s)
             print(json.dumps(s), flush=True)
     finish_record(out, a.json)
+    write_page_result(out["runs"])
+
+
+def write_page_result(runs: list[dict]) -> None:
+    """One row per wall and frame: the ceiling, then converged, converged of the fittable
+    disks and CPU s for each variant (pass off, then on with each restart count)."""
+    labels = list(dict.fromkeys(s["variant"] for s in runs))
+    frames: dict[tuple, dict] = {}
+    for s in runs:
+        frames.setdefault((s["wall"], s["frame"]), {})[s["variant"]] = s
+
+    def each(v: dict, key: str, fmt: str) -> str:
+        return " / ".join(format(v[k][key], fmt) if k in v else "—" for k in labels)
+
+    rows = [[w, fr, next(iter(v.values()))["disks"],
+             f"{next(iter(v.values()))['converged_from_truth']:.3f}",
+             each(v, "converged", ".3f"), each(v, "converged_of_truth_fittable", ".3f"),
+             each(v, "cpu_s", ".2f")] for (w, fr), v in frames.items()]
+    write_result("forces_neighbours", "Force solver, DEM twin frames: neighbour pass", None, [
+        table(f"Per frame; variants {' / '.join(labels)}",
+              ["wall", "frame", "disks", "from the truth", "converged", "of the fittable",
+               "CPU s"], rows,
+              "From the truth: converged fraction when every disk starts at its true forces "
+              "(restarts 0); fittable: those disks. on_rN: the pass with N restarts.")],
+        data="twin demo set (granlab-generated), true positions")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,9 @@ circles, radial normals) and on, scored against ``truth/contacts.parquet``:
 
     python benchmarks/bench_forces_walls.py DEMO_DIR [--walls SI smooth] [--frames 0 80]
         [--json out.json]
+
+``--json`` keeps every number of every run; the summary over the frames (median and
+range, outline off and on) goes to benchmarks/results/forces_walls.json.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from _demo_frames import (
     residual_from_sides,
     timed_solve,
 )
+from _results import table, write_result
 
 from granlab.core.stages import FrameData
 
@@ -133,6 +137,29 @@ def main() -> None:
             out["runs"].append(s)
             print(json.dumps(s), flush=True)
     finish_record(out, a.json)
+    write_page_result(out["runs"])
+
+
+def write_page_result(runs: list[dict]) -> None:
+    """Median (range) over the frames of each score, ``wall_outline`` off and on."""
+    quantities = (("converged", "converged"), ("wall disks converged", "converged_wall_disks"),
+                  ("wall disks' residual from the truth", "truth_start_wall_residual_median"),
+                  ("converged but wrong", "converged_but_wrong"),
+                  ("reconciled median force error", "median_rel_force_error"),
+                  ("CPU s per frame", "cpu_s"))
+
+    def summary(outline: bool, key: str) -> str:
+        x = np.array([s[key] for s in runs if s["wall_outline"] is outline], float)
+        return f"{np.nanmedian(x):.3g} ({np.nanmin(x):.3g}–{np.nanmax(x):.3g})"
+
+    n = sum(1 for s in runs if s["wall_outline"])
+    rows = [[name, summary(False, key), summary(True, key)] for name, key in quantities]
+    write_result("forces_walls", "Force solver, DEM twin frames: wall contacts", None, [
+        table(f"{n} frames: median (range), circles → wall outline",
+              ["quantity", "`wall_outline` off", "on (default)"], rows,
+              "Off: walls as circles; on: the catalogue outline, rotation estimated per "
+              "frame. Wrong: a true side > 5 % of the median force off by > 10 %.")],
+        data="twin demo set (granlab-generated), true positions")
 
 
 if __name__ == "__main__":

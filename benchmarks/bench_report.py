@@ -3,7 +3,8 @@
 Run: ``python benchmarks/bench_report.py [--repeat 3]``. Uses the test fixture run of
 tests/core/_runfixture.py (six walls, ~20 bins each, one model); prints seconds per
 build and the ratio to a peer on the same machine: rendering one bare matplotlib
-figure of the same size 8 times (the report draws 8 built-in figures).
+figure of the same size 8 times (the report draws 8 built-in figures). Writes
+benchmarks/results/report.json (``--json PATH`` elsewhere).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "core"))
 
+from _results import table, target, write_result  # noqa: E402
 from _runfixture import make_run, registry  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
@@ -39,6 +41,8 @@ def peer() -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", type=Path, default=None,
+                    help="results file (default: benchmarks/results/report.json)")
     args = ap.parse_args()
     reg = registry()
     with tempfile.TemporaryDirectory() as tmp:
@@ -59,6 +63,15 @@ def main() -> None:
           + ", ".join(f"{x:.2f}" for x in times) + ")")
     print(f"build_report CPU time: best {min(cpus):.2f} s")
     print(f"peer (8 bare 2x3 figures to PNG): {best_peer:.2f} s; ratio {best / best_peer:.2f}")
+    cpu = min(cpus)
+    write_result("report", "Report", None, [table("Six-wall fixture run, 8 figures", [
+        "what", "result"], [
+        [f"`build_report` CPU / wall (best of {args.repeat})", f"{cpu:.1f} s / {best:.1f} s"],
+        ["peer: 8 bare 2×3 matplotlib figures to PNG",
+         f"{best_peer:.1f} s wall (report {best / best_peer:.1f}×)"],
+        ["`run_slip` (fit + leave-one-wall-out)", f"{t_slip:.1f} s wall"]])],
+        data="test fixture run (tests/core/_runfixture.py)", path=args.json,
+        targets=[target("`granlab report`", "≤ 10 s", f"{cpu:.1f} s CPU", cpu <= 10)])
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@
 Times are CPU seconds of the process (``time.process_time``) unless ``--wall``: on a
 shared machine they approximate one dedicated core. Run with ``OPENBLAS_NUM_THREADS=1``.
 Peer in the same run: ``numpy.bincount`` ring sums over the same pixels (the obvious
-vectorised implementation), to give a machine-independent ratio.
+vectorised implementation), to give a machine-independent ratio. Writes
+benchmarks/results/stress.json (``--json PATH`` elsewhere).
 """
 
 from __future__ import annotations
@@ -20,9 +21,11 @@ import argparse
 import resource
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _results import table, write_result
 
 from granlab.core.experiment import Experiment
 from granlab.core.fluctuations import FluctuationStage
@@ -132,16 +135,43 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--fluct-frames", type=int, default=20)
     ap.add_argument("--wall", action="store_true", help="wall-clock instead of CPU time")
+    ap.add_argument("--json", type=Path, default=None,
+                    help="results file (default: benchmarks/results/stress.json)")
     a = ap.parse_args()
     global _clock
     if a.wall:
         _clock = time.perf_counter
     print("clock:", "wall" if a.wall else "process CPU time", "| load average:",
           open("/proc/loadavg").read().split()[:3])
-    print("profiles:", bench_profiles(a.frames))
-    print("fluctuations:", bench_fluct(a.fluct_frames))
+    prof, fl = bench_profiles(a.frames), bench_fluct(a.fluct_frames)
+    print("profiles:", prof)
+    print("fluctuations:", fl)
     print("max RSS of the process (MB):",
           resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3)
+    write_record(a, prof, fl)
+
+
+def write_record(a: argparse.Namespace, prof: dict, fl: dict) -> None:
+    """The measurements as benchmarks/results/stress.json."""
+    n = prof["frames"]
+    ms = 1e3 * fl["s_per_frame"]
+    rows = [
+        [f"`weinhart`, {n} frames × 4000 contacts, batch",
+         f"{prof['batch_s']:.1f} s (+ {prof['table_s']:.1f} s kernel table, once)", "≤ 10 s"],
+        ["the same through `process_frame` + `conclude`",
+         f"{prof['stage_loop_s_extrapolated']:.1f} s", "≤ 10 s"],
+        ["`FluctuationStage`, 2900² RGB frames",
+         f"{ms:.1f} ms/frame: {fl['extrapolated_2000_s']:.0f} s per 2000", "≤ 60 s"],
+        ["peer: `numpy.bincount` ring sums",
+         f"{1e3 * fl['peer_numpy_s_per_frame']:.0f} ms/frame "
+         f"({fl['peer_numpy_s_per_frame'] / fl['s_per_frame']:.1f}× slower)", "—"],
+        ["fluctuation memory", f"ring map {fl['ring_map_mb']:.0f} MB once, "
+         f"{fl['stage_peak_mb_beyond_frame']:.1f} MB peak beyond the frame", "bounded"],
+    ]
+    clock = "wall s" if a.wall else "CPU s of one process"
+    write_result("stress", "Coarse-graining and fluctuation profiles", None,
+                 [table(clock.capitalize(), ["measurement", "result", "goal"], rows)],
+                 data="synthetic contacts and frames (random)", path=a.json)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,8 @@ MAX_BYTES = 15 * 1024
 
 #: Sections in pipeline order; a benchmark not listed follows in name order.
 ORDER = ("demo", "detection", "forces", "forces_walls", "forces_neighbours",
-         "forces_parallel", "real_square", "stress", "rheology", "twin", "report", "core")
+         "forces_parallel", "real_square", "stress", "stress_twin", "rheology", "twin",
+         "report", "core")
 
 HEADER = """\
 # Benchmark results
