@@ -2,7 +2,7 @@
 
 Reproduces the numbers of docs/real-annulus-nonlocal.md:
 
-    /work/venv/bin/python docs/scripts/real_annulus_nonlocal.py [TRACKS] [--figure PNG]
+    python docs/scripts/real_annulus_nonlocal.py [TRACKS] [--figure PNG]
 
 The tracks (PeGS2 tracked format) are read with the ``pegs2-tracked`` reader, the
 velocity profile comes from ``granlab.core.kinematics.velocity_profile`` (cell centre

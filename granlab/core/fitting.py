@@ -1,6 +1,6 @@
 """The shared fitter: one parameter set per model across several experiments.
 
-Residuals (DESIGN.md §5, issue 7):
+Residuals (docs/stages/rheology.md):
 
 - speed targets (``"v_theta"``): (ln v_pred − ln v_meas)/σ_ln v with
   σ_ln v = √((v_sem/v)² + f²), ``f = log_v_floor``; bins with v ≤ 0 are left out (the

@@ -1,4 +1,4 @@
-"""Frame sources and image preparation (DESIGN.md §5 "Images").
+"""Frame sources and image preparation (docs/architecture.md, "Images").
 
 :func:`open_frames` picks the image reader of an experiment (``frames.reader`` by
 name, or the first registered image reader whose ``can_read`` accepts the path) and

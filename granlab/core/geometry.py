@@ -1,4 +1,4 @@
-"""Pixel <-> cell-frame transforms and ring binning (DESIGN.md §4, docs/conventions.md).
+"""Pixel <-> cell-frame transforms and ring binning (docs/conventions.md).
 
 Image pixel (col, row) = (x_px, y_px), rows grow downward. Cell frame: origin at the
 annulus centre (or the image centre for ``box``/``none``), x right, y up:

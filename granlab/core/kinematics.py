@@ -1,6 +1,6 @@
 """Velocity profile v(Δr), δv²(Δr), γ̇(Δr) and the wall slip from trajectories.
 
-Method (DESIGN.md §5, the paper's "flow profile" paragraph):
+Method (docs/stages/kinematics.md, the paper's "flow profile" paragraph):
 
 1. per tracked disk, the azimuthal speed between frames t and t + ``frame_step`` by a
    finite difference of the polar angle, ``v = r̄ Δθ / (step Δt)`` (exact for circular

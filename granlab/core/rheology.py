@@ -1,6 +1,6 @@
 """Measured rheology: μ, I and θ on the velocity bins, with propagated standard errors.
 
-Conventions (DESIGN.md §5): μ = τ/P, I = γ̇ d / √(P/ρ_A), θ = ρ_A δv² / (D P), with
+Conventions (docs/stages/rheology.md): μ = τ/P, I = γ̇ d / √(P/ρ_A), θ = ρ_A δv² / (D P), with
 the tensorial shear rate γ̇ = ½(∂v/∂r − v/r) taken with the sign that makes it positive
 for the flow driven by the inner wall, ρ_A = ρ h the areal grain density, 2-D stresses
 in N/m and d the mean grain diameter.

@@ -124,7 +124,7 @@ def step_tracking(eng: Engine, rec: dict) -> None:
 
 
 def outer_slip(vel: pd.DataFrame) -> dict[str, float]:
-    """v_slip as the mean of the 3 bins nearest the outer wall (DESIGN.md §5)."""
+    """v_slip as the mean of the 3 bins nearest the outer wall (docs/stages/kinematics.md)."""
     v = vel.sort_values("r")["v_theta"].dropna().to_numpy()[-3:]
     if not len(v):
         return {"v_slip_m_s": float("nan"), "v_slip_sem_m_s": float("nan")}

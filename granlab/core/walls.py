@@ -7,8 +7,8 @@ Geometry is computed from the file: the outline polygon, the area between an inn
 and an outer wall, and the area fraction of a particle count.
 
 Area fraction is defined plainly: phi = N * <pi d^2 / 4> / A_between_walls, with A
-the area between the two outline polygons (DESIGN.md §7: the paper's counts give
-phi ~ 0.77 by this definition, not its quoted 0.65).
+the area between the two outline polygons (docs/conventions.md, "Area fraction of the
+walls": the paper's counts give phi ~ 0.77 by this definition, not its quoted 0.65).
 """
 
 from __future__ import annotations

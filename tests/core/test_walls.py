@@ -64,7 +64,7 @@ def test_phi_is_computed_from_the_geometry():
         assert rows[name]["area_between_m2"] == pytest.approx(a, abs=1e-6)
         assert rows[name]["phi"] == pytest.approx(count * mean_area / a, abs=1e-4)
         assert area_between(inner, outer) == pytest.approx(a, rel=1e-12)
-        assert 0.72 < rows[name]["phi"] < 0.82  # DESIGN.md 7: ~0.77, not the quoted 0.65
+        assert 0.72 < rows[name]["phi"] < 0.82  # docs/conventions.md: ~0.77, not the quoted 0.65
     assert "phi" not in rows["inner-SI"]
 
 

@@ -1,4 +1,4 @@
-"""The photoelastic forward model: the one fringe kernel of granlab (DESIGN.md §5).
+"""The photoelastic forward model: the one fringe kernel of granlab (docs/photoelastic.md).
 
 Conventions (docs/photoelastic.md):
 

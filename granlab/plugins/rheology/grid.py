@@ -1,6 +1,6 @@
 """Shared numerical helpers of the rheology kernels: fine grids, μ(r) smoothing, v(r).
 
-Plain functions, arrays in and arrays out, SI units. Conventions (DESIGN.md §5):
+Plain functions, arrays in and arrays out, SI units. Conventions (docs/stages/rheology.md):
 γ̇ = ½ (∂v/∂r − v/r) taken as a magnitude (γ̇ ≥ 0 for a flow driven by the inner
 wall), so that the speed follows from d(v/r)/dr = −2 γ̇ / r.
 """

@@ -1,6 +1,6 @@
 """Cooperative nonlocal (Kamrin–Koval) kernel: fluidity g(r) and speed v(r).
 
-Equations (DESIGN.md §5, tensorial shear rate γ̇ = ½(∂v/∂r − v/r), areal density ρ_A):
+Equations (docs/stages/rheology.md, tensorial shear rate γ̇ = ½(∂v/∂r − v/r), areal density ρ_A):
 
 - T = d / √(P/ρ_A),  g_loc = (μ − μ_s)/(b μ T) · H(μ − μ_s),  1/ξ² = |μ − μ_s| / (A d)²
 - g″ + g′/r = (g − g_loc)/ξ²   ⇔   (r g′)′ = r (g − g_loc)/ξ²  (linear in g for given μ, P)

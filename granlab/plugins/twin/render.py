@@ -1,4 +1,4 @@
-"""Rendering of two-colour frames (DESIGN.md §5, §6).
+"""Rendering of two-colour frames (docs/twin.md, docs/photoelastic.md).
 
 Red channel: bright disks on a dark background, uneven illumination, darker rims,
 blur, noise. Green channel: dark-field (or bright-field) photoelastic fringes of the

@@ -114,7 +114,7 @@ def force_fluctuations(motion: Motion, cell: Cell, band_d: float = 2.0) -> dict:
 
 
 def slip_of(profile: pd.DataFrame) -> float:
-    """Mean v_theta of the 3 non-empty bins nearest the outer wall (DESIGN.md §5)."""
+    """Mean v_theta of the 3 non-empty bins nearest the outer wall (docs/stages/kinematics.md)."""
     p = profile[profile["n"] > 0]
     return float(p["v_theta"].to_numpy()[-3:].mean())
 
