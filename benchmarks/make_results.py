@@ -114,6 +114,19 @@ def render(folder: Path = RESULTS_DIR) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
+def problems(text: str, page_text: str | None) -> list[str]:
+    """What is wrong with the committed page ``page_text`` (None: missing) given the page
+    ``text`` the JSON files give: stale, or over :data:`MAX_BYTES`."""
+    out = []
+    if page_text != text:
+        out.append("benchmarks/RESULTS.md is stale: run python benchmarks/make_results.py")
+    size = len(text.encode())
+    if size > MAX_BYTES:
+        out.append(f"benchmarks/RESULTS.md is {size} bytes, over {MAX_BYTES}: shorten the "
+                   "tables or notes of benchmarks/results/*.json")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true",
@@ -124,20 +137,13 @@ def main(argv: list[str] | None = None) -> int:
     except ResultsError as exc:
         print(f"benchmarks/results/{exc}", file=sys.stderr)
         return 2
-    size = len(text.encode())
-    if a.check:
-        if not PAGE.exists() or PAGE.read_text() != text:
-            print("benchmarks/RESULTS.md is stale: run python benchmarks/make_results.py",
-                  file=sys.stderr)
-            return 1
-    else:
+    if not a.check:
         PAGE.write_text(text)
-        print(f"wrote {PAGE.relative_to(ROOT)} ({size} bytes)")
-    if size > MAX_BYTES:
-        print(f"benchmarks/RESULTS.md is {size} bytes, over {MAX_BYTES}: shorten the "
-              "tables or notes of benchmarks/results/*.json", file=sys.stderr)
-        return 1
-    return 0
+        print(f"wrote {PAGE.relative_to(ROOT)} ({len(text.encode())} bytes)")
+    found = problems(text, PAGE.read_text() if PAGE.exists() else None)
+    for line in found:
+        print(line, file=sys.stderr)
+    return 1 if found else 0
 
 
 if __name__ == "__main__":
