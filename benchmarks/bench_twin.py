@@ -2,7 +2,8 @@
 vs pymunk at the same disk count), demo-set generation time.
 
 Run: ``nice python benchmarks/bench_twin.py [--demo]`` (``--demo`` also times the full
-and quick demo sets; several minutes). Prints a Markdown block for RESULTS.md.
+and quick demo sets; several minutes). Prints Markdown tables; the recorded numbers
+are in benchmarks/results/twin.json (edit it, then run benchmarks/make_results.py).
 ``--fluctuations DEMO_DIR``: slip, truth F_outer and the pipeline's image MAE per wall;
 ``--seeds 0 1 2``: the same for freshly generated demo sets of those seeds (~1-2 min
 each); ``--figure DEMO_DIR``: the v(dr) figure of docs/twin.md.

@@ -21,7 +21,7 @@ from .cell import OUTER_WALLS
 #: the full set: 160 frames at 0.2 d = 32 d of inner-wall travel per wall. The slip and
 #: the MAE of one wall are noise-dominated at 8 d (40 frames: run-to-run std of v_slip
 #: 0.003-0.02 V, of the MAE 0.002-0.009, as large as the contrast between walls); their
-#: standard errors fall as 1/sqrt(travel) (docs/twin.md, benchmarks/RESULTS.md ## twin).
+#: standard errors fall as 1/sqrt(travel) (docs/twin.md; benchmarks/RESULTS.md, digital twin).
 #: The force solver runs on every 16th frame, so its cost (the demo's largest) stays
 #: that of 10 frames, now 3.2 d apart.
 FULL = {"walls": list(OUTER_WALLS), "frames": 160, "px_per_d": 40.0, "step_d": 0.2,
