@@ -1,4 +1,4 @@
-"""Table schemas between stages (docs/architecture.md, "Tables"), declared once.
+"""Table schemas between stages (docs/architecture.md, "Tables between stages"), declared once.
 
 Every table that crosses a stage boundary is validated here: a missing column, a
 wrong dtype, or NaN/inf where not allowed is a :class:`DataError` naming the stage,
