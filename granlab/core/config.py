@@ -35,6 +35,7 @@ from .options import validate_options
 
 #: plugin stage blocks: YAML key -> (stage family, built-in default plugin)
 PLUGIN_BLOCKS: dict[str, tuple[str, str]] = {
+    "camera": ("camera", "none"),
     "detector": ("detector", "hough"),
     "tracker": ("tracker", "trackpy"),
     "force_solver": ("force_solver", "photoelastic"),

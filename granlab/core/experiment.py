@@ -13,6 +13,7 @@ Everything is SI (m, s, kg). ``experiment.yaml`` example::
     timing: {frame_interval_s: 0.1}
     drive: {inner_wall_speed_m_s: 0.011, sense: ccw}
     frames: {path: frames, reader: auto}
+    camera: {lens: camera.json, flat: flat.tiff, dark: dark.tiff}   # optional
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from .camera import CameraBlock
 from .errors import ConfigError, DataError
 from .geometry import px_to_cell, to_polar
 
@@ -134,6 +136,8 @@ class Experiment(_Strict):
     drive: Drive = Drive()
     frames: Frames | None = Frames()
     tables: dict[str, TableInput] = Field(default_factory=dict)
+    camera: CameraBlock | None = Field(None, description="lens, flat field, dark frame, "
+                                       "channel registration (docs/camera.md)")
     notes: str = ""
     directory: Path | None = Field(None, exclude=True)
     source_file: Path | None = Field(None, exclude=True,

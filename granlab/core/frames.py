@@ -91,6 +91,10 @@ def prepare_image(raw: np.ndarray, experiment: Experiment) -> np.ndarray:
     if img.ndim != 3 or img.shape[2] not in (3, 4):
         raise DataError(f"a frame must be (H, W), (H, W, 3) or (H, W, 4), got {img.shape}")
     img = np.ascontiguousarray(img[:, :, :3])
+    if experiment.camera is not None:  # dark, flat, lens, registration (docs/camera.md)
+        from .correction import correct_frame
+
+        img = correct_frame(img, experiment)
     if img.dtype == np.uint8:
         scale = 1.0 / 255.0
     elif img.dtype == np.uint16:

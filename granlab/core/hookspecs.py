@@ -31,6 +31,12 @@ hookimpl = pluggy.HookimplMarker(PROJECT)
 
 
 @hookspec
+def register_cameras(register: RegisterCallback) -> None:
+    """Register :class:`~granlab.core.stages.CameraCalibration` classes (raw frames →
+    lens model, run before detection)."""
+
+
+@hookspec
 def register_detectors(register: RegisterCallback) -> None:
     """Register :class:`~granlab.core.stages.Detector` classes (image → ``particles``)."""
 
@@ -90,6 +96,7 @@ def demo_config(work_dir: Any, quick: bool) -> Any:
 
 
 REGISTRATION_HOOKS: dict[str, str] = {
+    "register_cameras": "camera",
     "register_detectors": "detector",
     "register_trackers": "tracker",
     "register_force_solvers": "force_solver",

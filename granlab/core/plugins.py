@@ -29,6 +29,7 @@ ENTRY_POINT_GROUP = "granlab"
 
 DEFAULT_PLUGINS: tuple[str, ...] = (
     "granlab.plugins.readers",
+    "granlab.plugins.camera",
     "granlab.plugins.detection",
     "granlab.plugins.tracking",
     "granlab.plugins.forces",

@@ -381,6 +381,9 @@ def hash_experiment(experiment: Any, hashes: HashCache,
             files.append(tp)
         elif tp.is_dir():
             files.extend(sorted(q for q in tp.rglob("*") if q.is_file()))
+    camera = getattr(experiment, "camera", None)
+    if camera is not None:  # lens JSON, flat and dark images
+        files.extend(p for p in map(experiment.resolve, camera.files()) if p.is_file())
     for f in files:
         rel = str(f.relative_to(base)) if base and base in f.parents else str(f)
         out[rel] = hashes.hash(f)

@@ -1,6 +1,6 @@
 """Stage interfaces: the classes every plugin derives from.
 
-Six stage families (detector, tracker, force_solver, coarse_grainer,
+Seven stage families (camera, detector, tracker, force_solver, coarse_grainer,
 rheology_model, slip_predictor) plus readers and report sections. Per-frame
 stages follow MDAnalysis' shape — :meth:`PerFrameStage.prepare`, then
 :meth:`PerFrameStage.process_frame` once per frame with the frame passed
@@ -43,6 +43,7 @@ from .experiment import Experiment
 from .options import StageOptions, validate_options
 
 FAMILIES = (
+    "camera",
     "detector",
     "tracker",
     "force_solver",
@@ -163,6 +164,29 @@ class Detector(PerFrameStage):
 
     family = "detector"
     output_table = "particles"
+
+
+@dataclass
+class CalibrationInputs:
+    """What a :class:`CameraCalibration` may use: the experiment's raw frames (no lens
+    correction applied), ``image(index)``, raw frame ``index`` as the (H, W, 3) float32
+    image stages see (flat field applied, no lens), and ``detect(index)``, the
+    configured detector's ``particles`` rows of it (``x_px``, ``y_px``, ``radius_px``)."""
+
+    source: FrameSource | None
+    image: Callable[[int], np.ndarray] | None = None
+    detect: Callable[[int], pd.DataFrame] | None = None
+
+
+class CameraCalibration(Stage):
+    """Runs before detection: the lens model of the experiment's camera
+    (:class:`granlab.core.camera.LensModel`), or None to leave the frames as they are."""
+
+    family = "camera"
+
+    @abc.abstractmethod
+    def calibrate(self, inputs: CalibrationInputs, ctx: StageContext) -> Any:
+        """A ``LensModel`` (applied to every frame as an undistortion map) or None."""
 
 
 class Tracker(Stage):
@@ -331,6 +355,7 @@ class ReportSection(Stage):
 
 
 FAMILY_BASES: dict[str, type[Stage]] = {
+    "camera": CameraCalibration,
     "detector": Detector,
     "tracker": Tracker,
     "force_solver": ForceSolver,

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
+from .camerastep import run_camera
 from .errors import GranlabError, StageError
 from .runstore import atomic_write_json, read_table_meta, stage_key, write_table
 from .schemas import validate_table
@@ -92,6 +93,7 @@ def step_detection(eng: Engine, rec: dict) -> None:
             if not st.frames:
                 r["status"] = "skipped: no frames"
                 continue
+            r["camera"] = run_camera(eng, st)  # lens calibration, before any detection
             det = eng.create("detector")
             key = stage_key("detection", det.cache_token(), [st.key])
             cached = eng.cached(st.name, "particles", key)

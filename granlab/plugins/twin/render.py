@@ -15,12 +15,15 @@ Pixel geometry follows :mod:`granlab.core.geometry`: column = x_px, row = y_px
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import cv2
 import numpy as np
 from numba import njit
 
 from granlab.core.kernels.photoelastic import render_disk_fringes
+
+from .camera import through_camera
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,7 @@ class RenderOptions:
     noise_sigma: float = 0.015  #: additive Gaussian noise, fraction of full scale
     leak_red_into_green: float = 0.05  #: fraction of red added to green
     leak_green_into_red: float = 0.03  #: fraction of green added to red
+    camera: Any = None  #: TwinCamera or a mapping of its fields (twin/camera.py)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -133,6 +137,8 @@ def render_frame(
     if opts.blur_sigma_px > 0:
         cv2.GaussianBlur(red, (0, 0), opts.blur_sigma_px, dst=red)
         cv2.GaussianBlur(green, (0, 0), opts.blur_sigma_px, dst=green)
+    if opts.camera:  # lens, vignetting, channel offset (granlab.plugins.twin.camera)
+        red, green = through_camera(red, green, opts.camera)
     out = np.empty((h, w, 3), np.uint8)
     _quantize(red, green, out, opts.noise_sigma, rng)
     return out

@@ -33,9 +33,10 @@ from granlab.core.experiment import (
 from granlab.core.geometry import cell_to_px
 from granlab.core.schemas import validate_table
 
+from .camera import write_camera_files
 from .cell import Cell
 from .kinematic import Motion
-from .render import RenderOptions, group_contacts, render_frame
+from .render import RenderOptions, group_contacts, illumination_field, render_frame
 
 
 def image_geometry(cell: Cell, px_per_d: float) -> tuple[float, tuple[int, int], tuple]:
@@ -134,6 +135,8 @@ def write_experiment(out_dir: Path, name: str, cell: Cell, motion: Motion, px_pe
                           pix, centre, motion.interval_s, opts, sense, " ".join(cell.notes),
                           plain_walls)
     save_experiment(exp, out)
+    if render and opts.camera:
+        write_camera_files(out, illumination_field(shape, opts), opts.camera)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
     n_frames, n = motion.x.shape
     parts, crows = [], []

@@ -1,0 +1,95 @@
+"""OpenCV checkerboard calibration from a folder of target images.
+
+Each image shows a planar checkerboard (``pattern`` = inner corners per row and per
+column) in a different pose; ``cv2.findChessboardCorners`` + ``cv2.cornerSubPix`` find
+the corners, ``cv2.calibrateCamera`` fits the camera matrix and (k1, k2, p1, p2, k3).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from granlab.core.camera import LensModel
+from granlab.core.errors import DataError
+
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
+
+
+def target_images(folder: Path) -> list[Path]:
+    """The image files of a calibration folder, sorted; DataError when there are none."""
+    if not folder.is_dir():
+        raise DataError(f"calibration folder {folder} does not exist", path=str(folder),
+                        plugin="checkerboard")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise DataError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}",
+                        path=str(folder), plugin="checkerboard")
+    return files
+
+
+def find_corners(gray: np.ndarray, pattern: tuple[int, int]) -> np.ndarray | None:
+    """(N, 1, 2) float32 sub-pixel corners of one 8-bit grey image, or None."""
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    ok, corners = cv2.findChessboardCorners(gray, pattern, flags=flags)
+    if not ok:
+        return None
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    return cv2.cornerSubPix(gray, corners, (7, 7), (-1, -1), crit)
+
+
+def calibrate_folder(folder: str | Path, pattern: tuple[int, int], square_m: float = 1.0,
+                     min_views: int = 4) -> tuple[LensModel, dict]:
+    """Calibrate from every image of ``folder`` showing the full board.
+
+    Parameters
+    ----------
+    folder
+        directory of target images (one board pose each), same size.
+    pattern
+        inner corners (per row, per column) of the board.
+    square_m
+        side of a square, m (only scales the board poses, not the lens).
+    min_views
+        fewest images with a detected board.
+
+    Returns
+    -------
+    (LensModel, dict)
+        the lens (source ``"checkerboard"``, ``rms_px`` the reprojection rms) and
+        ``{"views": used, "rejected": [file names], "rms_px": ...}``.
+    """
+    files = target_images(Path(folder))
+    obj = np.zeros((pattern[0] * pattern[1], 3), np.float32)
+    obj[:, :2] = np.mgrid[0:pattern[0], 0:pattern[1]].T.reshape(-1, 2) * square_m
+    points, objects, rejected, size = [], [], [], None
+    for path in files:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise DataError(f"cannot read calibration image {path}", path=str(path),
+                            plugin="checkerboard")
+        if size is not None and img.shape[::-1] != size:
+            raise DataError(f"{path.name} is {img.shape[1]}x{img.shape[0]} px, the other "
+                            f"images {size[0]}x{size[1]} px", path=str(path),
+                            plugin="checkerboard")
+        size = img.shape[::-1]
+        corners = find_corners(img, pattern)
+        if corners is None:
+            rejected.append(path.name)
+            continue
+        points.append(corners)
+        objects.append(obj)
+    if len(points) < min_views:
+        raise DataError(f"the {pattern[0]}x{pattern[1]} board was found in {len(points)} of "
+                        f"{len(files)} images (need {min_views})", path=str(folder),
+                        plugin="checkerboard")
+    rms, k, dist, _, _ = cv2.calibrateCamera(objects, points, size, None, None)
+    d = np.zeros(5)
+    d[:min(5, dist.size)] = dist.ravel()[:5]
+    lens = LensModel(size_px=(int(size[0]), int(size[1])),
+                     focal_px=(float(k[0, 0]), float(k[1, 1])),
+                     centre_px=(float(k[0, 2]), float(k[1, 2])),
+                     dist=tuple(float(v) for v in d), source="checkerboard", rms_px=float(rms))
+    return lens, {"views": len(points), "rejected": rejected, "rms_px": float(rms)}

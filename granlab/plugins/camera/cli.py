@@ -1,0 +1,36 @@
+"""``granlab calibrate-camera``: checkerboard calibration → lens JSON."""
+
+from __future__ import annotations
+
+import click
+
+
+def _pattern(_ctx, _param, value: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter("give the inner corners as COLSxROWS, e.g. 9x6") from None
+    if cols < 2 or rows < 2:
+        raise click.BadParameter("a board has at least 2x2 inner corners")
+    return cols, rows
+
+
+@click.command("calibrate-camera")
+@click.argument("folder", type=click.Path(exists=True, file_okay=False))
+@click.option("--pattern", default="9x6", show_default=True, callback=_pattern,
+              help="inner corners per row x per column")
+@click.option("--square", "square_m", type=float, default=0.01, show_default=True,
+              help="side of one square, m")
+@click.option("-o", "--out", "out", type=click.Path(dir_okay=False), default="camera.json",
+              show_default=True, help="lens JSON to write (name it in camera.lens)")
+def calibrate_camera_command(folder, pattern, square_m, out):
+    """Calibrate the camera lens from checkerboard images in FOLDER."""
+    from granlab.core.camera import edge_distortion, save_lens
+
+    from .checkerboard import calibrate_folder
+
+    lens, info = calibrate_folder(folder, pattern, square_m)
+    path = save_lens(lens, out)
+    click.echo(f"{info['views']} views ({len(info['rejected'])} rejected), reprojection rms "
+               f"{info['rms_px']:.3f} px, edge distortion {100 * edge_distortion(lens):+.3f} %")
+    click.echo(f"lens written to {path}")
