@@ -172,11 +172,12 @@ def undistort_image(image: np.ndarray, lens: LensModel) -> np.ndarray:
 
 
 def edge_distortion(lens: LensModel) -> float:
-    """Relative radial displacement at the middle of the frame's longer edge
-    (negative: barrel), measured from the principal point."""
+    """Relative radial displacement half the frame's longer side away from the
+    principal point, along that side (the middle of the edge for a centred lens;
+    negative: barrel)."""
     w, h = lens.size_px
     c = np.array(lens.centre_px)
-    p = np.array([w - 1.0, c[1]]) if w >= h else np.array([c[0], h - 1.0])
+    p = c + (np.array([0.5 * w, 0.0]) if w >= h else np.array([0.0, 0.5 * h]))
     xd, yd = distort_points(lens, np.array([p[0]]), np.array([p[1]]))
     return float(np.hypot(xd[0] - c[0], yd[0] - c[1]) / np.hypot(*(p - c)) - 1.0)
 

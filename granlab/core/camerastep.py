@@ -28,12 +28,11 @@ def _raw_inputs(eng: Engine, st: ExpState) -> CalibrationInputs:
     exp = st.experiment
     if exp.camera is not None:
         exp = exp.model_copy(update={"camera": exp.camera.model_copy(update={"lens": None})})
-    det = eng.create("detector")
     ctx = st.ctx(eng.store, "camera")
     ctx.experiment = exp
-    det.prepare(ctx)
     source = open_frames(exp, eng.registry)
     last: dict[int, Any] = {}
+    detector: list[Any] = []  # made on first use: a calibration may need none
 
     def image(index: int) -> Any:
         if index not in last:
@@ -42,8 +41,11 @@ def _raw_inputs(eng: Engine, st: ExpState) -> CalibrationInputs:
         return last[index]
 
     def detect(index: int) -> Any:
+        if not detector:
+            detector.append(eng.create("detector"))
+            detector[0].prepare(ctx)
         frame = FrameData(index, image(index), {}, source.label(index))
-        return det.process_frame(frame, ctx)
+        return detector[0].process_frame(frame, ctx)
 
     return CalibrationInputs(source, image, detect)
 
@@ -53,6 +55,8 @@ def run_camera(eng: Engine, st: ExpState) -> dict[str, Any]:
 
     Returns the manifest entry of the calibration (status, plugin, edge distortion).
     """
+    if not eng.cfg.stages["camera"].available:  # default plugin not installed: no step
+        return {"status": "skipped: no camera plugin"}
     cam = eng.create("camera")
     key = stage_key("camera", cam.cache_token(), [st.key])
     res = eng.store.results(st.name)
@@ -71,10 +75,11 @@ def run_camera(eng: Engine, st: ExpState) -> dict[str, Any]:
                   "lens": None if lens is None else lens.model_dump(mode="json"),
                   "edge_distortion": None if lens is None else edge_distortion(lens),
                   "fit": ctx.extra.get("camera_fit")}
-        res = eng.store.results(st.name)
-        res["camera"] = stored
-        res.setdefault("_keys", {})["camera"] = key
-        atomic_write_json(eng.store.results_path(st.name), res)
+        if lens is not None:  # nothing to store for a camera left as it is
+            res = eng.store.results(st.name)
+            res["camera"] = stored
+            res.setdefault("_keys", {})["camera"] = key
+            atomic_write_json(eng.store.results_path(st.name), res)
         status = "done"
     if stored.get("lens") is not None:
         apply_lens(st, LensModel.model_validate(stored["lens"]))
