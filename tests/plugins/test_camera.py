@@ -1,0 +1,200 @@
+"""Camera plugins (none, cell, checkerboard), calibrate-camera and the twin's camera."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.spatial import cKDTree
+
+from granlab.core.camera import (
+    LensModel,
+    distort_points,
+    distortion_maps,
+    load_lens,
+    undistort_points,
+)
+from granlab.core.errors import DataError
+from granlab.core.plugins import Registry
+from granlab.plugins.twin.camera import TwinCamera, through_camera
+
+K1 = -0.01  # 1 % barrel distortion at the edge
+
+
+def test_registered_and_default_none():
+    from granlab.core.config import PLUGIN_BLOCKS
+
+    assert Registry().names("camera") == ["cell", "checkerboard", "none"]
+    assert PLUGIN_BLOCKS["camera"] == ("camera", "none")
+
+
+def test_twin_camera_images_a_dot_where_the_lens_puts_it():
+    red = np.zeros((200, 300), np.float32)
+    cv2.circle(red, (270, 170), 4, 1.0, -1)
+    cam = TwinCamera(edge_distortion=-0.03, vignetting=0.3, fringe_shift_px=(3.0, -2.0))
+    r, g = through_camera(red, red.copy(), cam)
+    yy, xx = np.mgrid[0:200, 0:300]
+    cx, cy = (r * xx).sum() / r.sum(), (r * yy).sum() / r.sum()
+    xd, yd = distort_points(cam.lens(red.shape), np.array([270.0]), np.array([170.0]))
+    assert abs(cx - xd[0]) < 0.15 and abs(cy - yd[0]) < 0.15
+    gx, gy = (g * xx).sum() / g.sum(), (g * yy).sum() / g.sum()
+    assert gx - cx == pytest.approx(3.0, abs=0.3) and gy - cy == pytest.approx(-2.0, abs=0.3)
+    v = cam.vignette(red.shape)
+    assert v[100, 150] == pytest.approx(1.0, abs=1e-3) and v[100, 0] == pytest.approx(0.7,
+                                                                                    abs=0.01)
+
+
+def test_distortion_maps_invert_the_lens():
+    lens = TwinCamera(edge_distortion=-0.02).lens((120, 160))
+    mx, my = distortion_maps(lens)
+    xd, yd = distort_points(lens, mx[::7, ::7].ravel(), my[::7, ::7].ravel())
+    yy, xx = np.mgrid[0:120:7, 0:160:7]
+    np.testing.assert_allclose(xd, xx.ravel(), atol=1e-3)
+    np.testing.assert_allclose(yd, yy.ravel(), atol=1e-3)
+
+
+# -- the cell calibration on a distorted twin ----------------------------------------------
+@pytest.fixture(scope="module")
+def distorted_twin(tmp_path_factory):
+    from granlab.core.experiment import load_experiment
+    from granlab.plugins.twin import synth
+
+    out = synth(tmp_path_factory.mktemp("cam") / "d1", cell="mini", frames=3, seed=1,
+                mode="kinematic", render={"camera": {"edge_distortion": K1}})
+    return load_experiment(out)
+
+
+def _truth_px(exp):
+    from granlab.core.geometry import cell_to_px
+
+    t = pd.read_parquet(exp.directory / "truth" / "particles.parquet")
+    xp, yp = cell_to_px(t["x"], t["y"], exp.centre_px(), exp.optics.pixel_size_m)
+    return t.assign(x_px=xp, y_px=yp)
+
+
+def _rms_error(found: pd.DataFrame, truth: pd.DataFrame) -> tuple[float, int]:
+    errs = []
+    for f, part in found.groupby("frame"):
+        t = truth[truth["frame"] == f]
+        dist, j = cKDTree(t[["x_px", "y_px"]].to_numpy()).query(part[["x_px", "y_px"]])
+        ok = dist < 5
+        errs.append(dist[ok])
+    e = np.concatenate(errs)
+    return float(np.sqrt(np.mean(e**2))), len(e)
+
+
+def test_cell_calibration_in_the_pipeline(distorted_twin, tmp_path):
+    from granlab.core.pipeline import analyze
+
+    exp = distorted_twin
+    cfg = {"experiments": [{"name": "d1", "path": str(exp.directory)}],
+           "stages": {"camera": {"plugin": "cell"}}, "models": []}
+    run = tmp_path / "run"
+    analyze(cfg, run, until="detection")
+    step = json.loads((run / "manifest.json").read_text())["steps"]["detection"]
+    cam = step["experiments"]["d1"]["camera"]
+    assert cam["status"] == "done" and cam["plugin"] == "cell"
+    assert cam["edge_distortion"] == pytest.approx(K1, rel=0.05)
+    parts = pd.read_parquet(run / "experiments" / "d1" / "particles.parquet")
+    rms, n = _rms_error(parts, _truth_px(exp))
+    assert n > 600 and rms < 0.2  # in the undistorted cell frame
+    stored = (run / "experiments" / "d1" / "experiment.yaml").read_text()
+    assert "source: cell" in stored
+    analyze(cfg, run, until="detection")
+    step = json.loads((run / "manifest.json").read_text())["steps"]["detection"]
+    assert step["experiments"]["d1"]["camera"]["status"] == "cached"
+    assert step["experiments"]["d1"]["status"] == "cached"
+
+
+def test_without_calibration_the_distortion_shows(distorted_twin):
+    from granlab.core.frames import open_frames, prepare_image
+    from granlab.core.stages import FrameData, StageContext
+
+    exp, reg = distorted_twin, Registry()
+    det = reg.create("detector", "hough")
+    src = open_frames(exp, reg)
+    t = det.process_frame(FrameData(0, prepare_image(src.read(0), exp)), StageContext(exp))
+    truth = _truth_px(exp)
+    rms, _ = _rms_error(t, truth)
+    assert rms > 1.0  # the lens moves outer disks by several px
+    lens = load_lens(exp.directory / "truth" / "lens.json")
+    ux, uy = undistort_points(lens, t["x_px"].to_numpy(), t["y_px"].to_numpy())
+    rms_true, _ = _rms_error(t.assign(x_px=ux, y_px=uy), truth)
+    assert rms_true < 0.15  # centres alone, corrected with the true lens
+
+
+# -- checkerboard -------------------------------------------------------------------------
+TRUE_LENS = LensModel(size_px=(640, 480), focal_px=(520.0, 520.0), centre_px=(318.0, 242.0),
+                      dist=(-0.12, 0.03, 0.0, 0.0, 0.0))
+
+
+def _board_views(folder, n=8, pattern=(9, 6), square_px=40, seed=0):
+    """Checkerboard photos through TRUE_LENS: an ideal board, a pose homography, then the
+    lens (each raw pixel samples the undistorted position it sees)."""
+    cols, rows = pattern[0] + 1, pattern[1] + 1
+    board = np.full(((rows + 2) * square_px, (cols + 2) * square_px), 255, np.uint8)
+    for i in range(rows):
+        for j in range(cols):
+            if (i + j) % 2 == 0:
+                y0, x0 = (i + 1) * square_px, (j + 1) * square_px
+                board[y0:y0 + square_px, x0:x0 + square_px] = 0
+    rng = np.random.default_rng(seed)
+    k = TRUE_LENS.matrix
+    mx, my = distortion_maps(TRUE_LENS)
+    folder.mkdir(parents=True, exist_ok=True)
+    for v in range(n):
+        rvec = rng.uniform(-0.35, 0.35, 3) * np.array([1, 1, 0.5])
+        rot, _ = cv2.Rodrigues(rvec)
+        t = np.array([rng.uniform(-60, 60), rng.uniform(-40, 40), rng.uniform(480, 560)])
+        # board pixel (u, v) -> plane point (u - w/2, v - h/2, 0) in board px units
+        shift = np.array([[1, 0, -board.shape[1] / 2], [0, 1, -board.shape[0] / 2], [0, 0, 1]])
+        h = k @ np.column_stack([rot[:, 0], rot[:, 1], t]) @ shift
+        und = cv2.warpPerspective(board, h, (640, 480), flags=cv2.INTER_AREA,
+                                  borderValue=128)
+        raw = cv2.remap(und, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        cv2.imwrite(str(folder / f"view_{v:02d}.png"), raw)
+    return folder
+
+
+def test_checkerboard_calibration_recovers_the_lens(tmp_path):
+    from granlab.plugins.camera.checkerboard import calibrate_folder
+
+    lens, info = calibrate_folder(_board_views(tmp_path / "cal"), (9, 6))
+    assert info["views"] >= 6 and info["rms_px"] < 0.3
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(0, 640, 2000), rng.uniform(0, 480, 2000)
+    inside = np.hypot(x - 320, y - 240) < 250  # where the board poses reach
+    ux, uy = undistort_points(lens, x[inside], y[inside])
+    tx, ty = undistort_points(TRUE_LENS, x[inside], y[inside])
+    assert np.sqrt(np.mean((ux - tx) ** 2 + (uy - ty) ** 2)) < 0.3
+    raw_x, raw_y = x[inside], y[inside]
+    assert np.sqrt(np.mean((raw_x - tx) ** 2 + (raw_y - ty) ** 2)) > 3  # a strong lens
+
+
+def test_calibrate_camera_command(tmp_path, capsys):
+    from granlab.cli import main
+
+    folder = _board_views(tmp_path / "cal", n=7)
+    out = tmp_path / "camera.json"
+    code = main(["calibrate-camera", str(folder), "--pattern", "9x6", "-o", str(out)])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "edge distortion" in text and load_lens(out).source == "checkerboard"
+    code = main(["calibrate-camera", str(folder), "--pattern", "nine"])
+    assert code != 0 and "COLSxROWS" in capsys.readouterr().err
+    code = main(["calibrate-camera", str(folder), "--pattern", "7x5"])  # wrong board
+    assert code != 0 and "7x5 board was found in 0 of 7 images" in capsys.readouterr().err
+
+
+def test_checkerboard_errors_name_the_folder(tmp_path):
+    from granlab.plugins.camera.checkerboard import calibrate_folder
+
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match="no images"):
+        calibrate_folder(tmp_path / "empty", (9, 6))
+    folder = _board_views(tmp_path / "few", n=2)
+    with pytest.raises(DataError, match="found in 2 of 2 images"):
+        calibrate_folder(folder, (9, 6))
