@@ -18,7 +18,9 @@ from granlab.core.camera import (
     undistort_points,
 )
 from granlab.core.errors import DataError
+from granlab.core.hookspecs import hookimpl
 from granlab.core.plugins import Registry
+from granlab.core.stages import CameraCalibration
 from granlab.plugins.twin.camera import TwinCamera, through_camera
 
 K1 = -0.01  # 1 % barrel distortion at the edge
@@ -198,3 +200,36 @@ def test_checkerboard_errors_name_the_folder(tmp_path):
     folder = _board_views(tmp_path / "few", n=2)
     with pytest.raises(DataError, match="found in 2 of 2 images"):
         calibrate_folder(folder, (9, 6))
+
+
+class _TrueLensPlugin:
+    """A third-party camera plugin: the lens the twin wrote (stands in for a lab's own
+    calibration code)."""
+
+    @hookimpl
+    def register_cameras(self, register):
+        class TrueLens(CameraCalibration):
+            name = "true-lens"
+
+            def calibrate(self, inputs, ctx):
+                return load_lens(ctx.experiment.directory / "truth" / "lens.json")
+
+        register(TrueLens)
+
+
+def test_third_party_camera_plugin_runs_before_detection(distorted_twin, tmp_path):
+    from granlab.core.pipeline import analyze
+    from granlab.core.plugins import make_plugin_manager
+
+    reg = Registry(make_plugin_manager(load_entry_points=False,
+                                       extra_plugins=[_TrueLensPlugin()]))
+    assert "true-lens" in reg.names("camera")
+    cfg = {"experiments": [{"name": "d1", "path": str(distorted_twin.directory)}],
+           "stages": {"camera": {"plugin": "true-lens"}}, "models": []}
+    analyze(cfg, tmp_path / "run", until="detection", registry=reg)
+    parts = pd.read_parquet(tmp_path / "run" / "experiments" / "d1" / "particles.parquet")
+    rms, n = _rms_error(parts, _truth_px(distorted_twin))
+    assert n > 600 and rms < 0.15
+    res = json.loads((tmp_path / "run" / "experiments" / "d1" / "results.json").read_text())
+    assert res["camera"]["plugin"] == "true-lens"
+    assert res["camera"]["edge_distortion"] == pytest.approx(K1, rel=1e-6)

@@ -1,0 +1,263 @@
+"""Camera corrections benchmark (issue 21): lens calibration, flat field, cost.
+
+1. **Lens.** Mini-cell kinematic twins rendered with and without 1 % barrel distortion
+   at the frame edge (same seed: the same disks, noise and motion). The pipeline runs
+   to kinematics on the undistorted render, on the distorted one without calibration,
+   and on the distorted one with the ``cell`` calibration. Reported: fitted k1, centre
+   errors in the cell frame (RMS over all disks and over the outer 20 % of the frame
+   radius), the fitted wall-row radii against the truth, v(Δr) of the three outer
+   rings against the undistorted run in units of its standard error, and the
+   centres-only alternative (undistorting detected centres instead of frames).
+2. **Flat field.** Twins with uniform light and with 30 % vignetting at the frame
+   edge; F(Δr) and the MAE of the fluctuation stage (threshold mask) on the vignetted
+   frames, with and without the flat-field correction, against the uniform render.
+3. **Cost.** Undistortion of a 2900 x 2900 RGB frame on one thread: the 8-bit
+   ``cv2.remap`` fast path, the float32 path with a flat field, the map itself (once
+   per lens), and undistorting 1715 centres.
+
+Run:  python benchmarks/bench_camera.py [--quick] [--work DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _results import table, target, write_result  # noqa: E402
+
+from granlab.core.camera import (  # noqa: E402
+    CameraBlock,
+    load_lens,
+    radial_lens,
+    undistort_image,
+    undistort_points,
+    undistortion_maps,
+)
+from granlab.core.experiment import load_experiment  # noqa: E402
+
+K1 = -0.01
+VIGNETTING = 0.3
+
+
+def twin(work: Path, name: str, frames: int, camera: dict | None, light: bool = True) -> Path:
+    from granlab.plugins.twin import synth
+
+    out = work / name
+    if not (out / "truth" / "truth.json").is_file():
+        render = {"camera": camera} if camera else {}
+        if not light:
+            render.update(illumination=0.0, illumination_tilt=0.0)
+        synth(out, cell="mini", frames=frames, seed=3, mode="kinematic", render=render)
+    return out
+
+
+def run(work: Path, exp_dir: Path, tag: str, camera: str) -> Path:
+    from granlab.core.pipeline import analyze
+
+    cfg = {"experiments": [{"name": "e", "path": str(exp_dir)}],
+           "stages": {"camera": {"plugin": camera}}, "models": []}
+    out = work / f"run-{tag}"
+    analyze(cfg, out, until="kinematics")
+    return out / "experiments" / "e"
+
+
+def centre_errors(parts: pd.DataFrame, exp, outer_rho: float = 0.8) -> tuple[float, float, int]:
+    """RMS centre error (px) in the cell frame: all disks, disks beyond ``outer_rho``
+    of the frame half-width; matched count."""
+    t = pd.read_parquet(exp.directory / "truth" / "particles.parquet")
+    pix = exp.optics.pixel_size_m
+    half = 0.5 * max(cv2.imread(str(next((exp.directory / "frames").iterdir()))).shape[:2])
+    errs, rho = [], []
+    for f, p in parts.groupby("frame"):
+        tf = t[t["frame"] == f]
+        dist, j = cKDTree(np.c_[tf["x"], tf["y"]] / pix).query(np.c_[p["x"], p["y"]] / pix)
+        ok = dist < 5
+        errs.append(dist[ok])
+        rho.append(np.hypot(tf["x"].to_numpy()[j[ok]], tf["y"].to_numpy()[j[ok]]) / pix / half)
+    e, r = np.concatenate(errs), np.concatenate(rho)
+    return (float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(e[r > outer_rho] ** 2))),
+            len(e))
+
+
+def lens_part(work: Path, frames: int) -> tuple[list, list, list]:
+    clean = twin(work, "clean", frames, None)
+    bent = twin(work, "bent", frames, {"edge_distortion": K1})
+    exp = load_experiment(clean)
+    dirs = {"undistorted render": run(work, clean, "clean", "none"),
+            "1 % distortion, no calibration": run(work, bent, "raw", "none"),
+            "1 % distortion, cell calibration": run(work, bent, "cell", "cell")}
+    res = json.loads((dirs["1 % distortion, cell calibration"] / "results.json").read_text())
+    fit = res["camera"]["fit"]
+    vel0 = pd.read_parquet(dirs["undistorted render"] / "velocity_profile.parquet")
+    rows, z_cell = [], []
+    for label, d in dirs.items():
+        parts = pd.read_parquet(d / "particles.parquet")
+        rms, rms_out, n = centre_errors(parts, exp)
+        vel = pd.read_parquet(d / "velocity_profile.parquet")
+        both = np.isfinite(vel["v_theta"].to_numpy()) & np.isfinite(vel0["v_sem"].to_numpy())
+        idx = np.flatnonzero(both)[-3:]  # the three outer rings holding disks
+        z = (np.abs(vel["v_theta"].to_numpy()[idx] - vel0["v_theta"].to_numpy()[idx])
+             / vel0["v_sem"].to_numpy()[idx])
+        if "cell" in label:
+            z_cell = z
+        rows.append([label, rms, rms_out, n, float(z.max())])
+    raw = pd.read_parquet(dirs["1 % distortion, no calibration"] / "particles.parquet")
+    lens = radial_lens(load_lens(bent / "truth" / "lens.json").size_px, fit["k1"], fit["k2"])
+    ux, uy = undistort_points(lens, raw["x_px"].to_numpy(), raw["y_px"].to_numpy())
+    c = exp.centre_px()
+    moved = raw.assign(x=(ux - c[0]) * exp.optics.pixel_size_m,
+                       y=-(uy - c[1]) * exp.optics.pixel_size_m)
+    rms, rms_out, n = centre_errors(moved, exp)
+    rows.append(["1 % distortion, centres undistorted (no remap)", rms, rms_out, n, ""])
+    # wall-row radii: the truth is the mean radius of the innermost / outermost lane
+    t = pd.read_parquet(bent / "truth" / "particles.parquet")
+    pix = exp.optics.pixel_size_m
+    lane = 0.35 * exp.mean_diameter_m / pix
+    walls = []
+    for k, f in enumerate(fit["raw_frames"]):
+        r = np.hypot(*t.loc[t["frame"] == f, ["x", "y"]].to_numpy().T) / pix
+        r_in, r_out = r[r < r.min() + lane].mean(), r[r > r.max() - lane].mean()
+        walls.append((fit["inner_row_px"][k] / r_in - 1, fit["outer_row_px"][k] / r_out - 1))
+    walls = np.abs(np.array(walls))
+    tabs = [
+        table("Lens: centres and v(Δr) (mini twin, kinematic)",
+              ["render / correction", "centre RMS, px", "RMS beyond 0.8 of half-width, px",
+               "disks", "max |Δv|/SE, 3 outer rings"], rows,
+              notes=f"{frames} frames, 1262 x 1262 px, 50 px/d; centre errors in the cell "
+              "frame against the truth; Δv against the undistorted render's run. Fitted "
+              f"k1 = {fit['k1']:.5f} (true {K1}); wall-row radii off by at most "
+              f"{100 * walls.max():.3f} %."),
+    ]
+    tgs = [
+        target("centre RMS after the cell calibration, whole frame (twin)", "<= 0.2 px",
+               f"{rows[2][1]:.3f} px", rows[2][1] <= 0.2),
+        target("fitted wall-row radii (twin)", "within 0.05 %", f"{100 * walls.max():.3f} %",
+               walls.max() <= 5e-4),
+        target("v(Δr) of the 3 outer rings vs undistorted run (twin)", "within 1 SE",
+               f"max {max(z_cell):.2f} SE", max(z_cell) <= 1.0),
+    ]
+    return tabs, tgs, rows
+
+
+def flat_part(work: Path, frames: int) -> tuple[list, list]:
+    from granlab.core.fluctuations import FluctuationOptions, FluctuationStage, fluctuation_fit
+    from granlab.core.frames import open_frames, prepare_image
+    from granlab.core.plugins import Registry
+    from granlab.core.stages import FrameData, StageContext
+
+    uni = twin(work, "uniform", frames, None, light=False)
+    vig = twin(work, "vignetted", frames, {"vignetting": VIGNETTING}, light=False)
+    reg, opts = Registry(), FluctuationOptions()
+
+    def profile(exp):
+        stage, ctx = FluctuationStage(opts), StageContext(exp)
+        stage.prepare(ctx)
+        src = open_frames(exp, reg)
+        parts = [stage.process_frame(FrameData(i, prepare_image(src.read(i), exp)), ctx)
+                 for i in range(len(src))]
+        prof = stage.conclude(stage.merge(parts), ctx)
+        return prof, fluctuation_fit(prof, exp, opts)
+
+    e_uni, e_vig = load_experiment(uni), load_experiment(vig)
+    e_flat = e_vig.model_copy(update={"camera": CameraBlock(flat="calibration/flat.png")})
+    ref, ref_fit = profile(e_uni)
+    rows, out = [], {}
+    for label, exp in (("uniform light", e_uni), ("30 % vignetting, no correction", e_vig),
+                       ("30 % vignetting, flat field", e_flat)):
+        prof, fit = profile(exp) if exp is not e_uni else (ref, ref_fit)
+        z = (np.abs(prof["F_norm"] - ref["F_norm"]) / ref["F_norm_sem"]).to_numpy()
+        dmae = abs(fit["mae"] - ref_fit["mae"]) / ref_fit["mae_sem"]
+        rows.append([label, float(np.nanmax(z)), float(np.mean(z[np.isfinite(z)] <= 1)),
+                     fit["mae"],
+                     fit["mae_sem"], float(dmae)])
+        out[label] = (z, dmae)
+    z, dmae = out["30 % vignetting, flat field"]
+    tabs = [table("Flat field: F(Δr) and MAE (mini twin, kinematic)",
+                  ["render / correction", "max |ΔF_norm|/SE", "rings within 1 SE", "MAE",
+                   "MAE SE", "|ΔMAE|/SE"], rows,
+                  notes=f"{frames} frames; fluctuation stage (threshold mask); Δ against the "
+                  "uniform-light render of the same disks; SE = jackknife standard error.")]
+    tgs = [target("F(Δr) with 30 % vignetting after flat field (twin)", "within 1 SE",
+                  f"max {np.nanmax(z):.2f} SE", bool(np.nanmax(z) <= 1.0)),
+           target("MAE with 30 % vignetting after flat field (twin)", "within 1 SE",
+                  f"{dmae:.2f} SE", bool(dmae <= 1.0))]
+    return tabs, tgs
+
+
+def cost_part(repeats: int = 10) -> tuple[list, list]:
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(0)
+    img8 = rng.integers(0, 255, (2900, 2900, 3), dtype=np.uint8)
+    img32 = img8.astype(np.float32) / 255
+    lens = radial_lens((2900, 2900), K1)
+    t0 = time.thread_time()
+    undistortion_maps(lens)
+    t_map = time.thread_time() - t0
+
+    def best(fn) -> float:
+        """Least CPU time of this thread (ms): a shared machine's load inflates wall
+        time, not the work done."""
+        times = []
+        for _ in range(repeats):
+            t = time.thread_time()
+            fn()
+            times.append(time.thread_time() - t)
+        return 1e3 * min(times)
+
+    t8 = best(lambda: undistort_image(img8, lens))
+    t32 = best(lambda: undistort_image(img32, lens))
+    gain = np.ones_like(img32)
+    tflat = best(lambda: img32 * gain)
+    x, y = rng.uniform(0, 2900, (2, 1715))
+    tpts = best(lambda: undistort_points(lens, x, y))
+    cv2.setNumThreads(-1)
+    rows = [["undistortion map (once per lens)", 1e3 * t_map],
+            ["remap, 8-bit RGB frame", t8], ["remap, float32 RGB frame", t32],
+            ["flat-field multiply, float32 RGB", tflat], ["undistort 1715 centres", tpts]]
+    tabs = [table("Cost per 2900 x 2900 frame (CPU, one thread)", ["operation", "ms"], rows,
+                  notes=f"least thread CPU time of {repeats} runs (the machine is shared: "
+                  "wall times are longer under load); cv2.remap bilinear, fixed-point maps.")]
+    tgs = [target("undistortion per 2900² frame, one thread", "<= 30 ms",
+                  f"{t8:.1f} ms (8-bit), {t32:.1f} ms (float32)", t8 <= 30)]
+    return tabs, tgs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer frames")
+    ap.add_argument("--work", type=Path, default=None, help="keep the twins here")
+    a = ap.parse_args()
+    frames = 8 if a.quick else 20
+    work = a.work or Path(tempfile.mkdtemp(prefix="granlab-camera-"))
+    work.mkdir(parents=True, exist_ok=True)
+    tabs, tgs = [], []
+    for part in (cost_part, lambda: lens_part(work, frames)[:2],
+                 lambda: flat_part(work, frames)):
+        t, g = part()
+        tabs += t
+        tgs += g
+    write_result("camera", "Camera: lens calibration, flat field, cost", None, tabs,
+                 data="twin (granlab-generated); the checkerboard path is tested on OpenCV "
+                 "calibrations of rendered boards", targets=tgs)
+    for t in tabs:
+        print(t["title"])
+        for r in t["rows"]:
+            print("  ", r)
+    for g in tgs:
+        print(g)
+
+
+if __name__ == "__main__":
+    main()
