@@ -167,3 +167,17 @@ def test_camera_block_in_experiment_yaml(tmp_path):
                                                                    "fringe_scale: -1"))
     with pytest.raises(ConfigError, match="camera.fringe_scale"):
         load_experiment(tmp_path / "exp")
+
+
+def test_fit_registration_recovers_shift_and_scale_and_drops_an_outlier():
+    from granlab.core.registration import fit_registration
+
+    xs, ys = np.meshgrid([100.0, 300.0, 500.0], [100.0, 300.0, 500.0])
+    centres = np.c_[xs.ravel(), ys.ravel()]
+    c = np.array([299.5, 299.5])
+    offsets = np.array([1.5, -0.5]) + 0.002 * (centres - c)
+    offsets[4] += (5.0, 5.0)  # a tile that correlated with the wrong thing
+    res = fit_registration(centres, offsets, (600, 600))
+    assert res["fringe_shift_px"] == pytest.approx([1.5, -0.5], abs=1e-6)
+    assert res["fringe_scale"] == pytest.approx(1.002, abs=1e-9)
+    assert res["tiles_used"] == 8

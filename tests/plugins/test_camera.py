@@ -233,3 +233,46 @@ def test_third_party_camera_plugin_runs_before_detection(distorted_twin, tmp_pat
     res = json.loads((tmp_path / "run" / "experiments" / "d1" / "results.json").read_text())
     assert res["camera"]["plugin"] == "true-lens"
     assert res["camera"]["edge_distortion"] == pytest.approx(K1, rel=1e-6)
+
+
+# -- channel registration ------------------------------------------------------------------
+SHIFT, SCALE = (2.0, -1.5), 1.003
+
+
+@pytest.fixture(scope="module")
+def shifted_twin(tmp_path_factory):
+    from granlab.core.experiment import load_experiment
+    from granlab.plugins.twin import synth
+
+    out = synth(tmp_path_factory.mktemp("reg") / "r1", cell="mini", frames=3, seed=2,
+                mode="kinematic", render={"camera": {"fringe_shift_px": list(SHIFT),
+                                                     "fringe_scale": SCALE}})
+    return load_experiment(out)
+
+
+def test_registration_measured_from_the_disks_and_corrected(shifted_twin):
+    from granlab.core.camera import CameraBlock
+    from granlab.core.registration import measure_experiment
+
+    res = measure_experiment(shifted_twin, Registry(), frames=3)
+    assert res["fringe_shift_px"] == pytest.approx(SHIFT, abs=0.15)
+    assert res["fringe_scale"] == pytest.approx(SCALE, abs=5e-4)
+    fixed = shifted_twin.model_copy(update={"camera": CameraBlock(
+        fringe_shift_px=tuple(res["fringe_shift_px"]), fringe_scale=res["fringe_scale"])})
+    # measure_experiment ignores the experiment's own registration: measure the
+    # corrected frames directly
+    from granlab.core.frames import open_frames, prepare_image
+    from granlab.core.registration import measure_registration
+
+    src = open_frames(fixed, Registry())
+    after = measure_registration([prepare_image(src.read(i), fixed) for i in range(3)], 0, 1)
+    assert np.hypot(*after["fringe_shift_px"]) < 0.2  # was 2.5 px before
+    assert abs(after["fringe_scale"] - 1.0) < 2e-4
+
+
+def test_register_channels_command(shifted_twin, capsys):
+    from granlab.cli import main
+
+    code = main(["register-channels", str(shifted_twin.directory), "--frames", "2"])
+    out = capsys.readouterr().out
+    assert code == 0 and "camera: {fringe_shift_px: [2.0" in out

@@ -3,7 +3,9 @@
 ``none`` (default): no calibration step (a lens the experiment names in its
 ``camera.lens`` is still applied); ``cell``: a radial lens fitted from the cell's own
 disks (:mod:`.cellfit`); ``checkerboard``: OpenCV calibration from a folder of target
-images (:mod:`.checkerboard`, also ``granlab calibrate-camera``). See docs/camera.md.
+images (:mod:`.checkerboard`, also ``granlab calibrate-camera``). ``granlab
+register-channels`` measures the fringe channel's offset
+(:mod:`granlab.core.registration`). See docs/camera.md.
 """
 
 from __future__ import annotations
@@ -113,6 +115,7 @@ def register_cameras(register):
 
 @hookimpl
 def register_commands(cli):
-    from .cli import calibrate_camera_command
+    from .cli import calibrate_camera_command, register_channels_command
 
     cli.add_command(calibrate_camera_command)
+    cli.add_command(register_channels_command)

@@ -34,3 +34,24 @@ def calibrate_camera_command(folder, pattern, square_m, out):
     click.echo(f"{info['views']} views ({len(info['rejected'])} rejected), reprojection rms "
                f"{info['rms_px']:.3f} px, edge distortion {100 * edge_distortion(lens):+.3f} %")
     click.echo(f"lens written to {path}")
+
+
+@click.command("register-channels")
+@click.argument("experiment", type=click.Path(exists=True))
+@click.option("--frames", type=int, default=5, show_default=True,
+              help="frames spread over the experiment")
+@click.option("--tiles", type=int, default=3, show_default=True, help="tiles per side")
+@click.option("--no-scale", is_flag=True, help="fit a shift only")
+def register_channels_command(experiment, frames, tiles, no_scale):
+    """Measure the fringe channel's shift and scale against the particle channel."""
+    from granlab.core.experiment import load_experiment
+    from granlab.core.plugins import Registry
+    from granlab.core.registration import measure_experiment
+
+    exp = load_experiment(experiment)
+    res = measure_experiment(exp, Registry(), frames, tiles, not no_scale)
+    dx, dy = res["fringe_shift_px"]
+    click.echo(f"{res['tiles_used']} tiles of {len(res['frames'])} frames, rms "
+               f"{res['rms_px']:.3f} px about the fit; add to experiment.yaml:")
+    click.echo(f"camera: {{fringe_shift_px: [{dx:.3f}, {dy:.3f}], "
+               f"fringe_scale: {res['fringe_scale']:.6f}}}")
