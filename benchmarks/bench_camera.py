@@ -11,7 +11,10 @@
 2. **Flat field.** Twins with uniform light and with 30 % vignetting at the frame
    edge; F(Δr) and the MAE of the fluctuation stage (threshold mask) on the vignetted
    frames, with and without the flat-field correction, against the uniform render.
-3. **Cost.** Undistortion of a 2900 x 2900 RGB frame on one thread: the 8-bit
+3. **Registration.** A twin whose fringe channel is shifted by (2, -1.5) px and
+   magnified by 1.003: the offset measured from the disks, and what is left after
+   correcting with it.
+4. **Cost.** Undistortion of a 2900 x 2900 RGB frame on one thread: the 8-bit
    ``cv2.remap`` fast path, the float32 path with a flat field, the map itself (once
    per lens), and undistorting 1715 centres.
 
@@ -141,11 +144,11 @@ def lens_part(work: Path, frames: int) -> tuple[list, list, list]:
               f"{100 * walls.max():.3f} %."),
     ]
     tgs = [
-        target("centre RMS after the cell calibration, whole frame (twin)", "<= 0.2 px",
+        target("centre RMS, cell calibration, 1 % lens", "<= 0.2 px",
                f"{rows[2][1]:.3f} px", rows[2][1] <= 0.2),
-        target("fitted wall-row radii (twin)", "within 0.05 %", f"{100 * walls.max():.3f} %",
+        target("wall-row radii", "<= 0.05 %", f"{100 * walls.max():.3f} %",
                walls.max() <= 5e-4),
-        target("v(Δr) of the 3 outer rings vs undistorted run (twin)", "within 1 SE",
+        target("v of 3 outer rings", "<= 1 SE",
                f"max {max(z_cell):.2f} SE", max(z_cell) <= 1.0),
     ]
     return tabs, tgs, rows
@@ -189,11 +192,34 @@ def flat_part(work: Path, frames: int) -> tuple[list, list]:
                    "MAE SE", "|ΔMAE|/SE"], rows,
                   notes=f"{frames} frames; fluctuation stage (threshold mask); Δ against the "
                   "uniform-light render of the same disks; SE = jackknife standard error.")]
-    tgs = [target("F(Δr) with 30 % vignetting after flat field (twin)", "within 1 SE",
+    tgs = [target("F(Δr), 30 % vignetting, flat field", "<= 1 SE",
                   f"max {np.nanmax(z):.2f} SE", bool(np.nanmax(z) <= 1.0)),
-           target("MAE with 30 % vignetting after flat field (twin)", "within 1 SE",
+           target("MAE, same", "<= 1 SE",
                   f"{dmae:.2f} SE", bool(dmae <= 1.0))]
     return tabs, tgs
+
+
+def registration_part(work: Path) -> tuple[list, list]:
+    from granlab.core.frames import open_frames, prepare_image
+    from granlab.core.plugins import Registry
+    from granlab.core.registration import measure_experiment, measure_registration
+
+    shift, scale = (2.0, -1.5), 1.003
+    exp = load_experiment(twin(work, "shifted", 3, {"fringe_shift_px": list(shift),
+                                                    "fringe_scale": scale}))
+    res = measure_experiment(exp, Registry(), frames=3)
+    fixed = exp.model_copy(update={"camera": CameraBlock(
+        fringe_shift_px=tuple(res["fringe_shift_px"]), fringe_scale=res["fringe_scale"])})
+    src = open_frames(fixed, Registry())
+    after = measure_registration([prepare_image(src.read(i), fixed) for i in range(3)], 0, 1)
+    err = float(np.hypot(*(np.array(res["fringe_shift_px"]) - shift)))
+    rows = [["true", *shift, scale], ["measured", *res["fringe_shift_px"], res["fringe_scale"]],
+            ["left after correction", *after["fringe_shift_px"], after["fringe_scale"]]]
+    tabs = [table("Fringe-channel registration (mini twin)", ["", "dx, px", "dy, px", "scale"],
+                  rows, notes="3 frames, 3 x 3 tiles; phase correlation of the disk mask "
+                  "with the fringe channel.")]
+    tabs[0]["notes"] += f" Shift error {err:.3f} px."
+    return tabs, []
 
 
 def cost_part(repeats: int = 10) -> tuple[list, list]:
@@ -229,8 +255,8 @@ def cost_part(repeats: int = 10) -> tuple[list, list]:
     tabs = [table("Cost per 2900 x 2900 frame (CPU, one thread)", ["operation", "ms"], rows,
                   notes=f"least thread CPU time of {repeats} runs (the machine is shared: "
                   "wall times are longer under load); cv2.remap bilinear, fixed-point maps.")]
-    tgs = [target("undistortion per 2900² frame, one thread", "<= 30 ms",
-                  f"{t8:.1f} ms (8-bit), {t32:.1f} ms (float32)", t8 <= 30)]
+    tgs = [target("undistortion, 2900² frame, 1 thread", "<= 30 ms",
+                  f"{t8:.0f} ms (8-bit)", t8 <= 30)]
     return tabs, tgs
 
 
@@ -244,13 +270,19 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     tabs, tgs = [], []
     for part in (cost_part, lambda: lens_part(work, frames)[:2],
-                 lambda: flat_part(work, frames)):
+                 lambda: flat_part(work, frames), lambda: registration_part(work)):
         t, g = part()
         tabs += t
         tgs += g
-    write_result("camera", "Camera: lens calibration, flat field, cost", None, tabs,
-                 data="twin (granlab-generated); the checkerboard path is tested on OpenCV "
-                 "calibrations of rendered boards", targets=tgs)
+    # the page shows the targets only; every table is kept in the file under "details"
+    rows = [[t["what"], t["target"], t["measured"], t["met"]] for t in tgs]
+    short = table("Targets", ["what (twin)", "goal", "measured", "met"], rows,
+                  notes="thread CPU time on a loaded shared machine; all tables in the JSON.")
+    out = write_result("camera", "Camera corrections", None, [short],
+                       data="twin (granlab-generated)")
+    doc = json.loads(out.read_text())
+    doc["details"] = tabs
+    out.write_text(json.dumps(doc, indent=1, ensure_ascii=False) + "\n")
     for t in tabs:
         print(t["title"])
         for r in t["rows"]:
