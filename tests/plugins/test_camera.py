@@ -133,12 +133,19 @@ TRUE_LENS = LensModel(size_px=(640, 480), focal_px=(520.0, 520.0), centre_px=(31
                       dist=(-0.12, 0.03, 0.0, 0.0, 0.0))
 
 
-def _board_views(folder, n=8, pattern=(9, 6), square_px=40, seed=0):
-    """Checkerboard photos through TRUE_LENS: an ideal board, a pose homography, then the
-    lens (each raw pixel samples the undistorted position it sees)."""
+def _board_views(folder, n=8, pattern=(9, 6), square_px=40, seed=0, charuco=None,
+                 spread=1.0):
+    """Board photos through TRUE_LENS: an ideal board (checkerboard, or ChArUco with the
+    ArUco dictionary ``charuco``), a pose homography, then the lens (each raw pixel
+    samples the undistorted position it sees). ``spread`` scales the pose offsets."""
     cols, rows = pattern[0] + 1, pattern[1] + 1
     board = np.full(((rows + 2) * square_px, (cols + 2) * square_px), 255, np.uint8)
-    for i in range(rows):
+    if charuco:
+        from granlab.plugins.camera.checkerboard import charuco_board
+
+        b = charuco_board(pattern, 1.0, charuco)
+        board = b.generateImage(board.shape[::-1], marginSize=square_px)
+    for i in range(rows if not charuco else 0):
         for j in range(cols):
             if (i + j) % 2 == 0:
                 y0, x0 = (i + 1) * square_px, (j + 1) * square_px
@@ -150,7 +157,8 @@ def _board_views(folder, n=8, pattern=(9, 6), square_px=40, seed=0):
     for v in range(n):
         rvec = rng.uniform(-0.35, 0.35, 3) * np.array([1, 1, 0.5])
         rot, _ = cv2.Rodrigues(rvec)
-        t = np.array([rng.uniform(-60, 60), rng.uniform(-40, 40), rng.uniform(480, 560)])
+        t = np.array([spread * rng.uniform(-60, 60), spread * rng.uniform(-40, 40),
+                      rng.uniform(480, 560)])
         # board pixel (u, v) -> plane point (u - w/2, v - h/2, 0) in board px units
         shift = np.array([[1, 0, -board.shape[1] / 2], [0, 1, -board.shape[0] / 2], [0, 0, 1]])
         h = k @ np.column_stack([rot[:, 0], rot[:, 1], t]) @ shift
@@ -174,6 +182,27 @@ def test_checkerboard_calibration_recovers_the_lens(tmp_path):
     assert np.sqrt(np.mean((ux - tx) ** 2 + (uy - ty) ** 2)) < 0.3
     raw_x, raw_y = x[inside], y[inside]
     assert np.sqrt(np.mean((raw_x - tx) ** 2 + (raw_y - ty) ** 2)) > 3  # a strong lens
+
+
+def test_charuco_calibration_uses_partly_visible_boards(tmp_path):
+    from granlab.plugins.camera.checkerboard import calibrate_folder
+
+    folder = _board_views(tmp_path / "charuco", n=10, charuco="DICT_5X5_100", spread=3.0)
+    lens, info = calibrate_folder(folder, (9, 6), charuco="DICT_5X5_100")
+    assert info["views"] >= 8 and info["rms_px"] < 0.5 and lens.source == "charuco"
+    try:  # a plain checkerboard search needs the whole board in the frame
+        plain = calibrate_folder(folder, (9, 6), min_views=1)[1]["views"]
+    except DataError:
+        plain = 0
+    assert plain < info["views"]
+    rng = np.random.default_rng(2)
+    x, y = rng.uniform(0, 640, 2000), rng.uniform(0, 480, 2000)
+    inside = np.hypot(x - 320, y - 240) < 250
+    ux, uy = undistort_points(lens, x[inside], y[inside])
+    tx, ty = undistort_points(TRUE_LENS, x[inside], y[inside])
+    assert np.sqrt(np.mean((ux - tx) ** 2 + (uy - ty) ** 2)) < 0.3
+    with pytest.raises(DataError, match="unknown ArUco dictionary"):
+        calibrate_folder(folder, (9, 6), charuco="DICT_NOPE")
 
 
 def test_calibrate_camera_command(tmp_path, capsys):

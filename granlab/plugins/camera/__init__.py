@@ -84,24 +84,29 @@ class CellCamera(CameraCalibration):
 
 
 class CheckerboardCamera(CameraCalibration):
-    """OpenCV checkerboard calibration from a folder of target images."""
+    """OpenCV checkerboard (or ChArUco) calibration from a folder of target images."""
 
     name = "checkerboard"
     version = "1"
-    description = "OpenCV checkerboard calibration from a folder of target images"
+    description = "OpenCV checkerboard / ChArUco calibration from a folder of target images"
 
     class Options(CameraCalibration.Options):
         images: str = option("calibration", "folder of target images, relative to the "
                              "experiment directory (or absolute)")
         pattern: tuple[int, int] = option((9, 6), "inner corners per row and per column")
         square_m: float = option(0.01, "side of one square", unit="m", gt=0)
+        charuco: str | None = option(None, "ArUco dictionary of a ChArUco board (e.g. "
+                                     "DICT_5X5_100); None: a plain checkerboard")
+        marker_ratio: float = option(0.75, "ChArUco: marker side over square side",
+                                     gt=0, lt=1)
 
     def calibrate(self, inputs: CalibrationInputs, ctx: StageContext) -> LensModel:
         folder = Path(self.options.images)
         if not folder.is_absolute():
             folder = (ctx.experiment.directory or Path(".")) / folder
-        lens, info = calibrate_folder(folder, tuple(self.options.pattern),
-                                      self.options.square_m)
+        o = self.options
+        lens, info = calibrate_folder(folder, tuple(o.pattern), o.square_m,
+                                      charuco=o.charuco, marker_ratio=o.marker_ratio)
         ctx.extra["camera_fit"] = info
         return lens
 

@@ -21,15 +21,20 @@ def _pattern(_ctx, _param, value: str) -> tuple[int, int]:
               help="inner corners per row x per column")
 @click.option("--square", "square_m", type=float, default=0.01, show_default=True,
               help="side of one square, m")
+@click.option("--charuco", default=None, metavar="DICT",
+              help="a ChArUco board with this ArUco dictionary (e.g. DICT_5X5_100)")
+@click.option("--marker-ratio", type=float, default=0.75, show_default=True,
+              help="ChArUco: marker side over square side")
 @click.option("-o", "--out", "out", type=click.Path(dir_okay=False), default="camera.json",
               show_default=True, help="lens JSON to write (name it in camera.lens)")
-def calibrate_camera_command(folder, pattern, square_m, out):
-    """Calibrate the camera lens from checkerboard images in FOLDER."""
+def calibrate_camera_command(folder, pattern, square_m, charuco, marker_ratio, out):
+    """Calibrate the camera lens from checkerboard (or ChArUco) images in FOLDER."""
     from granlab.core.camera import edge_distortion, save_lens
 
     from .checkerboard import calibrate_folder
 
-    lens, info = calibrate_folder(folder, pattern, square_m)
+    lens, info = calibrate_folder(folder, pattern, square_m, charuco=charuco,
+                                  marker_ratio=marker_ratio)
     path = save_lens(lens, out)
     click.echo(f"{info['views']} views ({len(info['rejected'])} rejected), reprojection rms "
                f"{info['rms_px']:.3f} px, edge distortion {100 * edge_distortion(lens):+.3f} %")
