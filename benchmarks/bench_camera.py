@@ -10,7 +10,8 @@
    centres-only alternative (undistorting detected centres instead of frames).
 2. **Flat field.** Twins with uniform light and with 30 % vignetting at the frame
    edge; F(Δr) and the MAE of the fluctuation stage (threshold mask) on the vignetted
-   frames, with and without the flat-field correction, against the uniform render.
+   frames, without correction, with the twin's flat image and with a flat fitted from
+   the disks (``granlab flat-from-disks``), against the uniform render.
 3. **Registration.** A twin whose fringe channel is shifted by (2, -1.5) px and
    magnified by 1.003: the offset measured from the disks, and what is left after
    correcting with it.
@@ -155,6 +156,7 @@ def lens_part(work: Path, frames: int) -> tuple[list, list, list]:
 
 
 def flat_part(work: Path, frames: int) -> tuple[list, list]:
+    from granlab.core.flatfit import flat_from_disks, save_flat
     from granlab.core.fluctuations import FluctuationOptions, FluctuationStage, fluctuation_fit
     from granlab.core.frames import open_frames, prepare_image
     from granlab.core.plugins import Registry
@@ -175,10 +177,15 @@ def flat_part(work: Path, frames: int) -> tuple[list, list]:
 
     e_uni, e_vig = load_experiment(uni), load_experiment(vig)
     e_flat = e_vig.model_copy(update={"camera": CameraBlock(flat="calibration/flat.png")})
+    flat, _ = flat_from_disks(e_vig, reg, frames=5)
+    save_flat(flat, vig / "calibration" / "flat-disks.png")
+    e_disks = e_vig.model_copy(update={"camera": CameraBlock(
+        flat="calibration/flat-disks.png")})
     ref, ref_fit = profile(e_uni)
     rows, out = [], {}
     for label, exp in (("uniform light", e_uni), ("30 % vignetting, no correction", e_vig),
-                       ("30 % vignetting, flat field", e_flat)):
+                       ("30 % vignetting, flat field", e_flat),
+                       ("30 % vignetting, flat fitted from the disks", e_disks)):
         prof, fit = profile(exp) if exp is not e_uni else (ref, ref_fit)
         z = (np.abs(prof["F_norm"] - ref["F_norm"]) / ref["F_norm_sem"]).to_numpy()
         dmae = abs(fit["mae"] - ref_fit["mae"]) / ref_fit["mae_sem"]

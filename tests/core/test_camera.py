@@ -181,3 +181,20 @@ def test_fit_registration_recovers_shift_and_scale_and_drops_an_outlier():
     assert res["fringe_shift_px"] == pytest.approx([1.5, -0.5], abs=1e-6)
     assert res["fringe_scale"] == pytest.approx(1.002, abs=1e-9)
     assert res["tiles_used"] == 8
+
+
+def test_fit_surface_recovers_a_smooth_light_field_and_ignores_outliers():
+    from granlab.core.flatfit import fit_surface
+
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(0, 400, 600), rng.uniform(0, 300, 600)
+    u, v = (x - 199.5) / 200, (y - 149.5) / 200
+    level = 0.7 * (1 - 0.3 * (u**2 + v**2) + 0.05 * u)
+    noisy = level * (1 + 0.002 * rng.standard_normal(600))
+    noisy[:10] = 0.1  # disks that were not disks
+    surface, info = fit_surface(x, y, noisy, (300, 400), degree=4)
+    yy, xx = np.mgrid[0:300, 0:400]
+    uu, vv = (xx - 199.5) / 200, (yy - 149.5) / 200
+    truth = 0.7 * (1 - 0.3 * (uu**2 + vv**2) + 0.05 * uu)
+    assert np.abs(surface / truth - 1).max() < 0.01
+    assert info["n_used"] <= 590 and info["rms"] < 0.005

@@ -305,3 +305,27 @@ def test_register_channels_command(shifted_twin, capsys):
     code = main(["register-channels", str(shifted_twin.directory), "--frames", "2"])
     out = capsys.readouterr().out
     assert code == 0 and "camera: {fringe_shift_px: [2.0" in out
+
+
+# -- flat field fitted from the disks --------------------------------------------------------
+def test_flat_from_disks_matches_the_twins_flat(tmp_path, capsys):
+    from granlab.cli import main
+    from granlab.plugins.twin import synth
+
+    out = synth(tmp_path / "v", cell="mini", frames=2, seed=5, mode="kinematic",
+                render={"camera": {"vignetting": 0.3}, "illumination": 0.0,
+                        "illumination_tilt": 0.0})
+    code = main(["flat-from-disks", str(out), "--frames", "2"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "camera: {flat: calibration/flat-disks.png}" in text
+    fitted = cv2.imread(str(out / "calibration" / "flat-disks.png"), cv2.IMREAD_UNCHANGED)
+    true = cv2.imread(str(out / "calibration" / "flat.png"), cv2.IMREAD_UNCHANGED)
+    fitted, true = fitted[:, :, 2].astype(float), true[:, :, 2].astype(float)
+    h, w = true.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    r = np.hypot(xx - w / 2, yy - h / 2)
+    cell = (r > 280) & (r < 600)  # where the disks are
+    ratio = fitted[cell] / true[cell]
+    assert ratio.std() / ratio.mean() < 0.005  # same shape (the scale is free)
+    assert true[cell].min() / true[cell].max() < 0.8  # and there was vignetting to find

@@ -5,7 +5,8 @@
 disks (:mod:`.cellfit`); ``checkerboard``: OpenCV calibration from a folder of target
 images (:mod:`.checkerboard`, also ``granlab calibrate-camera``). ``granlab
 register-channels`` measures the fringe channel's offset
-(:mod:`granlab.core.registration`). See docs/camera.md.
+(:mod:`granlab.core.registration`), ``granlab flat-from-disks`` fits a flat field to
+the disks' brightness (:mod:`granlab.core.flatfit`). See docs/camera.md.
 """
 
 from __future__ import annotations
@@ -120,7 +121,8 @@ def register_cameras(register):
 
 @hookimpl
 def register_commands(cli):
-    from .cli import calibrate_camera_command, register_channels_command
+    from .cli import calibrate_camera_command, flat_from_disks_command, register_channels_command
 
     cli.add_command(calibrate_camera_command)
     cli.add_command(register_channels_command)
+    cli.add_command(flat_from_disks_command)

@@ -60,3 +60,27 @@ def register_channels_command(experiment, frames, tiles, no_scale):
                f"{res['rms_px']:.3f} px about the fit; add to experiment.yaml:")
     click.echo(f"camera: {{fringe_shift_px: [{dx:.3f}, {dy:.3f}], "
                f"fringe_scale: {res['fringe_scale']:.6f}}}")
+
+
+@click.command("flat-from-disks")
+@click.argument("experiment", type=click.Path(exists=True))
+@click.option("-o", "--out", default="calibration/flat-disks.png", show_default=True,
+              help="flat image to write, relative to the experiment directory")
+@click.option("--frames", type=int, default=5, show_default=True,
+              help="frames spread over the experiment")
+@click.option("--degree", type=int, default=4, show_default=True,
+              help="total degree of the polynomial surface")
+def flat_from_disks_command(experiment, out, frames, degree):
+    """Fit a flat field to the brightness of the disks (no flat image needed)."""
+    from granlab.core.experiment import load_experiment
+    from granlab.core.flatfit import flat_from_disks, save_flat
+    from granlab.core.plugins import Registry
+
+    exp = load_experiment(experiment)
+    flat, info = flat_from_disks(exp, Registry(), frames, degree)
+    path = exp.resolve(out)
+    save_flat(flat, path)
+    click.echo(f"{info['n_used']} of {info['n_disks']} disks, rms {100 * info['rms']:.2f} % "
+               f"about the surface; light at the corners {100 * flat[0, 0, 0]:.0f} % of the "
+               f"brightest; written to {path}")
+    click.echo(f"add to experiment.yaml: camera: {{flat: {out}}}")
