@@ -76,7 +76,8 @@ def unmix_leak(red: np.ndarray, green: np.ndarray, leak_green_into_red: float,
 
 
 def prepare_image(raw: np.ndarray, experiment: Experiment) -> np.ndarray:
-    """Raw frame → (H, W, 3) float32 RGB in [0, 1], leak-corrected.
+    """Raw frame → (H, W, 3) float32 RGB in [0, 1], camera- and leak-corrected (the
+    experiment's ``camera`` block first: dark, flat, lens, registration; docs/camera.md).
 
     Parameters
     ----------
