@@ -198,3 +198,29 @@ def test_fit_surface_recovers_a_smooth_light_field_and_ignores_outliers():
     truth = 0.7 * (1 - 0.3 * (uu**2 + vv**2) + 0.05 * uu)
     assert np.abs(surface / truth - 1).max() < 0.01
     assert info["n_used"] <= 590 and info["rms"] < 0.005
+
+
+def test_camera_files_are_part_of_the_experiment_key(tmp_path):
+    from granlab.core.runstore import HashCache, RunStore, hash_experiment
+
+    d = tmp_path / "exp"
+    d.mkdir(parents=True)
+    save_lens(_lens(-0.01, size=(120, 120)), d / "camera.json")
+    cv2.imwrite(str(d / "flat.png"), np.full((120, 120, 3), 200, np.uint8))
+    exp = _exp(tmp_path, CameraBlock(lens="camera.json", flat="flat.png"))
+    hashes = HashCache(RunStore(tmp_path / "run"))
+    files = hash_experiment(exp, hashes)
+    assert {"camera.json", "flat.png"} <= set(files)
+    save_lens(_lens(-0.02, size=(120, 120)), d / "camera.json")
+    again = hash_experiment(exp, HashCache(RunStore(tmp_path / "run2")))
+    assert again["camera.json"] != files["camera.json"]
+
+
+def test_cell_fit_refuses_too_few_disks():
+    from granlab.plugins.camera.cellfit import Detections, fit_cell_lens
+
+    n = 20
+    det = Detections(np.zeros(n, int), np.arange(n, dtype=float), np.zeros(n),
+                     np.full(n, 10.0), np.zeros(n))
+    with pytest.raises(DataError, match="too few to fit the lens"):
+        fit_cell_lens(det, (400, 400), 20.0)
