@@ -146,58 +146,87 @@ def fit_cell_lens(det: Detections, size_px: tuple[int, int], d_px: float,
         ``k1``, ``k2``, cell ``centre_px``, per-frame ``inner_row_px`` /
         ``outer_row_px`` (undistorted), rms of both residual sets, disk counts.
     """
-    x0, y0 = np.asarray(det.x_px, float), np.asarray(det.y_px, float)
-    frame = np.unique(det.frame, return_inverse=True)[1]
-    quad = np.asarray(det.quadrupole, float)
-    okq = np.isfinite(quad)
-    if len(x0) < 50 or okq.sum() < 30:
-        raise DataError(f"only {len(x0)} disks ({int(okq.sum())} with a clean rim) detected: "
-                        "too few to fit the lens from the cell", plugin="cell")
-    nf = int(frame.max()) + 1
-    lens = radial_lens(size_px, 0.0)
-    f = lens.focal_px[0]
-    ppx, ppy = lens.centre_px
-    edge = _rows(x0, y0, frame, *_initial_centre(x0, y0), d_px, settings.row_width_d)
+    pb = _CellProblem.of(det, size_px, settings)
+    edge = _rows(pb.x, pb.y, pb.frame, *_initial_centre(pb.x, pb.y), d_px,
+                 settings.row_width_d)
     p = None
     for _ in range(settings.rounds):
         wall = edge != 0
-        grp = 2 * frame[wall] + (edge[wall] > 0)
-        if len(np.unique(grp)) < 2 * nf:
+        grp = 2 * pb.frame[wall] + (edge[wall] > 0)
+        if len(np.unique(grp)) < 2 * pb.n_frames:
             raise DataError("a frame without disks along a wall: cannot fit the lens from "
                             "the cell", plugin="cell")
         if p is None:
-            cx, cy, radii = concentric_fit(x0[wall], y0[wall], grp)
+            cx, cy, radii = concentric_fit(pb.x[wall], pb.y[wall], grp)
             p = np.concatenate([[0.0, 0.0] if settings.fit_k2 else [0.0], [cx, cy], radii])
-
-        def residuals(v, wall=wall, grp=grp):
-            k1, k2, cx, cy, rows = _unpack(v, nf, settings.fit_k2)
-            ux, uy = undistort_points(radial_lens(size_px, k1, k2), x0, y0)
-            rho2 = ((ux[okq] - ppx) ** 2 + (uy[okq] - ppy) ** 2) / f**2
-            circ = np.hypot(ux[wall] - cx, uy[wall] - cy) - rows.ravel()[grp]
-            ell = quad[okq] - (k1 * rho2 + 2.0 * k2 * rho2**2)
-            return np.concatenate([circ / settings.circle_sigma_px,
-                                   ell / settings.ellipticity_sigma])
-
-        sol = least_squares(residuals, p, loss="soft_l1", f_scale=3.0, x_scale="jac")
-        p, used, fun = sol.x, wall, residuals
-        k1, k2, cx, cy, rows = _unpack(p, nf, settings.fit_k2)
-        ux, uy = undistort_points(radial_lens(size_px, k1, k2), x0, y0)
-        new = _rows(ux, uy, frame, cx, cy, d_px, settings.row_width_d)
+        p = least_squares(pb.residuals, p, loss="soft_l1", f_scale=3.0, x_scale="jac",
+                          args=(wall, grp)).x
+        used = (wall, grp)
+        k1, k2, cx, cy, _ = _unpack(p, pb.n_frames, settings.fit_k2)
+        ux, uy = undistort_points(radial_lens(size_px, k1, k2), pb.x, pb.y)
+        new = _rows(ux, uy, pb.frame, cx, cy, d_px, settings.row_width_d)
         if np.array_equal(new, edge):
             break
         edge = new
-    res = fun(p)
-    n_wall = int(np.sum(used))
-    info = {"k1": float(k1), "k2": float(k2), "centre_px": [float(cx), float(cy)],
-            "inner_row_px": rows[:, 0].tolist(), "outer_row_px": rows[:, 1].tolist(),
-            "circle_rms_px": float(np.sqrt(np.mean(res[:n_wall] ** 2))
-                                   * settings.circle_sigma_px),
-            "ellipticity_rms": float(np.sqrt(np.mean(res[n_wall:] ** 2))
-                                     * settings.ellipticity_sigma),
-            "n_disks": int(len(x0)), "n_rims": int(okq.sum()), "n_wall_row": n_wall,
-            "frames": nf}
-    out = radial_lens(size_px, k1, k2, source="cell")
+    info = pb.summary(p, *used)
+    out = radial_lens(size_px, info["k1"], info["k2"], source="cell")
     return out.model_copy(update={"rms_px": info["circle_rms_px"]}), info
+
+
+@dataclass
+class _CellProblem:
+    """The pooled disks of :func:`fit_cell_lens` and its residuals."""
+
+    x: np.ndarray
+    y: np.ndarray
+    frame: np.ndarray
+    quad: np.ndarray
+    ok: np.ndarray  # disks with a measured quadrupole
+    size_px: tuple[int, int]
+    settings: CellFitSettings
+
+    @classmethod
+    def of(cls, det: Detections, size_px: tuple[int, int],
+           settings: CellFitSettings) -> _CellProblem:
+        quad = np.asarray(det.quadrupole, float)
+        pb = cls(np.asarray(det.x_px, float), np.asarray(det.y_px, float),
+                 np.unique(det.frame, return_inverse=True)[1], quad, np.isfinite(quad),
+                 size_px, settings)
+        if len(pb.x) < 50 or pb.ok.sum() < 30:
+            raise DataError(f"only {len(pb.x)} disks ({int(pb.ok.sum())} with a clean rim) "
+                            "detected: too few to fit the lens from the cell", plugin="cell")
+        return pb
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frame.max()) + 1
+
+    def residuals(self, v: np.ndarray, wall: np.ndarray, grp: np.ndarray) -> np.ndarray:
+        """Circle residuals of the wall rows (px) and quadrupole residuals, scaled."""
+        s = self.settings
+        k1, k2, cx, cy, rows = _unpack(v, self.n_frames, s.fit_k2)
+        lens = radial_lens(self.size_px, k1, k2)
+        ux, uy = undistort_points(lens, self.x, self.y)
+        (ppx, ppy), f = lens.centre_px, lens.focal_px[0]
+        rho2 = ((ux[self.ok] - ppx) ** 2 + (uy[self.ok] - ppy) ** 2) / f**2
+        circ = np.hypot(ux[wall] - cx, uy[wall] - cy) - rows.ravel()[grp]
+        ell = self.quad[self.ok] - (k1 * rho2 + 2.0 * k2 * rho2**2)
+        return np.concatenate([circ / s.circle_sigma_px, ell / s.ellipticity_sigma])
+
+    def summary(self, v: np.ndarray, wall: np.ndarray, grp: np.ndarray) -> dict:
+        """The fit's figures (see :func:`fit_cell_lens`)."""
+        s = self.settings
+        k1, k2, cx, cy, rows = _unpack(v, self.n_frames, s.fit_k2)
+        res = self.residuals(v, wall, grp)
+        n_wall = int(np.sum(wall))
+        return {"k1": float(k1), "k2": float(k2), "centre_px": [float(cx), float(cy)],
+                "inner_row_px": rows[:, 0].tolist(), "outer_row_px": rows[:, 1].tolist(),
+                "circle_rms_px": float(np.sqrt(np.mean(res[:n_wall] ** 2))
+                                       * s.circle_sigma_px),
+                "ellipticity_rms": float(np.sqrt(np.mean(res[n_wall:] ** 2))
+                                         * s.ellipticity_sigma),
+                "n_disks": int(len(self.x)), "n_rims": int(self.ok.sum()),
+                "n_wall_row": n_wall, "frames": self.n_frames}
 
 
 def _initial_centre(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
