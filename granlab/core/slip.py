@@ -4,11 +4,13 @@ For every experiment of a run the table ``experiment, mae, mae_sem, v_slip, v_sl
 is built from ``results.json`` (``fluctuations.mae``/``mae_sem``,
 ``kinematics.v_slip_m_s``/``v_slip_sem_m_s``). The predictor is
 fitted on all walls; then, for each wall, it is fitted on the others and predicts that
-wall's slip (leave-one-out, LOO). The chosen rheology model (fitted parameters of the
-run, default ``nonlocal-kk``) is run with the predicted slip and the wall's own stress
-fields, and the predicted v(Δr) is compared with the measured one; the same with the
-measured slip is the reference. Results: ``RUN_DIR/slip/slip.json`` and
-``slip/slip.parquet`` (one row per wall), ``slip/loo_profiles.parquet`` (the profiles).
+wall's slip (leave-one-out, LOO). The chosen rheology model (default ``nonlocal-kk``,
+refitted on the other walls) is run with the predicted slip, wall fluidities taken from
+the other walls and the wall's own stress fields, none of its kinematics
+(:mod:`granlab.core.slip_loo`), and the predicted v(Δr) is compared with the measured
+one; the same parameters with the measured slip and wall fluidity are the reference.
+Results: ``RUN_DIR/slip/slip.json`` and ``slip/slip.parquet`` (one row per wall),
+``slip/loo_profiles.parquet`` (the profiles).
 """
 
 from __future__ import annotations
@@ -44,8 +46,12 @@ class SlipValidationOptions(StageOptions):
                         "(falls back to the first fitted model if the run lacks it)")
     loo: bool = option(True, "leave-one-wall-out validation")
     refit_model: bool = option(
-        False, "in LOO, refit the model parameters without the left-out wall (slow); "
-        "default: the parameters fitted on all walls")
+        True, "in LOO, refit the model parameters without the left-out wall (one fit "
+        "per wall); false: the parameters fitted on all walls, the left-out one included")
+    blind: bool = option(
+        True, "in LOO, give the model none of the left-out wall's kinematics: its wall "
+        "fluidities come from the other walls (outer: the predictor's relation to the "
+        "fluctuation observable; inner: their mean); false: its measured gamma_dot/mu")
     outer_bins: int = option(3, "bins nearest the outer wall averaged for the outer-wall "
                              "speed error (the v_slip definition)", ge=1)
     v_floor_fraction: float = option(
@@ -245,12 +251,13 @@ def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
         per_wall = per_wall.merge(_loo_slip(predictor, table), on="experiment", how="left")
         per_wall["slip_ratio"] = per_wall["v_slip_loo"] / per_wall["v_slip"]
         per_wall["slip_factor"] = np.exp(np.abs(np.log(per_wall["slip_ratio"])))
-        model_part = loo_profiles(run, registry, per_wall, opts)
+        model_part = loo_profiles(run, registry, per_wall, opts, predictor)
         if model_part is not None:
             model_name, profiles, notes = model_part
             result["model"] = {"name": model_name, **notes}
             errs = profile_errors(profiles, opts.outer_bins, opts.v_floor_fraction)
-            per_wall = per_wall.merge(errs, on="experiment", how="left")
+            if len(errs):  # every wall may have been skipped (notes say why)
+                per_wall = per_wall.merge(errs, on="experiment", how="left")
     result.update(fit=fitted, curve=_curve(predictor, fitted, table, opts.curve_points),
                   walls=per_wall.to_dict(orient="records"), summary=summarize(per_wall))
     result = to_jsonable(result)

@@ -1,9 +1,12 @@
-"""Leave-one-wall-out speed profiles: run a fitted rheology model with a predicted slip.
+"""Leave-one-wall-out speed profiles: run a rheology model on a wall it never saw.
 
-Used by :func:`granlab.core.slip.run_slip`. For each wall the model (its parameters as
-fitted on the run, or refitted without that wall) is run twice with the wall's own
-stress fields: with the slip predicted by the others (``v_loo``) and with the measured
-slip (``v_ref``, the reference). Errors: RMSE of ln v against the measured v(Δr) over
+Used by :func:`granlab.core.slip.run_slip`. For each wall the model (by default
+refitted without that wall; ``refit_model: false`` keeps the parameters fitted on all
+walls) is run twice with the wall's own stress fields: blind (``v_loo``: the slip and
+the wall fluidities from the other walls, none of this wall's kinematics, see
+:mod:`granlab.core.slip_blind`; ``blind: false`` keeps its measured wall fluidity) and
+with the measured slip and wall fluidity (``v_ref``, the reference, same parameters).
+Errors: RMSE of ln v against the measured v(Δr) over
 the bins with a positive measured speed (predictions below a floor count as the
 floor), and the factor between predicted and measured speed at the outer wall (mean of
 the ``outer_bins`` outermost bins, the v_slip definition).
@@ -17,7 +20,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .errors import GranlabError
+from .errors import DataError, GranlabError
+from .slip_blind import blind_profiles, blind_wall_g
 from .stages import ExperimentProfiles
 
 PROFILE_COLUMNS = ["experiment", "dr", "r", "v_measured", "v_sem", "v_loo", "v_ref"]
@@ -106,19 +110,65 @@ def _model_options(run: Any, name: str, fit: Mapping[str, Any]) -> dict[str, Any
     return dict(fit.get("options") or {})
 
 
-def _refit(run: Any, registry: Any, model: Any, others: list[ExperimentProfiles]
-           ) -> dict[str, float]:
+def _refit(run: Any, model: Any, others: list[ExperimentProfiles]) -> dict[str, float]:
+    """Best-fit parameters on ``others`` (the run's fit options, no intervals)."""
     from .fitting import FitOptions, fit_models
 
     block = ((run.config or {}).get("stages") or {}).get("fit") or {}
-    fo = FitOptions(**(block.get("options") or {}))
+    fo = FitOptions(**{**(block.get("options") or {}), "ci_method": "none"})
     res = fit_models([model], others, fo)
     return fitted_params(next(iter(res.values())).to_json())
 
 
-def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any
-                 ) -> tuple[str, pd.DataFrame, dict[str, Any]] | None:
-    """(model name, profiles table, notes) or None when the run has no fitted model."""
+GIVEN_PARAMS = {True: "refitted on the other walls", False: "fitted on all walls"}
+
+
+def _wall_prediction(ctx: dict[str, Any], exp: str) -> tuple[pd.DataFrame, dict]:
+    """(profile rows, what the prediction was given) for one left-out wall."""
+    run, model, opts, per_wall = ctx["run"], ctx["model"], ctx["opts"], ctx["per_wall"]
+    meas_slip = dict(zip(per_wall["experiment"], per_wall["v_slip"]))
+    loo_slip = dict(zip(per_wall["experiment"], per_wall["v_slip_loo"]))
+    d_ref = experiment_data(run, exp, meas_slip[exp])
+    d_loo = experiment_data(run, exp, loo_slip[exp])
+    if d_loo is None or d_ref is None:
+        raise DataError("no velocity_profile or rheology_measured table", stage="slip")
+    others = {e: experiment_data(run, e, meas_slip[e]) for e in per_wall["experiment"]
+              if e != exp}
+    others = {e: d for e, d in others.items() if d is not None}
+    given: dict[str, Any] = {"params": GIVEN_PARAMS[bool(opts.refit_model)],
+                             "v_slip": "slip predictor fitted on the other walls, at this "
+                             "wall's fluctuation observable", "stress": "this wall's"}
+    p = _refit(run, model, list(others.values())) if opts.refit_model else ctx["params"]
+    if opts.blind:
+        if ctx["predictor"] is None:
+            raise DataError("a blind prediction needs the slip predictor", stage="slip")
+        wall_g, note = blind_wall_g(model, ctx["predictor"], others, per_wall, exp)
+        d_loo = blind_profiles(d_loo, wall_g)
+        given.update(note, kinematics="none of this wall")
+    else:
+        given.update(wall_g="this wall's measured gamma_dot/mu",
+                     kinematics="this wall's shear rate (wall fluidity) and speed bins")
+    given["loo_params"] = p
+    vel = d_ref.velocity.sort_values("r")
+    r = vel["r"].to_numpy(float)
+    v_loo = _on_radii(predict_profile(model, p, d_loo), r)
+    v_ref = _on_radii(predict_profile(model, p, d_ref), r)
+    rows = pd.DataFrame({
+        "experiment": exp, "dr": vel["dr"].to_numpy(float), "r": r,
+        "v_measured": vel["v_theta"].to_numpy(float),
+        "v_sem": vel["v_sem"].to_numpy(float) if "v_sem" in vel else np.nan,
+        "v_loo": v_loo, "v_ref": v_ref,
+    })
+    return rows, given
+
+
+def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any,
+                 predictor: Any = None) -> tuple[str, pd.DataFrame, dict[str, Any]] | None:
+    """(model name, profiles table, notes) or None when the run has no fitted model.
+
+    ``per_wall`` holds the slip table and the LOO slips (``v_slip_loo``); ``predictor``
+    (the slip predictor plugin) also gives the blind outer-wall fluidity. The notes'
+    ``given`` says, per wall, what its prediction was given."""
     models = run.models() or {}
     name = _choose_model(models, opts.model)
     if name is None:
@@ -128,40 +178,21 @@ def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any
     model = registry.create("rheology_model", name, _model_options(run, name, fit),
                             where=f"models.{name}.options")
     notes: dict[str, Any] = {"params": params, "refit": bool(opts.refit_model),
-                             "requested": opts.model, "skipped_walls": {}, "loo_params": {}}
+                             "blind": bool(opts.blind), "requested": opts.model,
+                             "skipped_walls": {}, "loo_params": {}, "given": {}}
+    ctx = {"run": run, "model": model, "opts": opts, "per_wall": per_wall,
+           "params": params, "predictor": predictor}
     rows = []
-    meas_slip = dict(zip(per_wall["experiment"], per_wall["v_slip"]))
-    loo_slip = dict(zip(per_wall["experiment"], per_wall["v_slip_loo"]))
     for exp in per_wall["experiment"]:
-        d_loo = experiment_data(run, exp, loo_slip[exp])
-        d_ref = experiment_data(run, exp, meas_slip[exp])
-        if d_loo is None or d_ref is None:
-            notes["skipped_walls"][exp] = "no velocity_profile or rheology_measured table"
+        try:  # one wall's failure is a result, not the step's
+            part, given = _wall_prediction(ctx, exp)
+        except GranlabError as exc:
+            notes["skipped_walls"][exp] = f"prediction without this wall failed: {exc}"
             continue
-        p = params
         if opts.refit_model:
-            others = [experiment_data(run, e, meas_slip[e]) for e in per_wall["experiment"]
-                      if e != exp]
-            try:
-                p = _refit(run, registry, model, [o for o in others if o is not None])
-            except GranlabError as exc:
-                notes["skipped_walls"][exp] = f"refit without this wall failed: {exc}"
-                continue
-            notes["loo_params"][exp] = p
-        vel = d_ref.velocity.sort_values("r")
-        r = vel["r"].to_numpy(float)
-        try:
-            v_loo = _on_radii(predict_profile(model, p, d_loo), r)
-            v_ref = _on_radii(predict_profile(model, p, d_ref), r)
-        except GranlabError as exc:  # one wall's failure is a result, not the step's
-            notes["skipped_walls"][exp] = f"model prediction failed: {exc}"
-            continue
-        rows.append(pd.DataFrame({
-            "experiment": exp, "dr": vel["dr"].to_numpy(float), "r": r,
-            "v_measured": vel["v_theta"].to_numpy(float),
-            "v_sem": vel["v_sem"].to_numpy(float) if "v_sem" in vel else np.nan,
-            "v_loo": v_loo, "v_ref": v_ref,
-        }))
+            notes["loo_params"][exp] = given["loo_params"]
+        notes["given"][exp] = {k: v for k, v in given.items() if k != "loo_params"}
+        rows.append(part)
     table = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(
         columns=PROFILE_COLUMNS)
     return name, table, notes

@@ -63,10 +63,13 @@ def test_loo_profiles_and_errors(slip_run):
     walls = {w["experiment"]: w for w in result["walls"]}
     for exp, g in prof.groupby("experiment"):
         r = g["r"].to_numpy()
-        # the reference run uses the measured slip, the LOO run the predicted one
-        np.testing.assert_allclose(g["v_ref"], toy_speed(r, LAM_TRUE, walls[exp]["v_slip"]),
+        # both runs use the parameters refitted without the wall; the reference run the
+        # measured slip, the LOO run the predicted one
+        lam = result["model"]["loo_params"][exp]["lam"]
+        assert lam != LAM_TRUE and lam == pytest.approx(LAM_TRUE, rel=0.1)
+        np.testing.assert_allclose(g["v_ref"], toy_speed(r, lam, walls[exp]["v_slip"]),
                                    rtol=1e-9)
-        np.testing.assert_allclose(g["v_loo"], toy_speed(r, LAM_TRUE, walls[exp]["v_slip_loo"]),
+        np.testing.assert_allclose(g["v_loo"], toy_speed(r, lam, walls[exp]["v_slip_loo"]),
                                    rtol=1e-9)
         meas = g["v_measured"].to_numpy()
         rmse = np.sqrt(np.mean(np.log(g["v_loo"] / meas) ** 2))
@@ -212,7 +215,7 @@ def test_model_failure_on_one_wall_is_recorded(tmp_path):
     pm = make_plugin_manager(load_entry_points=False, default_plugins=("granlab.plugins.slip",),
                              extra_plugins=[_FragilePlugin()])
     run = open_run(make_run(tmp_path))
-    result = run_slip(run, Registry(pm), SlipOptions(model="toy-decay"))
+    result = run_slip(run, Registry(pm), SlipOptions(model="toy-decay", refit_model=False))
     assert "no solution for LO" in result["model"]["skipped_walls"]["LO"]
     walls = {w["experiment"]: w for w in result["walls"]}
     assert walls["LO"].get("rmse_log_v_loo") is None and walls["SI"]["rmse_log_v_loo"] > 0
@@ -225,7 +228,9 @@ def test_refit_model_from_plugin_options(tmp_path, reg):
     o = coerce_options({"plugin": "fluctuation-log", "options": {"refit_model": True},
                         "models": ["toy-decay"]})
     assert o.refit_model and o.model == "toy-decay"
-    assert not coerce_options({"plugin": "fluctuation-log", "options": {}}).refit_model
+    assert coerce_options({"plugin": "fluctuation-log", "options": {}}).refit_model
+    kept = coerce_options({"plugin": "fluctuation-log", "options": {"refit_model": False}})
+    assert not kept.refit_model
     run = open_run(make_run(tmp_path))
     result = run_slip(run, reg, o)
     notes = result["model"]

@@ -140,7 +140,7 @@ class SlipSection(ReportSection):
     """v_slip against MAE, the fitted relation, leave-one-wall-out predictions."""
 
     name = "slip"
-    version = "2"
+    version = "3"  # 3: what each leave-one-wall-out prediction was given
     order = 60
     title = "Slip prediction"
     description = "v_slip vs MAE with the fitted relation and LOO predictions; LOO errors"
@@ -239,6 +239,7 @@ class SlipSection(ReportSection):
               _interval(w.get("v_slip_loo_lo"), w.get("v_slip_loo_hi")),
               w.get("slip_factor"), w.get("rmse_log_v_loo"), w.get("rmse_log_v_ref"),
               w.get("rmse_ratio"), w.get("v_outer_factor_loo")) for w in data["walls"]]))
+        parts.append(_given_table(pred.get("name"), data.get("model") or {}))
         s = data.get("summary") or {}
         model = (data.get("model") or {}).get("name", "–")
         if "n_slip_within_factor" in s:
@@ -261,3 +262,31 @@ class SlipSection(ReportSection):
                          f"{fmt(s.get('rmse_log_v_loo_mean'))} vs "
                          f"{fmt(s.get('rmse_log_v_ref_mean'))}).")
         return "\n\n".join(parts)
+
+
+def _given_table(predictor: str | None, model: Mapping[str, Any]) -> str:
+    """What each leave-one-wall-out predictor was given (markdown table)."""
+    rows = [(f"LOO v_slip (`{predictor}`)", "MAE and v_slip of the other walls; this "
+             "wall's MAE")]
+    if model:
+        name = model.get("name", "–")
+        params = ("refitted on the other walls" if model.get("refit")
+                  else "fitted on all walls, this one included")
+        if model.get("blind"):
+            bc = ("outer-wall g = γ̇/μ from the predictor's relation fitted to the other "
+                  "walls' outer-wall g against MAE; inner-wall g the other walls' mean; no "
+                  "kinematics of this wall")
+        else:
+            bc = "this wall's measured γ̇/μ at both walls"
+        rows.append((f"`{name}`, LOO profile (v_loo)",
+                     f"parameters {params}; this wall's μ(r), P(r); the LOO v_slip; {bc}"))
+        rows.append((f"`{name}`, reference (v_ref)", f"parameters {params}; this wall's "
+                     "μ(r), P(r), measured v_slip and measured γ̇/μ at both walls"))
+    table = md_table(["prediction", "given"], rows)
+    given = model.get("given") or {}
+    walls = [(w, g.get("g_inner_1_s"), g.get("g_outer_1_s")) for w, g in given.items()
+             if "g_outer_1_s" in g]
+    if walls:
+        table += "\n\n" + md_table(["wall", "g inner given (1/s)", "g outer given (1/s)"],
+                                     walls)
+    return table

@@ -50,6 +50,7 @@ class ProfileInputs:
     d_m: float
     rho_a: float
     mu_interp: str
+    wall_fluidity: tuple[float, float] | None = None  # (inner, outer) g given, 1/s
 
     def mu_fn(self, r: np.ndarray) -> np.ndarray:
         return interpolate_profile(self.r, self.mu_bins, r, self.mu_interp)
@@ -65,6 +66,21 @@ class ProfileInputs:
         if not len(f):
             return 0.0, 0.0
         return float(max(f[:n_bins].mean(), 0.0)), float(max(f[-n_bins:].mean(), 0.0))
+
+    def wall_g(self, n_bins: int) -> tuple[float, float]:
+        """Fluidity g = γ̇/μ (1/s) at the inner and outer wall: the given boundary values
+        (``extra["wall_fluidity_1_s"]`` of the experiment, a prediction that does not
+        use this wall's kinematics), else the measured γ̇/μ of the ``n_bins`` wall bins."""
+        if self.wall_fluidity is not None:
+            return self.wall_fluidity
+        return measured_wall_g(self, n_bins)
+
+
+def measured_wall_g(inp: ProfileInputs, n_bins: int) -> tuple[float, float]:
+    """Measured fluidity γ̇/μ (1/s) averaged over the ``n_bins`` bins next to each wall."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.where(inp.mu_bins > 0, inp.gamma_dot_bins / inp.mu_bins, np.nan)
+    return inp.wall_values(g, n_bins)
 
 
 def _column(df, name):
@@ -93,7 +109,15 @@ def pressure_on_bins(data: ExperimentProfiles, r: np.ndarray) -> np.ndarray:
 
 def _speed_bins(data: ExperimentProfiles, r: np.ndarray) -> np.ndarray:
     """Bins with a measured speed (kinematics leaves empty rings NaN): the solve spans
-    the first to the last of them, and the slip is the mean of the last ones."""
+    the first to the last of them, and the slip is the mean of the last ones. For a
+    prediction blind to the wall's kinematics (``extra["blind"]``): the bins with a
+    measured μ instead."""
+    if data.extra.get("blind"):
+        valid = np.isfinite(data.measured["mu"].to_numpy(dtype=float))
+        if valid.sum() < 5:
+            raise DataError(f"experiment {data.name!r}: fewer than 5 bins with a mu",
+                            stage="rheology", table="rheology_measured", column="mu")
+        return valid
     vel = data.velocity
     if vel is None or "v_theta" not in vel or len(vel) != len(r):
         return np.ones(len(r), bool)
@@ -129,7 +153,10 @@ def profile_inputs(data: ExperimentProfiles, opts: ProfileModelOptions) -> Profi
     else:
         r_anchor = r[valid][-opts.slip_bins:].copy()  # mean speed of these bins = v_slip
     gd = np.where(valid, gd, np.nan)
+    given = data.extra.get("wall_fluidity_1_s")
+    given = None if given is None else (float(given[0]), float(given[1]))
     return ProfileInputs(r=r, dr=meas["dr"].to_numpy(dtype=float), mu_bins=mu, pressure_bins=p,
                          gamma_dot_bins=gd, r_lo=r_lo, r_hi=r_hi, r_anchor=r_anchor,
                          v_anchor_m_s=float(data.v_slip_m_s), d_m=float(data.diameter_m),
-                         rho_a=float(data.areal_density_kg_m2), mu_interp=opts.mu_interp)
+                         rho_a=float(data.areal_density_kg_m2), mu_interp=opts.mu_interp,
+                         wall_fluidity=given)

@@ -19,7 +19,7 @@ from granlab.core.stages import ExperimentProfiles, Parameter, RheologyModel, St
 
 from .bouzid_kernel import bouzid_speed_profile
 from .grid import inverse_speed_integral, speed_from_integral, uniform_grid
-from .inputs import ProfileModelOptions, profile_inputs
+from .inputs import ProfileModelOptions, measured_wall_g, profile_inputs
 from .nonlocal_kernel import inertial_time, nonlocal_speed_profile
 
 MU_S = Parameter("mu_s", 0.38, 0.05, 1.2, "", "yield stress ratio mu_s")
@@ -53,11 +53,17 @@ class NonlocalKK(RheologyModel):
             "measured", "fluidity at the walls: measured gamma_dot/mu of the wall bins (the "
             "paper), or zero flux g' = 0")
 
+    def wall_fluidity(self, data: ExperimentProfiles) -> tuple[float, float] | None:
+        """Measured fluidity γ̇/μ (1/s) at the (inner, outer) wall that the solve imposes;
+        None with ``wall_bc: zero_flux`` (no wall value used)."""
+        if self.options.wall_bc != "measured":
+            return None
+        return measured_wall_g(profile_inputs(data, self.options), self.options.wall_bins)
+
     def predict(self, params: Mapping[str, float], data: ExperimentProfiles) -> pd.DataFrame:
         o = self.options
         inp = profile_inputs(data, o)
-        g_meas = np.where(inp.mu_bins > 0, inp.gamma_dot_bins / inp.mu_bins, np.nan)
-        g_lo, g_hi = inp.wall_values(g_meas, o.wall_bins)
+        g_lo, g_hi = inp.wall_g(o.wall_bins)
         bc = "dirichlet" if o.wall_bc == "measured" else "zero_flux"
         out = nonlocal_speed_profile(
             inp.r, inp.r_lo, inp.r_hi, inp.mu_fn, inp.pressure_fn, float(params["A"]),
@@ -112,11 +118,20 @@ class BouzidGradient(RheologyModel):
                               "(each Newton step solves this grid and its halving)", "",
                               ge=11, le=200_001)
 
+    def wall_fluidity(self, data: ExperimentProfiles) -> tuple[float, float]:
+        """Measured fluidity γ̇/μ (1/s) at the (inner, outer) wall; the solve imposes
+        I = g μ t_i there."""
+        return measured_wall_g(profile_inputs(data, self.options), self.options.wall_bins)
+
     def predict(self, params: Mapping[str, float], data: ExperimentProfiles) -> pd.DataFrame:
         o = self.options
         inp = profile_inputs(data, o)
         t_bins = inertial_time(inp.pressure_bins, inp.d_m, inp.rho_a)
-        i_lo, i_hi = inp.wall_values(inp.gamma_dot_bins * t_bins, o.wall_bins)
+        if inp.wall_fluidity is None:
+            i_lo, i_hi = inp.wall_values(inp.gamma_dot_bins * t_bins, o.wall_bins)
+        else:  # given wall fluidity: I = g mu t_i with the wall bins' mu and t_i
+            mt_lo, mt_hi = inp.wall_values(inp.mu_bins * t_bins, o.wall_bins)
+            i_lo, i_hi = inp.wall_fluidity[0] * mt_lo, inp.wall_fluidity[1] * mt_hi
         floor = 1e-12
         out = bouzid_speed_profile(
             inp.r, inp.r_lo, inp.r_hi, inp.mu_fn, inp.pressure_fn, float(params["mu_s"]),

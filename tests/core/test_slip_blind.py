@@ -1,0 +1,115 @@
+"""The leave-one-wall-out prediction never sees the predicted wall's kinematics."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from _runfixture import WALLS, make_run
+
+from granlab.core.plugins import Registry, make_plugin_manager
+from granlab.core.runview import open_run
+from granlab.core.slip import SlipOptions, run_slip
+
+N_WALLS = 4
+LEFT_OUT = WALLS[1]
+PARAMS = {"A": 0.6, "b": 1.5, "mu_s": 0.3}
+MODEL_OPTIONS = {"n_nodes": 201, "richardson": False}
+
+
+def _registry() -> Registry:
+    pm = make_plugin_manager(load_entry_points=False, strict=True,
+                             default_plugins=("granlab.plugins.slip",
+                                              "granlab.plugins.rheology"))
+    return Registry(pm)
+
+
+def _nonlocal_run(tmp_path):
+    run_dir = make_run(tmp_path, n_walls=N_WALLS)
+    m = run_dir / "models" / "nonlocal-kk"
+    m.mkdir(parents=True)
+    (m / "fit.json").write_text(json.dumps({"model": "nonlocal-kk", "params": PARAMS,
+                                            "options": MODEL_OPTIONS}))
+    cfg = run_dir / "config.yaml"
+    import yaml
+    config = yaml.safe_load(cfg.read_text())
+    config["models"] = [{"name": "nonlocal-kk", "options": MODEL_OPTIONS}]
+    config["stages"]["fit"] = {"options": {"n_starts": 1, "max_nfev": 60}}
+    cfg.write_text(yaml.safe_dump(config))
+    return run_dir
+
+
+def _scramble_kinematics(run_dir, exp: str, seed: int = 11) -> None:
+    """Noise in place of every number ``exp``'s tracking produced."""
+    rng = np.random.default_rng(seed)
+    d = run_dir / "experiments" / exp
+    vel = pd.read_parquet(d / "velocity_profile.parquet")
+    for col in ("v_theta", "v_sem", "dv2", "gamma_dot", "gamma_dot_sem"):
+        vel[col] = rng.uniform(1e-4, 3e-2, len(vel))
+    vel["n"] = rng.integers(1, 900, len(vel))
+    vel.to_parquet(d / "velocity_profile.parquet", index=False)
+    meas = pd.read_parquet(d / "rheology_measured.parquet")
+    for col in ("I", "I_sem", "theta_T", "theta_T_sem"):
+        meas[col] = rng.uniform(1e-4, 1e-1, len(meas))
+    meas.to_parquet(d / "rheology_measured.parquet", index=False)
+    res = json.loads((d / "results.json").read_text())
+    res["kinematics"]["v_slip_m_s"] *= 3.0
+    (d / "results.json").write_text(json.dumps(res))
+
+
+def _loo(run_dir, **opts) -> tuple[np.ndarray, dict]:
+    result = run_slip(open_run(run_dir), _registry(),
+                      SlipOptions(model="nonlocal-kk", **opts))
+    prof = pd.read_parquet(run_dir / "slip" / "loo_profiles.parquet")
+    g = prof[prof["experiment"] == LEFT_OUT].sort_values("r")
+    assert LEFT_OUT not in result["model"]["skipped_walls"], result["model"]["skipped_walls"]
+    return g["v_loo"].to_numpy(float), result
+
+
+@pytest.mark.slow
+def test_noise_in_the_left_out_walls_kinematics_changes_nothing(tmp_path):
+    clean = _nonlocal_run(tmp_path / "clean")
+    noisy = _nonlocal_run(tmp_path / "noisy")
+    _scramble_kinematics(noisy, LEFT_OUT)
+    v_clean, res = _loo(clean)
+    v_noisy, res_noisy = _loo(noisy)
+    assert np.isfinite(v_clean).all() and (v_clean > 0).any()
+    np.testing.assert_allclose(v_noisy, v_clean, rtol=1e-12, atol=0)
+    given = res["model"]["given"][LEFT_OUT]
+    assert given["params"] == "refitted on the other walls"
+    assert given["kinematics"] == "none of this wall"
+    assert given["g_outer_1_s"] > 0 and given["g_inner_1_s"] > 0
+    assert res_noisy["model"]["given"][LEFT_OUT]["g_outer_1_s"] == given["g_outer_1_s"]
+    # the other walls' predictions do depend on the scrambled wall (it is in their
+    # training set): the test's noise does reach the step
+    walls = {w["experiment"]: w for w in res["walls"]}
+    walls_noisy = {w["experiment"]: w for w in res_noisy["walls"]}
+    assert walls[WALLS[0]]["v_slip_loo"] != walls_noisy[WALLS[0]]["v_slip_loo"]
+
+
+@pytest.mark.slow
+def test_not_blind_uses_the_walls_kinematics(tmp_path):
+    """The check above has teeth: with the wall's own measured fluidity and the
+    parameters fitted on all walls, the same noise changes the prediction."""
+    clean = _nonlocal_run(tmp_path / "clean")
+    noisy = _nonlocal_run(tmp_path / "noisy")
+    _scramble_kinematics(noisy, LEFT_OUT)
+    opts = {"blind": False, "refit_model": False}
+    v_clean, res = _loo(clean, **opts)
+    v_noisy, _ = _loo(noisy, **opts)
+    assert not np.allclose(v_noisy, v_clean, rtol=1e-3)
+    assert res["model"]["given"][LEFT_OUT]["params"] == "fitted on all walls"
+
+
+def test_report_states_what_each_prediction_was_given():
+    from granlab.plugins.report.wall import _given_table
+
+    model = {"name": "nonlocal-kk", "refit": True, "blind": True,
+             "given": {"SO": {"g_inner_1_s": 2.5, "g_outer_1_s": 0.125}}}
+    text = _given_table("fluctuation-log", model)
+    assert "refitted on the other walls" in text and "no kinematics of this wall" in text
+    assert "| SO | 2.5 | 0.125 |" in text.replace("0.1250", "0.125")
+    weak = _given_table("fluctuation-log", {"name": "local", "refit": False, "blind": False})
+    assert "this one included" in weak and "measured γ̇/μ at both walls" in weak
