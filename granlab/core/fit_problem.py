@@ -164,21 +164,29 @@ class FitProblem:
                preds: list[pd.DataFrame] | None = None):
         """Per experiment (v residuals, μ residuals) for ``params``; ``y`` overrides the
         observed (ln v, μ) of each experiment (bootstrap)."""
-        out = []
         preds = self.predictions(params) if preds is None else preds
-        for k, (ob, pred) in enumerate(zip(self.obs, preds)):
-            log_v, mu = (ob.log_v, ob.mu) if y is None else y[k]
-            rv = np.zeros(0)
-            if len(ob.v_idx):
-                vp = pred["v_theta"].to_numpy(float)[ob.v_idx]
-                vp = np.where(np.isfinite(vp) & (vp > ob.v_floor), vp, ob.v_floor)
-                rv = (np.log(vp) - log_v) / ob.sig_log_v
-            rm = np.zeros(0)
-            if len(ob.mu_idx):
-                mp = pred["mu"].to_numpy(float)[ob.mu_idx]
-                rm = np.where(np.isfinite(mp), (mp - mu) / ob.sig_mu, _PENALTY)
-            out.append((rv, rm))
-        return out
+        return [_block(ob, pred, *((ob.log_v, ob.mu) if y is None else y[k]))
+                for k, (ob, pred) in enumerate(zip(self.obs, preds))]
+
+    def experiment_residuals(self, k: int, data: ExperimentProfiles,
+                             params: Mapping[str, float]) -> np.ndarray:
+        """Weighted residuals of experiment ``k``'s observations against the model run
+        on ``data`` (its inputs perturbed, say), finite where the model fails."""
+        ob = self.obs[k]
+        try:
+            with np.errstate(all="ignore"):
+                pred = aligned_prediction(self.model.predict(params, data), data)
+                res = np.concatenate(_block(ob, pred, ob.log_v, ob.mu))
+        except NUMERIC_FAILURES:
+            return np.full(ob.n, _PENALTY)
+        return np.where(np.isfinite(res), res, _PENALTY)
+
+    def groups(self) -> np.ndarray:
+        """(n,) profile of each residual row: 2 e for the speed bins of experiment e,
+        2 e + 1 for its μ bins (rows of a profile contiguous, in radial order)."""
+        return np.concatenate([np.r_[np.full(len(ob.v_idx), 2 * e),
+                                     np.full(len(ob.mu_idx), 2 * e + 1)]
+                               for e, ob in enumerate(self.obs)]).astype(int)
 
     def residuals(self, x: np.ndarray, y: list[tuple] | None = None) -> np.ndarray:
         self.nfev += 1
@@ -189,6 +197,20 @@ class FitProblem:
             return np.full(self.n, _PENALTY)
         res = np.concatenate([np.concatenate(b) for b in blocks])
         return np.where(np.isfinite(res), res, _PENALTY)
+
+
+def _block(ob: _Obs, pred: pd.DataFrame, log_v: np.ndarray, mu: np.ndarray):
+    """(v residuals, μ residuals) of one experiment's observations."""
+    rv = np.zeros(0)
+    if len(ob.v_idx):
+        vp = pred["v_theta"].to_numpy(float)[ob.v_idx]
+        vp = np.where(np.isfinite(vp) & (vp > ob.v_floor), vp, ob.v_floor)
+        rv = (np.log(vp) - log_v) / ob.sig_log_v
+    rm = np.zeros(0)
+    if len(ob.mu_idx):
+        mp = pred["mu"].to_numpy(float)[ob.mu_idx]
+        rm = np.where(np.isfinite(mp), (mp - mu) / ob.sig_mu, _PENALTY)
+    return rv, rm
 
 
 def aligned_prediction(pred: pd.DataFrame, data: ExperimentProfiles) -> pd.DataFrame:

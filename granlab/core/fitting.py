@@ -14,9 +14,11 @@ prediction. Optimiser: scipy ``least_squares`` (trust-region reflective, bounds,
 log-scaled parameters where declared). Goodness of fit: χ² = Σ residual²,
 χ²_red = χ²/(N − k), AIC = χ² + 2k, BIC = χ² + k ln N (Gaussian likelihood with the
 given errors, constants dropped: compare models on the same rows and targets only),
-RMSE of ln v (natural log, unweighted). Confidence intervals: profile likelihood
-(default), residual bootstrap, or Wald; the Δχ² threshold is inflated by χ²_red when
-χ²_red > 1 (``scale_ci_by_chi2``), i.e. errors are rescaled to the observed scatter.
+RMSE of ln v (natural log, unweighted). Confidence intervals: a sandwich covariance
+robust to residuals correlated along r (default, :mod:`granlab.core.fit_sandwich`),
+profile likelihood, residual bootstrap, or Wald; for the last three the Δχ² threshold is
+inflated by χ²_red when χ²_red > 1 (``scale_ci_by_chi2``). ``fit.json`` names the method
+and its details (bandwidth, degrees of freedom) in ``extra.ci``.
 
 Modules: this one holds the options, the result and the driver; the observations, parameter
 space and residuals are in :mod:`granlab.core.fit_problem`, the optimiser and the intervals in
@@ -41,6 +43,14 @@ from scipy.optimize import least_squares
 from .errors import DataError
 from .fit_optimise import intervals, multistart, wald_covariance
 from .fit_problem import NUMERIC_FAILURES, FitProblem, aligned_prediction
+from .fit_sandwich import (
+    effective_dof,
+    hac_bandwidth,
+    input_covariance,
+    input_sensitivity,
+    sandwich_covariance,
+    sandwich_intervals,
+)
 from .options import StageOptions, option
 from .stages import ExperimentProfiles, RheologyModel
 
@@ -48,9 +58,14 @@ from .stages import ExperimentProfiles, RheologyModel
 class FitOptions(StageOptions):
     """Options of the shared fitter (``stages.fit.options``)."""
 
-    ci_method: Literal["profile", "bootstrap", "wald", "none"] = option(
-        "profile", "confidence intervals: profile likelihood, residual bootstrap, or Wald")
+    ci_method: Literal["sandwich", "profile", "bootstrap", "wald", "none"] = option(
+        "sandwich", "confidence intervals: sandwich (HAC covariance for residuals "
+        "correlated along r, bandwidth from their autocorrelation, Student t), profile "
+        "likelihood, residual bootstrap, or Wald (the last three assume independent bins)")
     ci_level: float = option(0.95, "confidence level of the intervals", "", gt=0, lt=1)
+    ci_inputs: bool = option(
+        True, "sandwich: add the parameter covariance from the stated errors of the model "
+        "inputs (mu_sem, pressure_sem, gamma_dot_sem), propagated through the optimum")
     scale_ci_by_chi2: bool = option(
         True, "inflate the interval threshold (and Wald errors) by chi2_red when it exceeds 1")
     n_bootstrap: int = option(200, "bootstrap replicates (ci_method: bootstrap)", "", ge=10)
@@ -245,7 +260,11 @@ def fit_model(model: RheologyModel, data: Sequence[ExperimentProfiles],
         jac = least_squares(prob.residuals, x, bounds=(sp.lo, sp.hi), method="trf",
                             diff_step=1e-6, max_nfev=1).jac
         cov = wald_covariance(jac, scale)
-    ci_x, at_bound = intervals(prob, x, st["chi2"], cov, scale)
+    ci_details: dict[str, Any] = {"method": o.ci_method}
+    if k and o.ci_method == "sandwich":
+        cov, ci_x, at_bound, ci_details = sandwich_fit_intervals(prob, x, jac, o.ci_level)
+    else:
+        ci_x, at_bound = intervals(prob, x, st["chi2"], cov, scale)
     dnat = sp.jac_to_natural(x)
     names = [p.name for p in sp.free]
     stderr = {n: float(math.sqrt(max(cov[j, j], 0.0)) * dnat[j]) for j, n in enumerate(names)}
@@ -254,9 +273,9 @@ def fit_model(model: RheologyModel, data: Sequence[ExperimentProfiles],
     sd = np.sqrt(np.maximum(np.diag(cov), 1e-300)) if k else np.zeros(0)
     corr = {a: {b: float(cov[i, j] / (sd[i] * sd[j])) for j, b in enumerate(names)}
             for i, a in enumerate(names)}
-    extra = {}
+    extra: dict[str, Any] = {"ci": ci_details}
     if hasattr(model, "diagnostics"):
-        extra = dict(model.diagnostics(params, prob.data))
+        extra.update(model.diagnostics(params, prob.data))
     return FitResult(
         model=model.name, version=model.version, targets=tuple(model.targets), params=params,
         stderr=stderr, ci=ci, ci_at_bound=dict(zip(names, at_bound)), fixed=dict(sp.fixed),
@@ -267,6 +286,32 @@ def fit_model(model: RheologyModel, data: Sequence[ExperimentProfiles],
         units={p.name: p.unit for p in model.parameters}, correlation=corr, extra=extra,
         options={"fit": o.model_dump(mode="json"), "model": model.cache_token()},
         predictions=_stack_predictions(prob, st["predictions"]))
+
+
+def sandwich_fit_intervals(prob: FitProblem, x: np.ndarray, jac: np.ndarray, level: float):
+    """(cov, intervals, at-bound flags, details) of the HAC sandwich at the optimum ``x``
+    (optimiser coordinates); intervals are clipped to the parameter bounds (flagged)."""
+    resid = prob.residuals(x)
+    groups = prob.groups()
+    bandwidth, rho = hac_bandwidth(resid, groups)
+    cov_resid = sandwich_covariance(jac, resid, groups, bandwidth)
+    sens = input_sensitivity(prob, prob.space.params(x)) if prob.o.ci_inputs else None
+    cov_in = np.zeros_like(cov_resid) if sens is None else input_covariance(jac, sens)
+    cov = cov_resid + cov_in
+    dof = effective_dof(rho, bandwidth, len(resid), len(x))
+    raw = sandwich_intervals(x, cov, level, dof)
+    lo, hi = prob.space.lo, prob.space.hi
+    ci = [(max(a, lo[j]), min(b, hi[j])) for j, (a, b) in enumerate(raw)]
+    at_bound = [(a <= lo[j], b >= hi[j]) for j, (a, b) in enumerate(raw)]
+    details = {"method": "sandwich", "estimator": "HAC, Bartlett weights, within each "
+               "measured profile", "bandwidth_bins": bandwidth, "dof": dof,
+               "residual_autocorrelation": [float(v) for v in rho],
+               "inputs": "none" if sens is None else
+               f"{sens.shape[1]} input values (mu, P, gamma_dot) at their stated sem",
+               "input_variance_fraction": [
+                   float(cov_in[j, j] / cov[j, j]) if cov[j, j] > 0 else 0.0
+                   for j in range(len(x))]}
+    return cov, ci, at_bound, details
 
 
 def fit_models(models: Sequence[RheologyModel], data: Sequence[ExperimentProfiles],
