@@ -6,16 +6,19 @@ Method (DESIGN.md §5, the paper's "flow profile" paragraph):
    finite difference of the polar angle, ``v = r̄ Δθ / (step Δt)`` (exact for circular
    motion), multiplied by ``experiment.drive_sign`` so the drive sense is positive;
 2. samples binned by their mean radius in concentric rings of ``ring_width_d`` mean
-   diameters from the inner wall: mean ``v_theta``, standard error ``v_sem`` (of the
-   particle speeds, as the paper's error bars, or from the scatter of per-frame ring
-   means with ``sem: frames``), one-component variance ``dv2``;
+   diameters from the inner wall: mean ``v_theta``, one-component variance ``dv2``;
 3. γ̇ = ½(∂v/∂r − v/r) by the spectral derivative of
-   :mod:`granlab.core.kernels.kinematics`, its standard error propagated linearly;
-4. ``v_slip``: mean of the ``slip_bins`` non-empty rings nearest the outer wall; its
-   standard error ``v_slip_sem`` from the scatter of that mean between ``slip_sem_blocks``
-   blocks of consecutive frames (the near-wall speed is correlated over many frames, so
-   the standard error of the particle speeds, kept as ``v_slip_sem_samples``, is far too
-   small: docs/twin.md).
+   :mod:`granlab.core.kernels.kinematics`;
+4. ``v_slip``: mean of the ``slip_bins`` non-empty rings nearest the outer wall;
+5. standard errors (``sem: blocks``, the default): samples of one frame pair and of
+   neighbouring frames are correlated, so ``v_sem``, ``dv2_sem``, ``gamma_dot_sem`` and
+   ``v_slip_sem`` come from a delete-one-block jackknife over blocks of consecutive
+   frames, the block length twice the integrated autocorrelation time of the per-frame
+   ring means (recorded as ``sem_block_frames``, ``autocorrelation_time_frames``);
+   γ̇ and v_slip are recomputed on each replicate, so their errors include the
+   correlation between rings. ``sem: samples`` gives the scatter of the particle
+   speeds instead (the paper's error bars, far too small: docs/twin.md), with γ̇'s
+   error propagated linearly and v_slip's from ``slip_sem_blocks`` blocks.
 
 A table whose ``attrs["geometry_fit"]`` holds a fitted annulus (``centre_px: fit``,
 written by the table readers and the detector) is analysed with that centre and wall
@@ -32,7 +35,14 @@ import pandas as pd
 from .errors import ConfigError, DataError
 from .experiment import Experiment
 from .geometry import ring_edges
-from .kernels.kinematics import azimuthal_velocities, ring_profile, shear_rate
+from .kernels.blocks import autocorrelation_time, block_length, frame_blocks, jackknife_sem
+from .kernels.kinematics import (
+    azimuthal_velocities,
+    frame_ring_means,
+    ring_block_replicates,
+    ring_profile,
+    shear_rate,
+)
 from .options import StageOptions, option
 from .schemas import validate_table
 
@@ -50,9 +60,15 @@ class KinematicsOptions(StageOptions):
     gamma_smoothing_bins: float = option(
         0.5, "Gaussian low-pass of the spectral derivative (standard deviation)",
         unit="bins", ge=0)
-    sem: Literal["samples", "frames"] = option(
-        "samples", "standard error of v from all particle speeds of a ring ('samples', the "
-        "paper's error bars) or from the scatter of per-frame-pair ring means ('frames')")
+    sem: Literal["blocks", "samples", "frames"] = option(
+        "blocks", "standard errors of v, dv2, gamma_dot and v_slip: 'blocks' (delete-one-"
+        "block jackknife over blocks of consecutive frames, block length from the measured "
+        "autocorrelation time), 'samples' (scatter of all particle speeds of a ring, the "
+        "paper's error bars; ignores correlation) or 'frames' (scatter of per-frame-pair "
+        "ring means)")
+    sem_min_blocks: int = option(
+        10, "sem 'blocks': the block length is capped so that at least this many blocks "
+        "remain", ge=2)
     min_samples: int = option(2, "rings with fewer velocity samples are reported empty",
                               ge=1)
     slip_sem_blocks: int = option(
@@ -161,11 +177,49 @@ def velocity_profile(trajectories: pd.DataFrame, experiment: Experiment,
         "dv2": np.where(empty, np.nan, st["var"]), "gamma_dot": gd, "gamma_dot_sem": gs,
         "n": st["n"], "r_mean": st["r_mean"],
     })
+    block_info: dict[str, Any] = {}
+    if opts.sem == "blocks":
+        prof, block_info = _block_errors(r_mid, v, f0, edges, prof, opts)
     prof = validate_table(prof, "velocity_profile", stage="kinematics")
     summary = _summary(prof, opts, exp, width, len(v), fit)
-    summary.update(_slip_sem_blocks(r_mid, v, f0, edges, prof, opts,
-                                    summary["v_slip_sem_m_s"]))
+    if block_info:
+        summary.update(block_info)
+    else:
+        summary.update(_slip_sem_blocks(r_mid, v, f0, edges, prof, opts,
+                                        summary["v_slip_sem_m_s"]))
     return prof, summary
+
+
+def _block_errors(r_mid, v, f0, edges, prof: pd.DataFrame, opts: KinematicsOptions
+                  ) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Block-jackknife standard errors of v, dv2, gamma_dot and v_slip (see
+    :mod:`granlab.core.kernels.blocks`); the profile with them, and the block details."""
+    series = frame_ring_means(r_mid, v, edges, f0)
+    tau, _ = autocorrelation_time(series)
+    n_frames = series.shape[0]
+    length = block_length(tau, n_frames, opts.sem_min_blocks)
+    block, n_blocks = frame_blocks(f0, length)
+    info: dict[str, Any] = {"sem_method": "block jackknife", "sem_block_frames": length,
+                            "sem_blocks": n_blocks, "autocorrelation_time_frames": tau,
+                            "v_slip_sem_samples_m_s": float("nan")}
+    if n_blocks < 2:
+        info["sem_method"] = "samples (fewer than 2 blocks of frames)"
+        return prof.assign(dv2_sem=np.nan), info
+    rep = ring_block_replicates(r_mid, v, edges, block, n_blocks)
+    empty = ~np.isfinite(prof["v_theta"].to_numpy(float))
+    mean = np.where(empty[None, :], np.nan, rep["mean"])
+    centres, width = prof["r"].to_numpy(float), float(edges[1] - edges[0])
+    gd = np.array([shear_rate(m, centres, width, None, opts.gamma_smoothing_bins)[0]
+                   for m in mean])
+    ok = np.flatnonzero(~empty)[-opts.slip_bins:]
+    slips = np.nanmean(mean[:, ok], axis=1) if len(ok) else np.full(n_blocks, np.nan)
+    info["v_slip_sem_samples_m_s"] = float(np.sqrt(np.nansum(
+        prof["v_sem"].to_numpy(float)[ok] ** 2)) / max(len(ok), 1))
+    info["v_slip_sem_m_s"] = float(jackknife_sem(slips))
+    info["v_slip_sem_blocks"] = n_blocks
+    out = prof.assign(v_sem=jackknife_sem(mean), gamma_dot_sem=jackknife_sem(gd),
+                      dv2_sem=np.where(empty, np.nan, jackknife_sem(rep["var"])))
+    return out, info
 
 
 def _slip_sem_blocks(r_mid, v, f0, edges, prof: pd.DataFrame, opts: KinematicsOptions,

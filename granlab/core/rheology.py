@@ -45,7 +45,9 @@ class RheologyOptions(StageOptions):
         None, "alternative to the torque: stress ratio tau/P at the inner wall, with "
         "assume_stress", "", gt=0)
     stress_error: Literal["sem", "std"] = option(
-        "sem", "error of tau and P: std/sqrt(n_frames) ('sem') or the std over frames")
+        "sem", "error of tau and P: the stress profile's standard errors tau_sem, "
+        "pressure_sem (block jackknife over frames + force errors; std/sqrt(n_frames) when "
+        "absent) ('sem') or the std over frames")
 
 
 def measure_rheology(
@@ -95,7 +97,8 @@ def measure_rheology(
         i_sem = t_inert * np.sqrt(gd_sem**2 + (0.5 * gd * p_sem / p) ** 2)
         dv2 = vel["dv2"].to_numpy()
         n = vel["n"].to_numpy().astype(float)
-        dv2_sem = np.where(n > 1, np.abs(dv2) * np.sqrt(2.0 / np.maximum(n - 1, 1)), np.nan)
+        dv2_sem = (vel["dv2_sem"].to_numpy(float) if "dv2_sem" in vel.columns else  # blocks
+                   np.where(n > 1, np.abs(dv2) * np.sqrt(2.0 / np.maximum(n - 1, 1)), np.nan))
         theta = rho_a * dv2 / (options.D * p)
         theta_sem = np.sqrt((rho_a * dv2_sem / (options.D * p)) ** 2 + (theta * p_sem / p) ** 2)
     out = pd.DataFrame({
@@ -137,10 +140,14 @@ def _stress_on_bins(stress: pd.DataFrame, r: np.ndarray, options: RheologyOption
         out = np.interp(r, rs, values)
         return np.where(inside, out, np.nan)
 
-    return (np.abs(on_bins(st["tau"].to_numpy())),
-            on_bins(np.nan_to_num(st["tau_std"].to_numpy()) / div),
-            on_bins(st["pressure"].to_numpy()),
-            on_bins(np.nan_to_num(st["pressure_std"].to_numpy()) / div))
+    def err(name):  # block-jackknife (+ force) errors of the coarse-grainer if given
+        if options.stress_error == "sem" and f"{name}_sem" in st.columns and np.isfinite(
+                st[f"{name}_sem"].to_numpy(float)).any():
+            return on_bins(np.nan_to_num(st[f"{name}_sem"].to_numpy(float)))
+        return on_bins(np.nan_to_num(st[f"{name}_std"].to_numpy()) / div)
+
+    return (np.abs(on_bins(st["tau"].to_numpy())), err("tau"),
+            on_bins(st["pressure"].to_numpy()), err("pressure"))
 
 
 def _assumed_stress(r: np.ndarray, experiment: Experiment, options: RheologyOptions):

@@ -3,7 +3,9 @@
 - :func:`azimuthal_velocities` — finite-difference azimuthal speed of tracked disks;
 - :func:`ring_profile` — ring means, standard errors, variances;
 - :func:`spectral_derivative_matrix` / :func:`shear_rate` — γ̇ = ½(∂v/∂r − v/r) by a
-  Fourier derivative with its propagated standard error.
+  Fourier derivative with its propagated standard error;
+- :func:`frame_ring_means` / :func:`ring_block_replicates` — per-frame ring means (for
+  the autocorrelation time) and delete-one-block ring statistics (block jackknife).
 
 Spectral derivative on a non-periodic profile: the straight line through the two end
 values is removed (its slope is added back exactly), the remainder — zero at both
@@ -187,3 +189,62 @@ def shear_rate(
     gd[sl][bad] = np.nan
     gs[sl][bad] = np.nan
     return gd, gs
+
+
+def _ring_index(r_m: np.ndarray, edges_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    nb = len(edges_m) - 1
+    idx = np.searchsorted(edges_m, r_m, side="right") - 1
+    return idx, (idx >= 0) & (idx < nb)
+
+
+def frame_ring_means(r_m: np.ndarray, v: np.ndarray, edges_m: np.ndarray,
+                     frames: np.ndarray) -> np.ndarray:
+    """(T, B) mean of the samples of each distinct frame (rows, in frame order) in each
+    ring; NaN where a frame has no sample in a ring."""
+    nb = len(edges_m) - 1
+    idx, ok = _ring_index(r_m, edges_m)
+    uf, fi = np.unique(np.asarray(frames)[ok], return_inverse=True)
+    cell = fi * nb + idx[ok]
+    cn = np.bincount(cell, minlength=len(uf) * nb).reshape(len(uf), nb)
+    cs = np.bincount(cell, np.asarray(v, float)[ok], len(uf) * nb).reshape(len(uf), nb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cn > 0, cs / np.maximum(cn, 1), np.nan)
+
+
+def ring_block_replicates(r_m: np.ndarray, v: np.ndarray, edges_m: np.ndarray,
+                          block: np.ndarray, n_blocks: int) -> dict[str, np.ndarray]:
+    """Ring means and variances with each block of frames left out in turn.
+
+    Parameters
+    ----------
+    r_m, v : (M,) sample radius (m) and value
+    edges_m : (B+1,) ring edges, m
+    block : (M,) block index (0..n_blocks-1) of each sample
+    n_blocks : G
+
+    Returns
+    -------
+    dict of (G, B) arrays: ``mean``, ``var`` (ddof 1), ``n`` of the samples outside
+    block g; NaN where fewer than 2 samples remain.
+    """
+    nb = len(edges_m) - 1
+    idx, ok = _ring_index(r_m, edges_m)
+    idx, vv, bb = idx[ok], np.asarray(v, float)[ok], np.asarray(block)[ok]
+    n_all = np.bincount(idx, minlength=nb).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        centre = np.bincount(idx, vv, nb) / n_all
+    dev = vv - np.nan_to_num(centre)[idx]  # centred per ring: no cancellation below
+    cell = bb * nb + idx
+    size = n_blocks * nb
+    cn = np.bincount(cell, minlength=size).reshape(n_blocks, nb).astype(float)
+    cs = np.bincount(cell, dev, size).reshape(n_blocks, nb)
+    cq = np.bincount(cell, dev * dev, size).reshape(n_blocks, nb)
+    n = n_all[None, :] - cn
+    s = cs.sum(axis=0)[None, :] - cs
+    q = cq.sum(axis=0)[None, :] - cq
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_dev = s / n
+        var = (q - n * mean_dev**2) / (n - 1)
+        mean = np.nan_to_num(centre)[None, :] + mean_dev
+    bad = n < 2
+    return {"mean": np.where(bad, np.nan, mean), "var": np.where(bad, np.nan, var), "n": n}

@@ -10,6 +10,8 @@ from granlab.core.experiment import Experiment
 from granlab.core.geometry import ring_edges
 from granlab.core.schemas import validate_table
 
+from .errors import block_sems, force_sems
+
 COMPONENTS = ("sigma_rr", "sigma_tt", "sigma_rt")
 
 
@@ -94,8 +96,12 @@ def time_average(rows: pd.DataFrame, experiment: Experiment, near_wall_m: float,
 
     ``tau = |<sigma_rt>|`` (the sign-preserving mean, then its magnitude), ``tau_std`` the
     std of sigma_rt over frames; ``pressure`` the mean of (σ_rr + σ_θθ)/2. Extra columns:
-    the mean polar components, their stds, standard errors and ``near_wall`` (bins within
-    ``near_wall_m`` of a wall). One frame gives std 0.
+    the mean polar components, their stds, ``near_wall`` (bins within ``near_wall_m`` of
+    a wall) and the standard errors ``tau_sem``, ``pressure_sem`` (block jackknife over
+    frames and, when the rows carry force-error variances, the force errors, in
+    quadrature; both parts kept as ``*_sem_frames``, ``*_sem_forces``; block details in
+    the constant columns ``sem_block_frames``, ``autocorrelation_time_frames`` ...,
+    see :mod:`.errors`). One frame gives std 0.
     """
     if rows is None or not len(rows):
         raise DataError("no per-frame stress rows to average", stage=stage, plugin=plugin)
@@ -110,9 +116,15 @@ def time_average(rows: pd.DataFrame, experiment: Experiment, near_wall_m: float,
     out["tau_std"] = std["sigma_rt"]
     out["pressure_std"] = std["pressure"]
     out["n_frames"] = n.astype(np.int64)
-    root_n = np.sqrt(n.to_numpy(float))
-    out["tau_sem"] = out["tau_std"] / root_n
-    out["pressure_sem"] = out["pressure_std"] / root_n
+    sems, info = block_sems(rows)
+    forces = force_sems(rows)
+    for name in ("tau", "pressure"):
+        frame_part = sems[name]
+        out[f"{name}_sem_frames"] = frame_part
+        f = forces[name]
+        out[f"{name}_sem_forces"] = np.nan if f is None else f
+        both = frame_part if f is None else np.sqrt(frame_part**2 + np.nan_to_num(f) ** 2)
+        out[f"{name}_sem"] = both
     for c in cols:
         if c != "pressure":
             out[c] = mean[c]
@@ -121,5 +133,7 @@ def time_average(rows: pd.DataFrame, experiment: Experiment, near_wall_m: float,
     r = out["r"].to_numpy()
     out["near_wall"] = (r - geo.inner_radius_m < near_wall_m) | (
         geo.outer_radius_m - r < near_wall_m)
+    for key, value in info.items():  # constant columns: they survive the parquet file
+        out[key] = value
     return validate_table(out.reset_index(drop=True), "stress_profile", stage=stage,
                           plugin=plugin)

@@ -12,6 +12,7 @@ from granlab.core.stages import CoarseGrainer, FrameData, StageContext
 
 from . import kernels as K
 from .common import annulus_bins, contact_vectors, frame_rows, time_average
+from .errors import with_force_variance
 
 
 class RingVirialOptions(StageOptions):
@@ -20,6 +21,9 @@ class RingVirialOptions(StageOptions):
         "area", "area: sum of disk virials / ring area (continuum stress, comparable with "
         "weinhart); disk: mean of per-disk stresses sum(l⊗f)/A_disk (larger by ~1/phi)")
     converged_only: bool = option(False, "use only contacts whose disk fit converged")
+    force_error_draws: int = option(
+        8, "draws of the contact forces from their standard errors (f_n_sem, f_t_sem) "
+        "per frame, for the force part of tau_sem and pressure_sem; 0: off", ge=0)
 
 
 def _disks_per_ring(cv, particles, frames, pos, ring, edges) -> np.ndarray:
@@ -80,8 +84,13 @@ class RingVirialCoarseGrainer(CoarseGrainer):
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
         contacts = frame.tables.get("contacts")
-        rows = ring_virial_frames(contacts, frame.tables.get("trajectories"), ctx.experiment,
-                                  self.options)
+        traj = frame.tables.get("trajectories")
+        rows = ring_virial_frames(contacts, traj, ctx.experiment, self.options)
+        if len(rows):
+            rows = with_force_variance(
+                rows, contacts, lambda c: ring_virial_frames(c, traj, ctx.experiment,
+                                                             self.options),
+                self.options.force_error_draws, frame.frame)
         if not len(rows):
             _, r_c = annulus_bins(ctx.experiment, self.options.bin_width_d)
             zero = {k: np.zeros((1, len(r_c))) for k in

@@ -18,6 +18,7 @@ from granlab.core.stages import CoarseGrainer, FrameData, StageContext
 
 from . import kernels as K
 from .common import annulus_bins, contact_vectors, frame_rows, time_average
+from .errors import with_force_variance
 
 
 class WeinhartOptions(StageOptions):
@@ -39,6 +40,9 @@ class WeinhartOptions(StageOptions):
         True, "add sum m v'v' phi when trajectories carry velocities vx, vy (m/s)")
     converged_only: bool = option(
         False, "use only contacts whose disk fit converged (default: all contacts)")
+    force_error_draws: int = option(
+        8, "draws of the contact forces from their standard errors (f_n_sem, f_t_sem) "
+        "per frame, for the force part of tau_sem and pressure_sem; 0: off", ge=0)
 
 
 def _kinetic_deposits(traj: pd.DataFrame, experiment: Experiment, edges: np.ndarray,
@@ -135,8 +139,13 @@ class WeinhartCoarseGrainer(CoarseGrainer):
         traj = frame.tables.get("trajectories")
         if contacts is not None and not len(contacts):
             contacts = contacts.assign(frame=pd.Series([], dtype=np.int64))
-        rows = coarse_grain_frames(contacts, traj, ctx.experiment, self.options,
-                                   self._table(ctx.experiment))
+        table = self._table(ctx.experiment)
+        rows = coarse_grain_frames(contacts, traj, ctx.experiment, self.options, table)
+        if len(rows):
+            rows = with_force_variance(
+                rows, contacts, lambda c: coarse_grain_frames(c, traj, ctx.experiment,
+                                                              self.options, table),
+                self.options.force_error_draws, frame.frame)
         if not len(rows):  # a frame without any contact: zero contact stress
             _, r_c = annulus_bins(ctx.experiment, self.options.bin_width_d)
             zero = {k: np.zeros((1, len(r_c))) for k in (
