@@ -7,7 +7,10 @@ all frames. Streamed: each frame gives per-ring sums (count, Σ I, Σ I²), merg
 addition, so the image stack is never held in memory. See docs/stages/fluctuations.md.
 
 Uncertainty: the sums are kept per block of ``sem_block_frames`` consecutive frames;
-``conclude`` splits the blocks into ``sem_groups`` contiguous groups and adds, per ring,
+``conclude`` splits the blocks into at most ``sem_groups`` contiguous groups, fewer when
+the per-block F stays correlated longer than a group (each group spans at least twice
+the measured autocorrelation time; recorded in the constant columns
+``sem_autocorrelation_time_frames``, ``sem_group_frames``), and adds, per ring,
 the delete-one-group jackknife replicates of F and F_norm (``F_jk<g>``, ``F_norm_jk<g>``)
 and their standard errors (``F_sem``, ``F_norm_sem``). :func:`fluctuation_fit` refits the
 line on every replicate, so ``mae_sem`` carries the correlations between rings (a common
@@ -26,6 +29,7 @@ import pandas as pd
 from .errors import ConfigError, DataError
 from .experiment import Experiment
 from .geometry import cell_to_px, ring_edges
+from .kernels import blocks as KB
 from .kernels import fluctuations as KF
 from .options import StageOptions, option, validate_options
 from .schemas import validate_table
@@ -167,18 +171,46 @@ class FluctuationStage(PerFrameStage):
             fbar = m["sum_fstd"].to_numpy(float) / nf
             fsd = np.sqrt(np.maximum(m["sum_fstd2"].to_numpy(float) / nf - fbar**2, 0.0))
         F, mean_all = _f_of_sums(n, s1, s2)
-        reps = _jackknife(blocks, m["ring"].to_numpy(), n, s1, s2, self.options.sem_groups)
+        groups, sem_info = _groups_from_autocorrelation(blocks, m["ring"].to_numpy(),
+                                                        self.options)
+        reps = _jackknife(blocks, m["ring"].to_numpy(), n, s1, s2, groups)
         out = pd.DataFrame({
             "dr": m["dr"].to_numpy(float), "F": F, "F_norm": F / mean_all,
             "n_pixels": np.rint(n / np.maximum(nf, 1)).astype(np.int64),
             "r": m["r"].to_numpy(float), "mean_intensity": s1 / np.maximum(n, 1),
             "mean_particle_intensity": mean_all, "F_frame_mean": fbar, "F_frame_std": fsd,
             "n_frames": nf.astype(np.int64)})
+        for key, value in sem_info.items():  # constant columns: kept in the parquet file
+            out[key] = value
         for col, r in (("F", reps[0]), ("F_norm", reps[1])):
             out[f"{col}_sem"] = _jk_sem(r) if len(r) else np.nan
             for g, rep in enumerate(r):
                 out[f"{col}_jk{g}"] = rep
         return validate_table(out, "fluctuation_profile", stage="fluctuations")
+
+
+def _groups_from_autocorrelation(blocks: pd.DataFrame, rings: np.ndarray,
+                                 opt: FluctuationOptions) -> tuple[int, dict[str, Any]]:
+    """Jackknife groups: at most ``sem_groups``, fewer when the per-block F of the rings
+    stays correlated longer than a group (autocorrelation time τ above 1.5 blocks: each
+    group spans at least 2τ); the time and the group length recorded."""
+    ids = np.unique(blocks["block"].to_numpy())
+    pos = np.searchsorted(rings, blocks["ring"].to_numpy())
+    row = np.searchsorted(ids, blocks["block"].to_numpy())
+    shape = (ids.size, rings.size)
+    sums = [np.zeros(shape) for _ in range(3)]
+    for arr, col in zip(sums, ("count", "sum", "sumsq")):
+        np.add.at(arr, (row, pos), blocks[col].to_numpy(float))
+    f_block, _ = _f_of_sums(*sums)
+    tau_blocks, _ = KB.autocorrelation_time(f_block) if ids.size > 3 else (1.0, None)
+    # blocks correlated over more than ~1.5 blocks: groups of at least 2τ blocks
+    need = int(np.ceil(2.0 * tau_blocks)) if tau_blocks > 1.5 else 1
+    groups = int(max(2, min(opt.sem_groups, ids.size // need))) if ids.size >= 2 else 1
+    groups = min(groups, opt.sem_groups)
+    frames_per_group = ids.size * opt.sem_block_frames / max(groups, 1)
+    return groups, {"sem_autocorrelation_time_frames": float(tau_blocks
+                                                             * opt.sem_block_frames),
+                    "sem_group_frames": float(frames_per_group), "sem_groups_used": groups}
 
 
 def _f_of_sums(n: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> tuple[np.ndarray, float]:

@@ -290,3 +290,35 @@ def test_mae_noise_is_the_mae_of_noise_alone():
     assert 0.6 < ratio < 1.6
     bare = profs[0][["dr", "F", "F_norm", "n_pixels"]]
     assert fluctuation_fit(bare, exp, opt)["mae_sem"] is None
+
+
+def _block_sums(sigma_t: np.ndarray, rings: int = 6) -> pd.DataFrame:
+    """Ring sums per block whose F (pixel std) follows ``sigma_t`` block by block."""
+    n = 1000.0
+    rows = []
+    for b, s in enumerate(sigma_t):
+        for k in range(rings):
+            rows.append({"block": b, "ring": k, "count": n, "sum": 0.5 * n,
+                         "sumsq": n * 0.25 + (n - 1) * s**2})
+    return pd.DataFrame(rows)
+
+
+def test_jackknife_groups_follow_the_autocorrelation_time():
+    """Correlated blocks (AR(1), φ = 0.9: τ = 19 blocks) get longer, fewer groups
+    (200 blocks // 2τ = 5); independent blocks keep the 8 groups."""
+    from granlab.core.fluctuations import _groups_from_autocorrelation
+
+    rng = np.random.default_rng(4)
+    x = np.empty(200)
+    x[0] = 0.0
+    for t in range(1, 200):
+        x[t] = 0.9 * x[t - 1] + np.sqrt(1 - 0.81) * rng.standard_normal()
+    opt = FluctuationOptions(sem_block_frames=5)
+    groups, info = _groups_from_autocorrelation(_block_sums(0.1 + 0.01 * x), np.arange(6),
+                                                opt)
+    assert 3 <= groups <= 6 and info["sem_groups_used"] == groups
+    assert info["sem_autocorrelation_time_frames"] > 5 * 8
+    assert info["sem_group_frames"] == pytest.approx(200 * 5 / groups)
+    white, info_w = _groups_from_autocorrelation(
+        _block_sums(0.1 + 0.01 * rng.standard_normal(200)), np.arange(6), opt)
+    assert white == 8 and info_w["sem_autocorrelation_time_frames"] < 1.5 * 5

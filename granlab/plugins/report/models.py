@@ -18,6 +18,12 @@ from granlab.core.stages import ReportSection
 from .common import LINESTYLES, arr, color, column, diameter, figure, md_table, positive
 from .fits import comparison_matrix, model_stats, param_rows, predictions_by_experiment
 
+_SANDWICH_NOTE = (
+    "Sandwich intervals: a covariance robust to errors correlated along r (HAC within each "
+    "measured profile, bandwidth from the residual autocorrelation) plus the stated errors "
+    "of μ, P and γ̇ propagated through the fit, Student t; their coverage is measured on "
+    "synthetic walls with correlated noise (benchmarks/bench_coverage.py).")
+
 
 class ModelsSection(ReportSection):
     """Every model against the measured speed and μ(I); parameters and comparison."""
@@ -127,6 +133,7 @@ class ModelsSection(ReportSection):
         parts = [f"### Parameters with confidence intervals{ci}",
                  md_table(["model", "parameter", "value", "CI low", "CI high", "unit", "note"],
                           prow),
+                 *([_SANDWICH_NOTE] if "sandwich" in methods else []),
                  "### Fit statistics (all walls together)",
                  "ΔAIC and Akaike weights compare models fitted to the same targets: "
                  + "; ".join(f"{g}: {', '.join(ms)}" for g, ms in
