@@ -294,10 +294,17 @@ def sandwich_fit_intervals(prob: FitProblem, x: np.ndarray, jac: np.ndarray, lev
     resid = prob.residuals(x)
     groups = prob.groups()
     bandwidth, rho = hac_bandwidth(resid, groups)
-    cov_resid = sandwich_covariance(jac, resid, groups, bandwidth)
+    norms = np.linalg.norm(jac, axis=0)
+    ident = norms > 1e-10 * max(float(norms.max()), 1e-300)  # the data move the residuals
+    k = len(x)
+    cov_resid, cov_in = np.zeros((k, k)), np.zeros((k, k))
+    cov_resid[np.ix_(ident, ident)] = sandwich_covariance(jac[:, ident], resid, groups,
+                                                          bandwidth)
     sens = input_sensitivity(prob, prob.space.params(x)) if prob.o.ci_inputs else None
-    cov_in = np.zeros_like(cov_resid) if sens is None else input_covariance(jac, sens)
+    if sens is not None:
+        cov_in[np.ix_(ident, ident)] = input_covariance(jac[:, ident], sens)
     cov = cov_resid + cov_in
+    cov[~ident, ~ident] = np.inf  # not determined by the data: the whole bounds
     dof = effective_dof(rho, bandwidth, len(resid), len(x))
     raw = sandwich_intervals(x, cov, level, dof)
     lo, hi = prob.space.lo, prob.space.hi
@@ -309,7 +316,7 @@ def sandwich_fit_intervals(prob: FitProblem, x: np.ndarray, jac: np.ndarray, lev
                "inputs": "none" if sens is None else
                f"{sens.shape[1]} input values (mu, P, gamma_dot) at their stated sem",
                "input_variance_fraction": [
-                   float(cov_in[j, j] / cov[j, j]) if cov[j, j] > 0 else 0.0
+                   float(cov_in[j, j] / cov[j, j]) if 0 < cov[j, j] < np.inf else 0.0
                    for j in range(len(x))]}
     return cov, ci, at_bound, details
 

@@ -183,10 +183,37 @@ def _curve(predictor, fitted, table: pd.DataFrame, n: int) -> dict[str, list] | 
             "v_slip_lo": p["v_slip_lo"].tolist(), "v_slip_hi": p["v_slip_hi"].tolist()}
 
 
+def rank_correlation(x: np.ndarray, y: np.ndarray, n_boot: int = 2000, level: float = 0.95,
+                     seed: int = 0) -> dict[str, Any]:
+    """Spearman's ρ of x and y and a percentile bootstrap interval (walls resampled with
+    replacement; resamples with a constant column are skipped)."""
+    from scipy.stats import spearmanr
+
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    if x.size < 3:
+        return {"rho": None, "ci": None, "n": int(x.size)}
+    rho = float(spearmanr(x, y).statistic)
+    rng = np.random.default_rng(seed)
+    reps = []
+    for _ in range(n_boot):
+        i = rng.integers(0, x.size, x.size)
+        if np.ptp(x[i]) > 0 and np.ptp(y[i]) > 0:
+            reps.append(spearmanr(x[i], y[i]).statistic)
+    q = 100 * np.array([(1 - level) / 2, (1 + level) / 2])
+    ci = [float(v) for v in np.percentile(reps, q)] if len(reps) > 10 else None
+    return {"rho": rho, "ci": ci, "n": int(x.size), "level": level}
+
+
 def summarize(per_wall: pd.DataFrame) -> dict[str, Any]:
-    """Summary numbers of the LOO validation (the targets of issue 8)."""
+    """Summary numbers of the LOO validation (the targets of issue 8), and how well the
+    fluctuation observable orders the walls' slip (Spearman ρ with a bootstrap
+    interval, ``spearman_mae_v_slip``)."""
     out: dict[str, Any] = {"n_walls": int(len(per_wall)), "slip_factor_target": SLIP_FACTOR,
                            "rmse_factor_target": RMSE_FACTOR}
+    if {"mae", "v_slip"} <= set(per_wall.columns):
+        out["spearman_mae_v_slip"] = rank_correlation(per_wall["mae"], per_wall["v_slip"])
     if "v_slip_loo" in per_wall:
         f = per_wall["slip_factor"].to_numpy(float)
         out.update(

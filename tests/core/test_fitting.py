@@ -74,7 +74,7 @@ def _decay_data(seed=0, amp=0.02, lam=3.0, noise=0.03, n_exp=3):
 
 def test_shared_parameters_recovered_with_profile_intervals():
     data = _decay_data()
-    res = fit_model(ExpDecay(), data, FitOptions(log_v_floor=0.0))
+    res = fit_model(ExpDecay(), data, FitOptions(log_v_floor=0.0, ci_method="profile"))
     assert res.success and res.k == 2 and res.N == 54
     assert abs(res.params["amp"] / 0.02 - 1) < 0.05 and abs(res.params["lam"] / 3 - 1) < 0.05
     for name, truth in (("amp", 0.02), ("lam", 3.0)):
@@ -88,7 +88,7 @@ def test_shared_parameters_recovered_with_profile_intervals():
 
 def test_profile_interval_matches_wald_for_a_nearly_linear_problem():
     data = _decay_data(seed=4, noise=0.01)
-    prof = fit_model(ExpDecay(), data, FitOptions(log_v_floor=0.0))
+    prof = fit_model(ExpDecay(), data, FitOptions(log_v_floor=0.0, ci_method="profile"))
     wald = fit_model(ExpDecay(), data, FitOptions(log_v_floor=0.0, ci_method="wald"))
     for name in ("lam",):
         w = wald.ci[name][1] - wald.ci[name][0]

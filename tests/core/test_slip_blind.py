@@ -113,3 +113,15 @@ def test_report_states_what_each_prediction_was_given():
     assert "| SO | 2.5 | 0.125 |" in text.replace("0.1250", "0.125")
     weak = _given_table("fluctuation-log", {"name": "local", "refit": False, "blind": False})
     assert "this one included" in weak and "measured γ̇/μ at both walls" in weak
+
+
+def test_spearman_with_bootstrap_interval():
+    from granlab.core.slip import rank_correlation
+
+    x = np.array([0.08, 0.06, 0.045, 0.02, 0.012, 0.007])
+    r = rank_correlation(x, -np.log(x))
+    assert r["rho"] == pytest.approx(-1.0) and r["n"] == 6
+    assert r["ci"][1] == pytest.approx(-1.0) and r["ci"][0] <= -0.5
+    mixed = rank_correlation(x, np.array([1.0, 3.0, 2.0, 6.0, 4.0, 5.0]))
+    assert -1 < mixed["rho"] < 0 and mixed["ci"][0] < mixed["rho"] < mixed["ci"][1]
+    assert rank_correlation(x[:2], x[:2])["rho"] is None

@@ -42,7 +42,7 @@ def test_six_wall_recovery_within_5_percent_and_intervals_cover(kk_fit):
         assert abs(value / truth - 1) < 0.05, (name, value)
         assert lo < truth < hi, (name, lo, hi)
         assert hi - lo < 0.2 * truth  # informative, not just wide
-    assert kk_fit.ci_method == "profile"
+    assert kk_fit.ci_method == "sandwich"
 
 
 def test_predictions_at_truth_reproduce_the_noise_free_profiles(walls):

@@ -254,6 +254,14 @@ class SlipSection(ReportSection):
                          f"interval level): **{s['n_loo_identified']} of {s['n_walls']}**"
                          f"{on_all}; a fit whose slope does not differ from zero predicts "
                          "by extrapolating a slope its walls do not determine.")
+        rank = s.get("spearman_mae_v_slip") or {}
+        if rank.get("rho") is not None:
+            ci = rank.get("ci")
+            ci_text = f", {fmt(100 * rank.get('level', 0.95))} % bootstrap interval " \
+                f"{fmt(ci[0])} to {fmt(ci[1])}" if ci else ""
+            parts.append(f"- Does the MAE order the walls' slip? Spearman ρ(MAE, v_slip) = "
+                         f"**{fmt(rank['rho'])}** over {rank['n']} walls{ci_text} (walls "
+                         "resampled).")
         if "n_rmse_within_factor" in s:
             parts.append(f"- Model `{model}` with the predicted slip: RMSE of ln v within "
                          f"{fmt(s.get('rmse_factor_target'))}× the measured-slip RMSE for "
