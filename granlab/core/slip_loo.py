@@ -151,8 +151,10 @@ def _wall_prediction(ctx: dict[str, Any], exp: str) -> tuple[pd.DataFrame, dict]
     given["loo_params"] = p
     vel = d_ref.velocity.sort_values("r")
     r = vel["r"].to_numpy(float)
-    v_loo = _on_radii(predict_profile(model, p, d_loo), r)
-    v_ref = _on_radii(predict_profile(model, p, d_ref), r)
+    v_loo = _on_radii(_speed_prediction(model, p, d_loo, "from this wall's stresses and "
+                                        "the other walls' boundary values"), r)
+    v_ref = _on_radii(_speed_prediction(model, p, d_ref, "with the measured boundary "
+                                        "values"), r)
     rows = pd.DataFrame({
         "experiment": exp, "dr": vel["dr"].to_numpy(float), "r": r,
         "v_measured": vel["v_theta"].to_numpy(float),
@@ -160,6 +162,16 @@ def _wall_prediction(ctx: dict[str, Any], exp: str) -> tuple[pd.DataFrame, dict]
         "v_loo": v_loo, "v_ref": v_ref,
     })
     return rows, given
+
+
+def _speed_prediction(model: Any, params: Mapping[str, float], data: ExperimentProfiles,
+                      what: str) -> pd.DataFrame:
+    pred = predict_profile(model, params, data)
+    if "v_theta" not in pred.columns:
+        name = getattr(model, "name", None)
+        raise DataError(f"model {name!r} predicts no speed {what}", stage="slip",
+                        plugin=name)
+    return pred
 
 
 def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any,

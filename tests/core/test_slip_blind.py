@@ -125,3 +125,26 @@ def test_spearman_with_bootstrap_interval():
     mixed = rank_correlation(x, np.array([1.0, 3.0, 2.0, 6.0, 4.0, 5.0]))
     assert -1 < mixed["rho"] < 0 and mixed["ci"][0] < mixed["rho"] < mixed["ci"][1]
     assert rank_correlation(x[:2], x[:2])["rho"] is None
+
+
+def test_model_that_needs_the_walls_kinematics_is_skipped(tmp_path):
+    """kim-kamrin predicts v from the measured I and θ: blind, it has no speed for the
+    left-out wall, and the wall is skipped with the reason instead of failing the step."""
+    from granlab.core.slip_blind import blind_profiles
+    from granlab.core.slip_loo import experiment_data
+    from granlab.plugins.rheology.models import KimKamrin
+
+    run = open_run(make_run(tmp_path, n_walls=4))
+    data = experiment_data(run, WALLS[0], 1e-3)
+    blind = blind_profiles(data, None)
+    assert blind.velocity["v_theta"].isna().all() and blind.measured["I"].isna().all()
+    assert (blind.measured["mu"] == data.measured["mu"]).all()
+    assert (blind.velocity["n"] == 0).all() and blind.extra["blind"]
+    pred = KimKamrin({}).predict({"p": 0.125, "a": 0.5, "n": 0.1}, blind)
+    assert "v_theta" not in pred.columns
+    from granlab.core.errors import DataError
+    from granlab.core.slip_loo import _speed_prediction
+
+    with pytest.raises(DataError, match="predicts no speed from this wall's stresses"):
+        _speed_prediction(KimKamrin({}), {"p": 0.125, "a": 0.5, "n": 0.1}, blind,
+                          "from this wall's stresses and the other walls' boundary values")
