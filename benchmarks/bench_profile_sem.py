@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from granlab.core.experiment import Experiment  # noqa: E402
+from granlab.core.kernels.kinematics import ring_profile  # noqa: E402
 from granlab.core.kinematics import KinematicsOptions, velocity_profile  # noqa: E402
 
 R_I, R_O, D, V, DT = 0.10, 0.20, 0.01, 0.01, 0.1
@@ -61,6 +62,19 @@ def _ou(rng, shape, tau: float, sigma: float) -> np.ndarray:
     return out
 
 
+def true_speed(r: np.ndarray) -> np.ndarray:
+    """The prescribed mean speed v(r), m/s (the twin's truth)."""
+    return V * np.exp(-(np.asarray(r) - R_I) / (3 * D)) + 0.02 * V
+
+
+def _true_rings(traj: pd.DataFrame, summ: dict) -> np.ndarray:
+    """Truth per ring: the prescribed speed averaged over the ring's samples."""
+    width = summ["ring_width_m"]
+    edges = R_I + width * np.arange(int((R_O - R_I) / width + 1e-9) + 1)
+    r = traj["r"].to_numpy()
+    return ring_profile(r, true_speed(r), edges)["mean"]
+
+
 def twin_trajectories(seed: int, frames: int, n_disks: int, tau_global: float,
                       tau_disk: float) -> pd.DataFrame:
     """The ``trajectories`` table of one twin run (cell frame, m and px)."""
@@ -72,8 +86,7 @@ def twin_trajectories(seed: int, frames: int, n_disks: int, tau_global: float,
     rows_r, rows_t = np.empty((frames, n_disks)), np.empty((frames, n_disks))
     for t in range(frames):
         rows_r[t], rows_t[t] = r, th
-        dr = r - R_I
-        v_mean = V * np.exp(-dr / (3 * D)) + 0.02 * V
+        v_mean = true_speed(r)
         v = v_mean * (1 + glob[t]) + (0.2 * v_mean + 0.02 * V) * own[t]
         th = th + v * DT / r
         r = r + 0.02 * D * rng.standard_normal(n_disks)
@@ -102,6 +115,10 @@ def measure(seeds, frames, n_disks, tau_g, tau_d, sem: str):
     for s in seeds:
         traj = twin_trajectories(s, frames, n_disks, tau_g, tau_d)
         prof, summ = velocity_profile(traj, exp, KinematicsOptions(sem=sem))
+        truth = _true_rings(traj, summ)[: len(prof)]
+        last = np.flatnonzero(np.isfinite(prof["v_theta"].to_numpy()))[-3:]
+        summ["v_slip_true"] = float(np.mean(truth[last]))
+        summ["v_true"] = truth
         for q, e in QUANTITIES:
             vals[q].append(prof[q].to_numpy(float))
             if e in prof.columns:
@@ -112,7 +129,8 @@ def measure(seeds, frames, n_disks, tau_g, tau_d, sem: str):
         slip.append(summ["v_slip_m_s"])
         slip_sem.append(summ["v_slip_sem_m_s"])
         info.append({k: summ.get(k) for k in ("sem_block_frames", "sem_blocks",
-                                              "autocorrelation_time_frames")})
+                                              "autocorrelation_time_frames", "v_slip_true",
+                                              "v_true")})
     return ({q: np.array(v) for q, v in vals.items()},
             {q: np.array(v) for q, v in sems.items()}, np.array(slip), np.array(slip_sem),
             info)
@@ -137,6 +155,17 @@ def ratios(vals, sems, slip, slip_sem) -> dict[str, dict[str, float]]:
     return out
 
 
+def coverage(vals, sems, slip, slip_sem, info) -> dict[str, float]:
+    """Fraction of seeds (and seed x ring) whose ±1.96 SEM interval holds the truth."""
+    z = 1.959964
+    truth_slip = np.array([i["v_slip_true"] for i in info])
+    v_true = np.array([i["v_true"] for i in info])
+    v, s = vals["v_theta"], sems["v_theta"]
+    ok = np.isfinite(v) & np.isfinite(s) & np.isfinite(v_true)
+    return {"v_slip": float(np.mean(np.abs(slip - truth_slip) <= z * slip_sem)),
+            "v_theta": float(np.mean(np.abs(v - v_true)[ok] <= z * s[ok]))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=16)
@@ -147,11 +176,18 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "profile_sem.json"))
     a = ap.parse_args()
     seeds = list(range(1000, 1000 + a.seeds))
-    rows, targets, infos = [], [], None
+    rows, targets, infos, cover_rows = [], [], None, []
     for sem in ("blocks", "samples"):
         vals, sems, slip, slip_sem, info = measure(seeds, a.frames, a.disks, a.tau_global,
                                                    a.tau_disk, sem)
         infos = info if sem == "blocks" else infos
+        cov = coverage(vals, sems, slip, slip_sem, info)
+        cover_rows += [[sem, q, round(c, 3)] for q, c in cov.items()]
+        if sem == "blocks":
+            targets.append({"what": f"nominal 95 % interval of v_slip covers the twin's "
+                                    f"truth ({a.seeds} seeds)", "target": ">= 90 %",
+                            "measured": f"{100 * cov['v_slip']:.0f} %",
+                            "met": bool(cov["v_slip"] >= 0.9)})
         for q, r in ratios(vals, sems, slip, slip_sem).items():
             rows.append([sem, q, round(r["pooled"], 3), round(r["median"], 3),
                          round(r["min"], 3), round(r["max"], 3), r["rings"]])
@@ -185,6 +221,12 @@ def main() -> None:
                      f" autocorrelation time median {np.median(taus):.1f} frames. A ratio "
                      f"from {a.seeds} seeds is itself uncertain by about "
                      f"{100 / np.sqrt(2 * (a.seeds - 1)):.0f} % per ring.",
+        }, {
+            "title": "nominal 95 % intervals (±1.96 SEM) holding the twin's truth",
+            "columns": ["sem method", "quantity", "coverage"],
+            "rows": cover_rows,
+            "notes": "Truth: the prescribed mean speed averaged over each ring's samples; "
+                     "v_theta pooled over seeds and rings, v_slip over seeds.",
         }],
         "targets": targets,
     }
