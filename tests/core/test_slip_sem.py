@@ -51,17 +51,22 @@ def test_block_sem_follows_run_to_run_scatter():
     standard error predicts the scatter of v_slip between independent runs."""
     exp = _experiment()
     rng = np.random.default_rng(5)
-    slips, block_sems, sample_sems = [], [], []
+    slips, block_sems, sample_sems, jack_sems = [], [], [], []
     for _ in range(24):
         df, _ = _run(rng)
         traj = truth_trajectories(df, exp)
-        _, summ = velocity_profile(traj, exp, KinematicsOptions())
+        _, summ = velocity_profile(traj, exp, KinematicsOptions(sem="samples"))
         slips.append(summ["v_slip_m_s"])
         block_sems.append(summ["v_slip_sem_m_s"])
         sample_sems.append(summ["v_slip_sem_samples_m_s"])
         assert summ["v_slip_sem_blocks"] == 8
+        _, jack = velocity_profile(traj, exp, KinematicsOptions())  # sem: blocks
+        assert jack["v_slip_m_s"] == summ["v_slip_m_s"]
+        jack_sems.append(jack["v_slip_sem_m_s"])
     scatter = np.std(slips, ddof=1)
     assert 0.6 < np.mean(block_sems) / scatter < 1.5
+    # the default block jackknife (block length from the autocorrelation) does too
+    assert 0.6 < np.mean(jack_sems) / scatter < 1.5
     # the particle-speed standard error ignores the correlation: far too small
     assert np.mean(sample_sems) < 0.2 * scatter
 
@@ -70,6 +75,6 @@ def test_one_block_keeps_the_sample_sem():
     exp = _experiment()
     df, _ = _run(np.random.default_rng(1), frames=20)
     _, summ = velocity_profile(truth_trajectories(df, exp), exp,
-                               KinematicsOptions(slip_sem_blocks=1))
+                               KinematicsOptions(sem="samples", slip_sem_blocks=1))
     assert summ["v_slip_sem_m_s"] == pytest.approx(summ["v_slip_sem_samples_m_s"])
     assert summ["v_slip_sem_blocks"] == 0
