@@ -140,7 +140,7 @@ class SlipSection(ReportSection):
     """v_slip against MAE, the fitted relation, leave-one-wall-out predictions."""
 
     name = "slip"
-    version = "2"
+    version = "3"  # 3: what each leave-one-wall-out prediction was given
     order = 60
     title = "Slip prediction"
     description = "v_slip vs MAE with the fitted relation and LOO predictions; LOO errors"
@@ -239,6 +239,7 @@ class SlipSection(ReportSection):
               _interval(w.get("v_slip_loo_lo"), w.get("v_slip_loo_hi")),
               w.get("slip_factor"), w.get("rmse_log_v_loo"), w.get("rmse_log_v_ref"),
               w.get("rmse_ratio"), w.get("v_outer_factor_loo")) for w in data["walls"]]))
+        parts.append(_given_table(pred.get("name"), data.get("model") or {}))
         s = data.get("summary") or {}
         model = (data.get("model") or {}).get("name", "–")
         if "n_slip_within_factor" in s:
@@ -253,6 +254,14 @@ class SlipSection(ReportSection):
                          f"interval level): **{s['n_loo_identified']} of {s['n_walls']}**"
                          f"{on_all}; a fit whose slope does not differ from zero predicts "
                          "by extrapolating a slope its walls do not determine.")
+        rank = s.get("spearman_mae_v_slip") or {}
+        if rank.get("rho") is not None:
+            ci = rank.get("ci")
+            ci_text = f", {fmt(100 * rank.get('level', 0.95))} % bootstrap interval " \
+                f"{fmt(ci[0])} to {fmt(ci[1])}" if ci else ""
+            parts.append(f"- Does the MAE order the walls' slip? Spearman ρ(MAE, v_slip) = "
+                         f"**{fmt(rank['rho'])}** over {rank['n']} walls{ci_text} (walls "
+                         "resampled).")
         if "n_rmse_within_factor" in s:
             parts.append(f"- Model `{model}` with the predicted slip: RMSE of ln v within "
                          f"{fmt(s.get('rmse_factor_target'))}× the measured-slip RMSE for "
@@ -261,3 +270,31 @@ class SlipSection(ReportSection):
                          f"{fmt(s.get('rmse_log_v_loo_mean'))} vs "
                          f"{fmt(s.get('rmse_log_v_ref_mean'))}).")
         return "\n\n".join(parts)
+
+
+def _given_table(predictor: str | None, model: Mapping[str, Any]) -> str:
+    """What each leave-one-wall-out predictor was given (markdown table)."""
+    rows = [(f"LOO v_slip (`{predictor}`)", "MAE and v_slip of the other walls; this "
+             "wall's MAE")]
+    if model:
+        name = model.get("name", "–")
+        params = ("refitted on the other walls" if model.get("refit")
+                  else "fitted on all walls, this one included")
+        if model.get("blind"):
+            bc = ("outer-wall g = γ̇/μ from the predictor's relation fitted to the other "
+                  "walls' outer-wall g against MAE; inner-wall g the other walls' mean; no "
+                  "kinematics of this wall")
+        else:
+            bc = "this wall's measured γ̇/μ at both walls"
+        rows.append((f"`{name}`, LOO profile (v_loo)",
+                     f"parameters {params}; this wall's μ(r), P(r); the LOO v_slip; {bc}"))
+        rows.append((f"`{name}`, reference (v_ref)", f"parameters {params}; this wall's "
+                     "μ(r), P(r), measured v_slip and measured γ̇/μ at both walls"))
+    table = md_table(["prediction", "given"], rows)
+    given = model.get("given") or {}
+    walls = [(w, g.get("g_inner_1_s"), g.get("g_outer_1_s")) for w, g in given.items()
+             if "g_outer_1_s" in g]
+    if walls:
+        table += "\n\n" + md_table(["wall", "g inner given (1/s)", "g outer given (1/s)"],
+                                     walls)
+    return table
