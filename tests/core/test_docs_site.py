@@ -127,6 +127,28 @@ def test_results_page_is_current_and_small():
     mr = _load("make_results")
     page = ROOT / "benchmarks" / "RESULTS.md"
     assert mr.problems(mr.render(), page.read_text() if page.exists() else None) == []
+    assert mr.detail_problems(mr.render_details()) == []
+
+
+def test_results_detail_pages_are_checked(tmp_path):
+    mr = _load("make_results")
+    res = _load("_results")
+    folder = tmp_path / "results"
+    res.write_result("demo", "Demo", "python benchmarks/bench_demo.py", [
+        res.table("head", ["a"], [[1]], "first notes"), res.table("more", ["b"], [[2]])],
+        data="twin (granlab-generated)", date="2026-12-20", machine_text="test machine",
+        path=folder / "demo.json")
+    summary = mr.render(folder)
+    assert "**head**" in summary and "**more**" not in summary and "first notes" not in summary
+    pages = mr.render_details(folder)
+    assert set(pages) == {"demo.md"} and "**more**" in pages["demo.md"]
+    out = tmp_path / "pages"
+    out.mkdir()
+    assert any("missing" in p for p in mr.detail_problems(pages, out))
+    (out / "demo.md").write_text(pages["demo.md"])
+    (out / "old.md").write_text("x")
+    assert mr.detail_problems(pages, out) == ["docs/results/old.md has no benchmarks/results "
+                                              "JSON: delete it"]
 
 
 def test_version_follows_the_changelog():
