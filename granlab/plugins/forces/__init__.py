@@ -25,6 +25,9 @@ from .frame import solve_frame
 from .gsq import g2_initial_guess
 from .solver import SolverSettings
 
+#: default fit resolution of large disks, px per diameter (docs/stages/force_solver.md)
+RESAMPLE_DEFAULT_PX = 64.0
+
 
 def _geometry(experiment, disks: pd.DataFrame, wall_outline: bool = True,
               wall_tolerance: float = 0.1) -> dict:
@@ -157,9 +160,10 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "7"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "8"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
+    # 8: large disks fitted on a coarser grid (resample_diameter_px)
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -226,6 +230,10 @@ class PhotoelasticSolver(_ForceSolver):
         unloaded_noise_factor: float = option(
             3.0, "a disk whose fringe-channel std is at most this many times the background "
             "pixel noise carries no measurable force and counts as converged (0: off)", "")
+        resample_diameter_px: float | None = option(
+            RESAMPLE_DEFAULT_PX, "disks wider than this are fitted on a coarser grid of "
+            "about this many pixels per diameter (exact area averaging; forces in N as "
+            "usual); None or 0: every disk at its recorded resolution", "px")
         wall_outline: bool = option(True, "contacts with an annulus wall from its real "
                                     "outline (catalogue walls named by the experiment: "
                                     "innies, outies, leaves; rotation estimated per frame); "
@@ -285,7 +293,8 @@ class PhotoelasticSolver(_ForceSolver):
                           ids=disks["particle"].to_numpy(), neighbour_pass=o.neighbour_pass,
                           neighbour_rounds=o.neighbour_rounds,
                           neighbour_restarts=o.neighbour_restarts,
-                          unloaded_noise_factor=o.unloaded_noise_factor)
+                          unloaded_noise_factor=o.unloaded_noise_factor,
+                          resample_diameter_px=o.resample_diameter_px)
         table = contacts_table(frame.frame, disks, res, exp)
         if ctx.run_dir is not None and frame.frame == o.figure_frame:
             from .figure import draw_force_network

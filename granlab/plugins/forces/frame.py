@@ -13,6 +13,7 @@ from .gsq import g2_initial_guess
 from .neighbours import neighbour_pass as _neighbour_pass
 from .previous import previous_guess
 from .reconcile import reconcile, third_law_mismatch
+from .resample import FitInputs, resample_inputs
 from .solver import SolverSettings, pack_batch, solve_batch
 
 
@@ -79,6 +80,7 @@ def solve_frame(
     previous: pd.DataFrame | None = None, ids: np.ndarray | None = None,
     neighbour_pass: bool = True, neighbour_rounds: int = 2,
     neighbour_restarts: int | None = 0, unloaded_noise_factor: float = 3.0,
+    resample_diameter_px: float | None = None,
 ) -> dict:
     """Solve all disks of one frame.
 
@@ -103,6 +105,10 @@ def solve_frame(
     times the background pixel noise (:func:`background_noise`) shows no measurable stress:
     it counts as converged (``disk_unloaded``), since its relative residual is ~1 by
     construction. 0 switches this off.
+
+    ``resample_diameter_px``: disks wider than this are fitted on a coarser grid of
+    about this many pixels per diameter (area-averaged; forces rescaled to N as usual;
+    :mod:`granlab.plugins.forces.resample`). None or 0: every disk as recorded.
     """
     settings = settings or SolverSettings()
     n = len(x_px)
@@ -116,6 +122,11 @@ def solve_frame(
         fracs.append(fr)
         betas.append(cl.beta[cl.of(i)])
     fracs = np.asarray(fracs, float).reshape(n, 2)
+    # large disks are fitted on a coarser grid (crops, radii, force unit, G^2 law, blur)
+    native_crops, native_fracs, native_radius = crops, fracs, np.asarray(radius_px, float)
+    fit, _ = resample_inputs(fringe, x_px, y_px, FitInputs(
+        crops, fracs, native_radius, unit, g2_per_load, settings), resample_diameter_px)
+    crops, fracs, radius_px, unit, g2_per_load, settings = fit.astuple()
     guesses, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], radius_px, fracs,
                                      betas, "dark" if settings.dark else "bright", rim_frac,
                                      g2_per_load)
@@ -144,9 +155,9 @@ def solve_frame(
     conv = np.isfinite(res) & (res <= max_residual)
     # a disk whose fringe channel is flat to within the pixel noise carries no measurable
     # force: its relative residual is ~1 by construction (noise / noise), not a failure
-    noise = background_noise(fringe, x_px, y_px, radius_px) if unloaded_noise_factor > 0 \
-        else 0.0
-    std = _disk_std(crops, np.asarray(radius_px, float), fracs, rim_frac)
+    noise = background_noise(fringe, x_px, y_px, native_radius) \
+        if unloaded_noise_factor > 0 else 0.0
+    std = _disk_std(native_crops, native_radius, native_fracs, rim_frac)
     unloaded = (np.isfinite(std) & np.isfinite(res) & (noise > 0)
                 & (std <= unloaded_noise_factor * noise))
     side_res = res[cl.disk] if m else np.zeros(0)

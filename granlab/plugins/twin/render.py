@@ -1,4 +1,4 @@
-"""Rendering of two-colour frames (DESIGN.md §5, §6).
+"""Rendering of two-colour (or single-channel fringe) frames.
 
 Red channel: bright disks on a dark background, uneven illumination, darker rims,
 blur, noise. Green channel: dark-field (or bright-field) photoelastic fringes of the
@@ -40,6 +40,21 @@ class RenderOptions:
     noise_sigma: float = 0.015  #: additive Gaussian noise, fraction of full scale
     leak_red_into_green: float = 0.05  #: fraction of red added to green
     leak_green_into_red: float = 0.03  #: fraction of green added to red
+    #: ``rgb`` (red disks + green fringes) or ``gray``: one fringe channel, (H, W) uint8
+    channels: str = "rgb"
+    #: camera gamma: a recorded value is ``intensity ** (1 / camera_gamma)`` (1: linear)
+    camera_gamma: float = 1.0
+    #: JPEG quality 1-100 of an 8-bit compression round trip (0: none)
+    jpeg_quality: int = 0
+
+    def __post_init__(self) -> None:
+        if self.channels not in ("rgb", "gray"):
+            raise ValueError(f"render option channels={self.channels!r}: 'rgb' or 'gray'")
+        if not self.camera_gamma > 0:
+            raise ValueError(f"render option camera_gamma={self.camera_gamma}: must be > 0")
+        if not 0 <= int(self.jpeg_quality) <= 100:
+            raise ValueError(f"render option jpeg_quality={self.jpeg_quality}: 0 (none) "
+                             "to 100")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -91,7 +106,8 @@ def render_frame(
     opts: RenderOptions,
     rng: np.random.Generator,
 ) -> np.ndarray:
-    """One RGB frame, (H, W, 3) uint8.
+    """One RGB frame, (H, W, 3) uint8; with ``opts.channels == "gray"`` the fringe channel
+    alone, (H, W) uint8 (``background + green_level * fringe``, lit, no leaks).
 
     Parameters
     ----------
@@ -110,6 +126,7 @@ def render_frame(
         noise source.
     """
     h, w = shape
+    gray = opts.channels == "gray"
     red, green = _buffers(shape)
     red.fill(opts.background)
     green.fill(0.0)
@@ -129,13 +146,32 @@ def render_frame(
         _composite(red, green, fringe, cx, cy, rad, iy - hb, ix - hb, opts.background,
                    opts.disk_level, opts.rim_depth, opts.rim_width_px, opts.green_level)
     light = _light(shape, opts)
-    _mix(red, green, light, opts.leak_green_into_red, opts.leak_red_into_green)
+    if gray:
+        green += opts.background
+    _mix(red, green, light, 0.0 if gray else opts.leak_green_into_red,
+         0.0 if gray else opts.leak_red_into_green)
     if opts.blur_sigma_px > 0:
         cv2.GaussianBlur(red, (0, 0), opts.blur_sigma_px, dst=red)
         cv2.GaussianBlur(green, (0, 0), opts.blur_sigma_px, dst=green)
     out = np.empty((h, w, 3), np.uint8)
-    _quantize(red, green, out, opts.noise_sigma, rng)
-    return out
+    _quantize(red, green, out, opts.noise_sigma, 1.0 / float(opts.camera_gamma), rng)
+    if gray:
+        out = np.ascontiguousarray(out[:, :, 1])
+    return jpeg_roundtrip(out, int(opts.jpeg_quality)) if opts.jpeg_quality else out
+
+
+def jpeg_roundtrip(image: np.ndarray, quality: int) -> np.ndarray:
+    """An 8-bit image (H, W) or RGB (H, W, 3) through JPEG compression at ``quality``
+    (1-100, OpenCV's encoder, 4:2:0 chroma) and back: same shape, uint8."""
+    if image.dtype != np.uint8:
+        raise ValueError(f"jpeg_roundtrip needs uint8, got {image.dtype}")
+    rgb = image.ndim == 3
+    src = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if rgb else image
+    ok, buf = cv2.imencode(".jpg", src, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    dec = cv2.imdecode(buf, cv2.IMREAD_COLOR if rgb else cv2.IMREAD_GRAYSCALE)
+    return cv2.cvtColor(dec, cv2.COLOR_BGR2RGB) if rgb else dec
 
 
 _BUFFERS: dict = {}
@@ -171,20 +207,24 @@ def _mix(red, green, light, leak_g2r, leak_r2g):
 
 
 @njit(cache=True)
-def _quantize(red, green, out, sigma, gen):
-    """Add noise of standard deviation ``sigma`` (fraction of full scale) and write 8-bit
-    RGB (blue = 0). The noise is triangular (sum of two uniforms, a cheap near-Gaussian);
-    ``gen`` is a numpy Generator."""
+def _quantize(red, green, out, sigma, inv_gamma, gen):
+    """Add noise of standard deviation ``sigma`` (fraction of full scale, on the linear
+    signal), apply the camera gamma (``v ** inv_gamma`` of the clipped value) and write
+    8-bit RGB (blue = 0). The noise is triangular (sum of two uniforms, a cheap
+    near-Gaussian); ``gen`` is a numpy Generator."""
     h, w = red.shape
     s = sigma * np.sqrt(6.0)
     for a in range(h):
         for b in range(w):
             nr = s * (gen.random() + gen.random() - 1.0)
             ng = s * (gen.random() + gen.random() - 1.0)
-            r = (red[a, b] + nr) * 255.0 + 0.5
-            g = (green[a, b] + ng) * 255.0 + 0.5
-            out[a, b, 0] = np.uint8(min(max(r, 0.0), 255.0))
-            out[a, b, 1] = np.uint8(min(max(g, 0.0), 255.0))
+            r = min(max(red[a, b] + nr, 0.0), 1.0)
+            g = min(max(green[a, b] + ng, 0.0), 1.0)
+            if inv_gamma != 1.0:
+                r = r ** inv_gamma
+                g = g ** inv_gamma
+            out[a, b, 0] = np.uint8(r * 255.0 + 0.5)
+            out[a, b, 1] = np.uint8(g * 255.0 + 0.5)
             out[a, b, 2] = 0
 
 

@@ -90,6 +90,12 @@ def write_parquet(df: pd.DataFrame, path: Path, meta: dict) -> None:
     pq.write_table(table.replace_schema_metadata(md), path)
 
 
+def _channels(opts: RenderOptions) -> tuple[str, str]:
+    """(particle, fringe) channel of the frames: red/green, or gray for single-channel
+    renders (no particle channel: detection then sees the fringe image)."""
+    return ("gray", "gray") if opts.channels == "gray" else ("red", "green")
+
+
 def make_experiment(name: str, cell: Cell, pix: float, centre: tuple, interval_s: float,
                     opts: RenderOptions, sense: str, notes: str,
                     plain_walls: bool = False) -> Experiment:
@@ -109,7 +115,8 @@ def make_experiment(name: str, cell: Cell, pix: float, centre: tuple, interval_s
         particles=Particles(diameters_m=list(cell.diameters_m), fractions=list(cell.fractions),
                             density_kg_m3=cell.density_kg_m3, thickness_m=cell.thickness_m,
                             count=cell.count),
-        optics=Optics(pixel_size_m=pix, particle_channel="red", fringe_channel="green",
+        optics=Optics(pixel_size_m=pix, particle_channel=_channels(opts)[0],
+                      fringe_channel=_channels(opts)[1],
                       leak_red_into_green=opts.leak_red_into_green,
                       leak_green_into_red=opts.leak_green_into_red,
                       fringe_constant_n_per_m=opts.f_sigma_n_per_m, field=opts.field,
@@ -146,7 +153,8 @@ def write_experiment(out_dir: Path, name: str, cell: Cell, motion: Motion, px_pe
             per = group_contacts(n, disk_side["i"].to_numpy(), disk_side["beta"].to_numpy(),
                                  disk_side["alpha"].to_numpy(), disk_side["f"].to_numpy())
             img = render_frame(shape, xp, yp, motion.radius / pix, pix, per, opts, rng)
-            cv2.imwrite(str(out / "frames" / f"frame_{k:05d}.png"), img[:, :, ::-1])
+            cv2.imwrite(str(out / "frames" / f"frame_{k:05d}.png"),
+                        img if img.ndim == 2 else img[:, :, ::-1])
         parts.append(pd.DataFrame({
             "frame": np.full(n, k, np.int64), "particle": np.arange(n, dtype=np.int64),
             "x": motion.x[k], "y": motion.y[k], "radius": motion.radius,
