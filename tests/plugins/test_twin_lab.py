@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 
 from granlab.plugins.twin.lab import (
-    FRINGE_DECADES, LabFrameSpec, disk_errors, lab_frame, solve_lab_frame, summarize,
+    FRINGE_DECADES,
+    LabFrameSpec,
+    disk_errors,
+    lab_frame,
+    solve_lab_frame,
+    summarize,
     with_look,
 )
 from granlab.plugins.twin.render import RenderOptions, jpeg_roundtrip, render_frame
@@ -135,8 +140,8 @@ def test_benchmark_writes_its_tables_on_a_tiny_case(tmp_path):
         os.environ.clear()
         os.environ.update(env)
     out, fig = tmp_path / "r.json", tmp_path / "f.png"
-    bench.main(["--seeds", "1", "--grid", "1", "--sizes", "50,100", "--sweep", "0,50", "--out", str(out),
-                "--figure", str(fig)])
+    bench.main(["--seeds", "1", "--grid", "1", "--sizes", "50,100", "--sweep", "0,50",
+                "--out", str(out), "--figure", str(fig)])
     rec = json.loads(out.read_text())
     assert rec["benchmark"] == "forces_lab" and fig.stat().st_size > 1000
     acc = rec["tables"][0]
