@@ -152,3 +152,28 @@ def test_benchmark_writes_its_tables_on_a_tiny_case(tmp_path):
     sweep = rec["tables"][3]["rows"]
     assert [r[0] for r in sweep] == ["recorded", 50.0] * 2
     assert {t["what"].split(" at ")[0] for t in rec["targets"]} >= {"median bias"}
+
+
+def test_cli_synth_writes_single_channel_jpeg_gamma_frames(tmp_path):
+    import cv2
+    import yaml
+    from click.testing import CliRunner
+
+    from granlab.plugins.twin.cli import synth_command
+
+    out = tmp_path / "x"
+    res = CliRunner().invoke(synth_command, [
+        str(out), "--frames", "1", "--px-per-d", "12", "--mode", "kinematic",
+        "--render", "channels=gray", "--render", "camera_gamma=2.2",
+        "--render", "jpeg_quality=80"])
+    assert res.exit_code == 0, res.output
+    img = cv2.imread(str(out / "frames" / "frame_00000.png"), cv2.IMREAD_UNCHANGED)
+    assert img.ndim == 2
+    optics = yaml.safe_load((out / "experiment.yaml").read_text())["optics"]
+    assert optics["fringe_channel"] == "gray" and optics["particle_channel"] == "gray"
+    t = json.loads((out / "truth" / "truth.json").read_text())
+    assert t["generator"]["render"]["camera_gamma"] == 2.2
+    bad = CliRunner().invoke(synth_command, [str(tmp_path / "y"), "--render", "gama=2"])
+    assert bad.exit_code == 2 and "gama" in bad.output
+    bad = CliRunner().invoke(synth_command, [str(tmp_path / "y"), "--render", "jpeg_quality=900"])
+    assert bad.exit_code == 2 and "jpeg_quality" in bad.output

@@ -22,8 +22,11 @@ import click
 @click.option("--quick", is_flag=True, help="with --demo: the reduced (CI) demo set")
 @click.option("--calibration", is_flag=True,
               help="write single disks under known diametric loads into OUT_DIR")
+@click.option("--render", "render", multiple=True, metavar="KEY=VALUE",
+              help="a render option of the frames (repeatable; docs/twin.md), e.g. "
+                   "channels=gray, camera_gamma=2.2, jpeg_quality=90")
 def synth_command(out_dir, wall, cell, frames, interval, px_per_d, seed, mode, demo, quick,
-                  calibration):
+                  calibration, render):
     """Generate a synthetic annular-shear experiment with complete ground truth."""
     from . import synth, synth_calibration, synth_demo
 
@@ -37,5 +40,29 @@ def synth_command(out_dir, wall, cell, frames, interval, px_per_d, seed, mode, d
         click.echo(f"calibration set written to {path}")
     else:
         path = synth(out_dir, wall=wall, cell=cell, frames=frames, interval_s=interval,
-                     px_per_d=px_per_d, seed=seed, mode=mode)
+                     px_per_d=px_per_d, seed=seed, mode=mode, render=_render_options(render))
         click.echo(f"experiment written to {path}")
+
+
+def _render_options(pairs: tuple[str, ...]) -> dict:
+    """``KEY=VALUE`` pairs of ``--render`` as a mapping of :class:`RenderOptions` fields
+    (values parsed as YAML scalars); an unknown key or a bad value is a usage error."""
+    import dataclasses
+
+    import yaml
+
+    from .render import RenderOptions
+
+    fields = {f.name for f in dataclasses.fields(RenderOptions)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key.strip() not in fields:
+            raise click.BadParameter(f"{pair!r}: expected KEY=VALUE with KEY one of "
+                                     f"{', '.join(sorted(fields))}", param_hint="--render")
+        out[key.strip()] = yaml.safe_load(value)
+    try:
+        RenderOptions(**out)
+    except (TypeError, ValueError) as exc:
+        raise click.BadParameter(str(exc), param_hint="--render") from None
+    return out
