@@ -102,3 +102,22 @@ def test_resampled_solve_of_a_150px_disk_agrees_with_the_full_resolution_fit():
     np.testing.assert_allclose(coarse["f_side"], f, rtol=0.03)
     np.testing.assert_allclose(coarse["f_side"], full["f_side"], rtol=0.03)
     np.testing.assert_allclose(coarse["alpha_side"], alpha, atol=0.03)
+
+
+def test_stage_option_fits_the_chain_on_a_coarser_grid():
+    from granlab.core.plugins import Registry, make_plugin_manager
+    from granlab.core.stages import FrameData, StageContext
+
+    from ._forces_frame import chain_frame, render_frame, trajectories
+
+    exp, disks, contacts = chain_frame()
+    frame = FrameData(frame=0, image=render_frame((80, 140), disks, contacts),
+                      tables={"trajectories": trajectories(disks, exp)})
+    cls = Registry(make_plugin_manager()).get("force_solver", "photoelastic")
+    ctx = StageContext(experiment=exp)
+    out = cls({"resample_diameter_px": 40.0}).process_frame(frame, ctx)
+    # 50-px disks fitted at 40 px per diameter: the forces still in N, within 3 %
+    np.testing.assert_allclose(out["f"], 0.06, rtol=0.03)
+    assert out["converged"].all()
+    with pytest.raises(ValueError, match="8 px"):
+        cls({"resample_diameter_px": 5.0}).process_frame(frame, ctx)
