@@ -24,6 +24,7 @@ import datetime  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
+from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -101,21 +102,29 @@ def target_sweep(targets_px, diameter: float, grid: int, reps: int = 2) -> list[
 
 
 def look_rows(seeds: int, grid: int, resample) -> list[list]:
-    """Effect of each lab-look option at 50 px, 0.1-1 fringe orders."""
+    """Effect of each lab-look option at 50 px (0.1-1 fringe orders), and of modelling
+    the optics blur in the fit at 1-3 orders."""
+    from granlab.plugins.forces.solver import SolverSettings
+
     base = LabFrameSpec(diameter_px=50.0, fringe_orders=(0.1, 1.0), grid=grid)
-    looks = [("lab look (gray, JPEG 90, light fall-off)", base),
-             ("no JPEG", with_look(base, jpeg_quality=0)),
-             ("even light", with_look(base, illumination=0.0, illumination_tilt=0.0)),
-             ("camera gamma 2.2, not undone", with_look(base, camera_gamma=2.2)),
-             ("JPEG quality 70", with_look(base, jpeg_quality=70))]
+    dense = replace(base, fringe_orders=(1.0, 3.0))
+    blur = SolverSettings(blur_px=base.render.blur_sigma_px)
+    looks = [("lab look (gray, JPEG 90, light fall-off)", base, None),
+             ("no JPEG", with_look(base, jpeg_quality=0), None),
+             ("even light", with_look(base, illumination=0.0, illumination_tilt=0.0), None),
+             ("camera gamma 2.2, not undone", with_look(base, camera_gamma=2.2), None),
+             ("JPEG quality 70", with_look(base, jpeg_quality=70), None),
+             ("lab look", dense, None),
+             ("lab look, blur modelled (blur_px 0.8)", dense, blur)]
     rows = []
-    for name, spec in looks:
-        errs = [disk_errors(fr, solve_lab_frame(fr, resample))
+    for name, spec, settings in looks:
+        errs = [disk_errors(fr, solve_lab_frame(fr, resample, settings))
                 for fr in (lab_frame(spec, s) for s in range(seeds))]
         s = summarize({k: np.concatenate([e[k] for e in errs]) for k in errs[0]})
-        rows.append([name, s["n"], _r(s["converged"]), _r(s["median_bias"]),
+        lo, hi = spec.fringe_orders
+        rows.append([name, f"{lo:g}-{hi:g}", s["n"], _r(s["converged"]), _r(s["median_bias"]),
                      _r(s["scatter"]), _r(s["contact_error"])])
-        print(f"  look {name}: {s}", flush=True)
+        print(f"  look {name} {lo:g}-{hi:g}: {s}", flush=True)
     return rows
 
 
@@ -248,11 +257,13 @@ def main(argv=None) -> None:
          "rows": sweep,
          "notes": "one frame per row group, the same disks at every target; CPU: median of "
                   "2 timed solves after an untimed one"},
-        {"title": "Effect of the lab-look options (50 px, 0.1-1 fringe orders)",
-         "columns": ["look", "disks", "converged", "median bias", "scatter",
+        {"title": "Effect of the lab-look options and of the blur model (50 px)",
+         "columns": ["look", "fringe orders", "disks", "converged", "median bias", "scatter",
                      "median contact error"],
          "rows": look_rows(a.seeds, a.grid, resample),
-         "notes": "each row changes one render option of the lab look"},
+         "notes": "each row changes one render option of the lab look, or (last row) "
+                  "models the render's 0.8 px blur in the fit; elsewhere the blur is not "
+                  "modelled (blur_px = 0)"},
     ]
     figure(cells, cpu_fit, cpu_native, Path(a.figure))
     fig_rel = os.path.relpath(a.figure, ROOT)
