@@ -119,5 +119,8 @@ def test_stage_option_fits_the_chain_on_a_coarser_grid():
     # 50-px disks fitted at 40 px per diameter: the forces still in N, within 3 %
     np.testing.assert_allclose(out["f"], 0.06, rtol=0.03)
     assert out["converged"].all()
-    with pytest.raises(ValueError, match="8 px"):
-        cls({"resample_diameter_px": 5.0}).process_frame(frame, ctx)
+    from granlab.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="resample_diameter_px"):
+        cls({"resample_diameter_px": 5.0})
+    assert cls({"resample_diameter_px": 0}).options.resample_diameter_px == 0

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from pydantic import field_validator
 
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.hookspecs import hookimpl
@@ -234,6 +235,13 @@ class PhotoelasticSolver(_ForceSolver):
             RESAMPLE_DEFAULT_PX, "disks wider than this are fitted on a coarser grid of "
             "about this many pixels per diameter (exact area averaging; forces in N as "
             "usual); None or 0: every disk at its recorded resolution", "px")
+        @field_validator("resample_diameter_px")
+        @classmethod
+        def _resample_target(cls, v):
+            if v is not None and v != 0 and not v >= 8:
+                raise ValueError("resample_diameter_px must be none, 0 (off) or >= 8 px")
+            return v
+
         wall_outline: bool = option(True, "contacts with an annulus wall from its real "
                                     "outline (catalogue walls named by the experiment: "
                                     "innies, outies, leaves; rotation estimated per frame); "
