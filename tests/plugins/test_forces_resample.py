@@ -56,22 +56,21 @@ def test_resample_marks_pixels_off_the_image():
     assert np.isnan(crop[:, 0]).all() and np.isfinite(crop[:, -1]).all()
 
 
-def test_inputs_rescale_unit_g2_law_and_blur():
+def test_inputs_rescale_unit_and_blur():
     img = np.zeros((400, 400))
     crops = [np.zeros(disk_pixel_grid(r)[0].shape) for r in (75.0, 20.0)]
     native = FitInputs(crops, np.zeros((2, 2)), np.array([75.0, 20.0]), np.array([2.0, 2.0]),
-                       np.array([5.0, 5.0]), SolverSettings(blur_px=1.5))
+                       SolverSettings(blur_px=1.5))
     fit, scale = resample_inputs(img, np.array([100.0, 300.0]), np.array([100.0, 300.0]),
                                  native, 50.0)
     np.testing.assert_allclose(scale, [1 / 3, 1.0])
     np.testing.assert_allclose(fit.radius_px, [25.0, 20.0])
     np.testing.assert_allclose(fit.unit, [6.0, 2.0])  # N per reduced unit of a 3x pixel
-    np.testing.assert_allclose(fit.g2_per_load, [45.0, 5.0])
     assert fit.settings.blur_px == pytest.approx(0.5)
     assert fit.crops[1] is crops[1] and fit.crops[0].shape == disk_pixel_grid(25.0)[0].shape
     same, s1 = resample_inputs(img, np.array([100.0]), np.array([100.0]), FitInputs(
-        crops[:1], np.zeros((1, 2)), np.array([75.0]), np.array([2.0]), None,
-        SolverSettings()), None)
+        crops[:1], np.zeros((1, 2)), np.array([75.0]), np.array([2.0]), SolverSettings()),
+        None)
     assert s1[0] == 1.0 and same.crops[0] is crops[0]
 
 

@@ -122,15 +122,17 @@ def solve_frame(
         fracs.append(fr)
         betas.append(cl.beta[cl.of(i)])
     fracs = np.asarray(fracs, float).reshape(n, 2)
-    # large disks are fitted on a coarser grid (crops, radii, force unit, G^2 law, blur)
-    native_crops, native_fracs, native_radius = crops, fracs, np.asarray(radius_px, float)
-    fit, _ = resample_inputs(fringe, x_px, y_px, FitInputs(
-        crops, fracs, native_radius, unit, g2_per_load, settings), resample_diameter_px)
-    crops, fracs, radius_px, unit, g2_per_load, settings = fit.astuple()
     guesses, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], radius_px, fracs,
                                      betas, "dark" if settings.dark else "bright", rim_frac,
                                      g2_per_load)
     g2_guess = guesses
+    # large disks are fitted on a coarser grid (crops, radii, force unit, blur; the G^2
+    # guesses from the recorded pixels, in reduced forces of the fit grid)
+    native_crops, native_fracs, native_radius = crops, fracs, np.asarray(radius_px, float)
+    fit, px_scale = resample_inputs(fringe, x_px, y_px, FitInputs(
+        crops, fracs, native_radius, unit, settings), resample_diameter_px)
+    crops, fracs, radius_px, unit, settings = fit.astuple()
+    guesses = g2_guess = [g * s for g, s in zip(guesses, px_scale)]
     alphas, warm = None, None
     if previous is not None and ids is not None and len(previous):
         p_ft, p_al, warm = previous_guess(np.asarray(ids), cl, previous, unit)

@@ -12,7 +12,9 @@ Units under resampling by a factor ``s = new px / native px`` (< 1):
 * the reduced force ``ft = f / (f_sigma * pixel_size)`` of the solver uses the new
   pixel size ``pixel_size / s``: the force unit (N per reduced unit) becomes
   ``unit / s``, so that ``f = ft_new * unit / s``;
-* the mean G^2 per unit load (intensity^2 per px^2) scales by ``1 / s^2``.
+* G^2 (intensity^2 per px^2) does not follow a simple law (area averaging smooths the
+  steep fringes near the contacts), so G^2 measures stay on the recorded pixels and only
+  the reduced forces they give are carried over (``ft_new = s * ft``).
 
 The optical phase ``2 ft g / rho_px`` is unchanged, so the fit on the coarser grid
 sees the same fringe pattern, averaged over larger pixels.
@@ -122,20 +124,18 @@ class FitInputs:
 
     ``crops`` list of (m_i, m_i) crops on the :func:`disk_pixel_grid` layout; ``fracs``
     (n, 2) sub-pixel centre offsets; ``radius_px`` (n,) radii in px of that grid;
-    ``unit`` (n,) N per reduced force unit; ``g2_per_load`` None or (n,) mean G^2 per
-    unit load; ``settings`` the solver settings (``blur_px`` in px of the grid).
+    ``unit`` (n,) N per reduced force unit; ``settings`` the solver settings
+    (``blur_px`` in px of the grid).
     """
 
     crops: list
     fracs: np.ndarray
     radius_px: np.ndarray
     unit: np.ndarray
-    g2_per_load: np.ndarray | None
     settings: object
 
     def astuple(self) -> tuple:
-        return (self.crops, self.fracs, self.radius_px, self.unit, self.g2_per_load,
-                self.settings)
+        return (self.crops, self.fracs, self.radius_px, self.unit, self.settings)
 
 
 def resample_inputs(image: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
@@ -146,9 +146,10 @@ def resample_inputs(image: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
     ``x_px``, ``y_px``).
 
     Returns the new :class:`FitInputs` (resampled crops and radii, offsets 0,
-    ``unit / scale``, ``g2_per_load / scale^2``, the optics blur times the median factor
-    of the resampled disks: one blur per batch) and the (n,) factors ``scale``. The
-    native inputs unchanged (scale 1) where no disk exceeds the target.
+    ``unit / scale``, the optics blur times the median factor of the resampled disks: one
+    blur per batch) and the (n,) factors ``scale`` (reduced forces of the recorded grid
+    times ``scale`` are those of the fit grid). The native inputs unchanged (scale 1)
+    where no disk exceeds the target.
     """
     n = len(x_px)
     scale = fit_scale(native.radius_px, target_diameter_px)
@@ -159,11 +160,8 @@ def resample_inputs(image: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
     fracs = np.where((scale < 1.0)[:, None], new_fracs,
                      np.asarray(native.fracs, float).reshape(n, 2))
     unit = np.broadcast_to(np.asarray(native.unit, float), (n,)) / scale
-    g2 = native.g2_per_load
-    if g2 is not None:
-        g2 = np.broadcast_to(np.asarray(g2, float), (n,)) / scale**2
     settings = native.settings
     if getattr(settings, "blur_px", 0.0):
         settings = replace(settings, blur_px=float(settings.blur_px)
                            * float(np.median(scale[scale < 1.0])))
-    return FitInputs(crops, fracs, radius, unit, g2, settings), scale
+    return FitInputs(crops, fracs, radius, unit, settings), scale
