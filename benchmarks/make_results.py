@@ -5,7 +5,7 @@
 
 Every ``benchmarks/results/*.json`` (format: ``benchmarks/_results.py``) becomes one
 section of the summary page: its command, date, machine and data, its targets and its
-first (headline) table, with a link to ``docs/results/<name>.md``, the benchmark's page
+first (headline) table where it states no targets, with a link to ``docs/results/<name>.md``, the benchmark's page
 with every table. The pages hold the current numbers only; earlier ones live in git and
 CHANGELOG.md.
 """
@@ -82,11 +82,19 @@ def run_line(spec: Mapping[str, Any]) -> str:
     return "Run: " + " · ".join(parts) + "."
 
 
-def render_table(tab: Mapping[str, Any], run: str = "", notes: bool = True) -> list[str]:
+#: rows of a headline table on the summary page (the benchmark's page has them all)
+HEADLINE_ROWS = 5
+
+
+def render_table(tab: Mapping[str, Any], run: str = "", notes: bool = True,
+                 max_rows: int | None = None) -> list[str]:
     lines = [f"**{tab['title']}**", ""] + ([run, ""] if run else [])
     cols = [cell(c) for c in tab["columns"]]
+    rows = tab["rows"] if max_rows is None else tab["rows"][:max_rows]
     lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in tab["rows"]]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+    if len(rows) < len(tab["rows"]):
+        lines += ["", f"({len(tab['rows']) - len(rows)} more rows on the benchmark's page.)"]
     if notes and tab.get("notes"):
         lines += ["", " ".join(tab["notes"].split())]
     return lines + [""]
@@ -103,12 +111,15 @@ def render_section(doc: Mapping[str, Any], headline_only: bool = False,
         lines += ["Targets: " + "; ".join(
             f"{cell(t['what'])} {cell(t['target'])}: {cell(t['measured'])} "
             f"({'met' if t['met'] else '**not met**'})" for t in doc["targets"]) + ".", ""]
-    tables = doc["tables"][:1] if headline_only else doc["tables"]
+    # the summary page: the targets with their measured numbers, or else the first table
+    tables = doc["tables"] if not headline_only else [] if doc.get("targets") \
+        else doc["tables"][:1]
     for tab in tables:
         own = {k: tab[k] for k in ("command", "date", "machine", "data") if tab.get(k)}
         base = {k: doc[k] for k in ("command", "date", "machine")}
         lines += render_table(tab, run_line({**base, **own}) if own else "",
-                              notes=not headline_only)
+                              notes=not headline_only,
+                              max_rows=HEADLINE_ROWS if headline_only else None)
     if headline_only:
         more = len(doc["tables"]) - len(tables)
         what = f"notes, {more} more table(s), figures" if more else "notes, figures"
