@@ -140,14 +140,17 @@ def make_cli() -> click.Group:
         status = run.step_status()
         if as_json:
             summary = {"run_dir": str(run.dir), "status": run.manifest.get("status"),
-                       "steps": status}
+                       "steps": status, "notes": run.step_notes()}
             if demo:
                 summary["demo"] = run.manifest.get("demo", {})
             click.echo(json.dumps(summary, indent=2))
         else:
             click.echo(f"run directory: {run.dir}")
+            notes = run.step_notes()
             for step, st in status.items():
                 click.echo(f"  {step:<11} {st}")
+                for note in notes.get(step, []):
+                    click.echo(f"  {'':<11}   {note}")
         if demo:
             if truth is not None:
                 click.echo(f"truth-table run: {truth.dir}", err=True)

@@ -17,6 +17,7 @@ Everything is SI (m, s, kg). ``experiment.yaml`` example::
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -167,9 +168,13 @@ class Experiment(_Strict):
         return self.directory / "experiment.yaml" if self.directory else None
 
     def resolve(self, relative: str) -> Path:
-        """A path of the experiment, relative to its directory; must stay inside it."""
+        """A path of the experiment, relative to its directory; must stay inside it.
+
+        The check is on the path as written (no ``..`` out of the directory, no absolute
+        path elsewhere); the file itself may be a symbolic link to data stored
+        elsewhere, e.g. a lab's read-only originals linked into the experiment."""
         base = (self.directory or Path(".")).resolve()
-        p = (base / relative).resolve()
+        p = Path(os.path.normpath(base / relative))
         if base != p and base not in p.parents:
             raise ConfigError(
                 f"path {relative!r} leaves the experiment directory", path=str(self.yaml_path)

@@ -39,6 +39,7 @@ from .runstore import (
 )
 from .stagerun import count_frames, has_frames, read_provided_table, run_per_frame
 from .stages import StageContext
+from .stepneeds import notes as step_notes
 
 STEPS = ("detection", "tracking", "kinematics", "forces", "stress", "rheology", "slip", "report")
 DEPENDENCIES = ("numpy", "scipy", "pandas", "pyarrow", "pydantic", "pluggy",
@@ -233,6 +234,9 @@ class Engine:
         statuses += list(rec.get("models", {}).values())
         if rec["status"] == "running":
             rec["status"] = _summary(statuses)
+        notes = step_notes(rec)  # why a step was skipped for an experiment: shown to users
+        if notes:
+            rec["notes"] = notes
         self.write_manifest()
 
     def per_frame(self, st: ExpState, step: str, stage: Any, table: str, frames: list[int],

@@ -108,6 +108,12 @@ class Run:
         p = self.dir / "slip" / "slip.json"
         return json.loads(p.read_text()) if p.is_file() else None
 
+    def step_notes(self) -> dict[str, list[str]]:
+        """Per step, why it was skipped for an experiment (``"<experiment>: <why>"``),
+        e.g. a velocity profile of a box cell; steps without notes are left out."""
+        steps = self.manifest.get("steps", {})
+        return {k: list(v["notes"]) for k, v in steps.items() if v.get("notes")}
+
     def step_status(self) -> dict[str, str]:
         """Status of each step, in pipeline order."""
         from .pipeline import STEPS

@@ -110,6 +110,23 @@ STRESS_PROFILE = TableSchema(
     ),
 )
 
+STRESS_MAP = TableSchema(
+    "stress_map",
+    (
+        _c("x", "float", "m", "grid point x (cell frame)"),
+        _c("y", "float", "m", "grid point y (cell frame, up)"),
+        _c("sigma_xx", "float", "N/m", "coarse-grained stress, time average"),
+        _c("sigma_yy", "float", "N/m", "coarse-grained stress, time average"),
+        _c("sigma_xy", "float", "N/m", "symmetric shear component, time average"),
+        _c("pressure", "float", "N/m", "(sigma_xx + sigma_yy)/2, time average"),
+        _c("tau", "float", "N/m", "max shear sqrt(((sxx-syy)/2)^2 + sxy^2), time average"),
+        _c("pressure_std", "float", "N/m", "standard deviation over frames"),
+        _c("tau_std", "float", "N/m", "standard deviation over frames"),
+        _c("n_frames", "int", "", "frames averaged"),
+    ),
+    "box and none cells: Cartesian coarse-grained stress on a grid (compression positive)",
+)
+
 FLUCTUATION_PROFILE = TableSchema(
     "fluctuation_profile",
     (
@@ -153,6 +170,7 @@ SCHEMAS: dict[str, TableSchema] = {
         CONTACTS,
         VELOCITY_PROFILE,
         STRESS_PROFILE,
+        STRESS_MAP,
         FLUCTUATION_PROFILE,
         RHEOLOGY_MEASURED,
     )

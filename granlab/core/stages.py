@@ -176,7 +176,13 @@ class Tracker(Stage):
 
 
 class ForceSolver(PerFrameStage):
-    """Image + this frame's disks → ``contacts`` rows (one per disk side)."""
+    """Image + this frame's disks → ``contacts`` rows (one per disk side).
+
+    The disks arrive as ``FrameData.tables["trajectories"]``: the tracked disks where
+    the experiment has them, otherwise (a single frame, untracked particles from a
+    detector or a centres file) the ``particles`` numbered 0..n-1 within the frame.
+    A solver that warm-starts (``wants_previous``) always gets tracked disks.
+    """
 
     family = "force_solver"
     output_table = "contacts"
@@ -185,7 +191,15 @@ class ForceSolver(PerFrameStage):
 
 class CoarseGrainer(PerFrameStage):
     """Contacts (and trajectories) of a frame → per-frame radial stress rows;
-    ``conclude`` turns them into the time-averaged ``stress_profile``."""
+    ``conclude`` turns them into the time-averaged ``stress_profile``.
+
+    ``geometries`` lists the cell kinds it handles; for a ``box`` or ``none`` cell the
+    stress step asks for the Cartesian ``stress_map`` table instead (and stores
+    ``attrs["cell_stress"]`` of the concluded table, a dict, as the ``stress_cell``
+    section of ``results.json``). The trajectories are the disks the forces were
+    solved on (see :class:`ForceSolver`)."""
+
+    geometries: ClassVar[tuple[str, ...]] = ("annulus",)
 
     family = "coarse_grainer"
     output_table = "stress_profile"

@@ -68,10 +68,11 @@ def _kinematics(eng: Engine, st: ExpState) -> tuple[dict, pd.DataFrame | None]:
 
 
 def _forces(eng: Engine, st: ExpState) -> tuple[dict, pd.DataFrame | None]:
+    from .stepneeds import disks as frame_disks
+
     contacts = eng.table(st.name, "contacts")
-    disks = eng.table(st.name, "trajectories")
-    if disks is None:
-        disks = eng.table(st.name, "particles")
+    found = frame_disks(eng, st)  # the disks the forces were solved on (same ids)
+    disks = None if found is None else found[0]
     if contacts is None or disks is None or not len(contacts):
         return {}, contacts
     frame = int(contacts["frame"].min())
@@ -101,6 +102,8 @@ def _frame_image(eng: Engine, st: ExpState, frame: int) -> Any:
 def _stress(eng: Engine, st: ExpState) -> tuple[dict, pd.DataFrame | None]:
     stress = eng.table(st.name, "stress_profile")
     fluct = eng.table(st.name, "fluctuation_profile")
+    if stress is None and fluct is None and eng.table(st.name, "stress_map") is not None:
+        return {}, eng.table(st.name, "stress_map")  # the coarse-grainer draws the map
     if stress is None and fluct is None:
         return {}, None
     fit = eng.store.results(st.name).get("fluctuations")

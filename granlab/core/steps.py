@@ -1,4 +1,5 @@
-"""The eight pipeline steps, one function each (called by :class:`pipeline.Engine`).
+"""The eight pipeline steps, one function each (called by :class:`pipeline.Engine`; the
+stress step is in :mod:`.stepstress`, what each step needs in :mod:`.stepneeds`).
 
 Each step records, per experiment, a status (``done``, ``cached``, ``skipped: ...``),
 its cache key, row count and seconds in ``rec`` (the step's manifest entry). The
@@ -22,9 +23,11 @@ from .runstore import atomic_write_json, read_table_meta, stage_key, write_table
 from .schemas import validate_table
 from .stagerun import frames_of
 from .stepfigures import experiment_figures, model_figures
+from .stepneeds import kinematics_skip, stage_tables, tracking_skip
+from .stepstress import step_stress  # noqa: F401 - the stress step lives there
 
 if TYPE_CHECKING:
-    from .pipeline import Engine, ExpState
+    from .pipeline import Engine
 
 
 @contextmanager
@@ -50,16 +53,6 @@ def _call(step: str, plugin: str, fn: Any, *args: Any) -> Any:
         raise
     except Exception as exc:
         raise StageError(f"{plugin} failed: {exc!r}", stage=step, plugin=plugin) from exc
-
-
-def _inputs(eng: Engine, st: ExpState, names: tuple[str, ...]) -> dict[str, pd.DataFrame] | None:
-    out = {}
-    for n in names:
-        df = eng.table(st.name, n)
-        if df is None:
-            return None
-        out[n] = df
-    return out
 
 
 def _done(r: dict, key: str, df: pd.DataFrame | None, cached: bool) -> None:
@@ -108,8 +101,9 @@ def step_tracking(eng: Engine, rec: dict) -> None:
                 r["status"] = "skipped: provided"
                 continue
             parts = eng.table(st.name, "particles")
-            if parts is None:
-                r["status"] = "skipped: no particles"
+            note = tracking_skip(parts)
+            if note:
+                r["status"] = note
                 continue
             tracker = eng.create("tracker")
             key = stage_key("tracking", tracker.cache_token(), [st.keys["particles"]])
@@ -144,12 +138,13 @@ def step_kinematics(eng: Engine, rec: dict) -> None:
                 r["status"] = "skipped: provided"
                 continue
             traj = eng.table(st.name, "trajectories")
-            if traj is None:
-                r["status"] = "skipped: no trajectories"
-                continue
             if opts is None:
                 opts = eng.core_options("kinematics", "granlab.core.kinematics",
                                         "KinematicsOptions", "kinematics")
+            note = kinematics_skip(st, traj, opts.frame_step)
+            if note:
+                r["status"] = note
+                continue
             token = {"plugin": "kinematics", "options": opts.model_dump(mode="json")}
             key = stage_key("kinematics", token, [st.keys["trajectories"]])
             cached = (eng.cached(st.name, "velocity_profile", key)
@@ -176,11 +171,12 @@ def step_forces(eng: Engine, rec: dict) -> None:
             if solver.needs_image and not st.frames:
                 r["status"] = "skipped: no frames"
                 continue
-            tables = _inputs(eng, st, solver.input_tables)
-            if tables is None:
-                r["status"] = "skipped: no " + " or ".join(solver.input_tables)
+            found = stage_tables(eng, st, solver.input_tables,
+                                 bool(getattr(solver, "wants_previous", "")))
+            if isinstance(found, str):
+                r["status"] = found
                 continue
-            inputs = [st.keys[t] for t in solver.input_tables]
+            tables, inputs, r["disks"] = found
             step = eng.cfg.stage("force_solver").frame_step
             token = {**solver.cache_token(), "frame_step": step}
             if getattr(solver, "wants_previous", ""):  # warm start: chunks shape results
@@ -192,84 +188,6 @@ def step_forces(eng: Engine, rec: dict) -> None:
                 eng.per_frame(st, "forces", solver, "contacts", frames, tables, key)
             _done(r, key, eng.table(st.name, "contacts"), cached)
             experiment_figures(eng, st, r, "forces", solver)
-
-
-def step_stress(eng: Engine, rec: dict) -> None:
-    fopts = None
-    for st in eng.exps.values():
-        with _record(rec, st.name) as r:
-            r["stress"] = _coarse_grain(eng, st)
-            if "fluctuation_profile" in st.provided or st.frames:
-                if fopts is None:
-                    fopts = eng.core_options("fluctuations", "granlab.core.fluctuations",
-                                             "FluctuationOptions", "stress")
-                r["fluctuations"] = _fluctuations(eng, st, fopts)
-            else:
-                r["fluctuations"] = "skipped: no frames"
-            r["status"] = _combine([r["stress"], r["fluctuations"]])
-            experiment_figures(eng, st, r, "stress", _stress_stage(eng, st))
-
-
-def _combine(parts: list[str]) -> str:
-    if all(p.startswith("skipped") for p in parts):
-        return "skipped"
-    return "done" if "done" in parts else "cached"
-
-
-def _stress_stage(eng: Engine, st: ExpState) -> Any:
-    """The coarse-grainer whose figures hook runs, or None when it did not run."""
-    if "stress_profile" in st.provided or eng.table(st.name, "stress_profile") is None:
-        return None
-    return eng.create("coarse_grainer")
-
-
-def _coarse_grain(eng: Engine, st: ExpState) -> str:
-    if "stress_profile" in st.provided:
-        return "skipped: provided"
-    if eng.table(st.name, "contacts") is None:
-        return "skipped: no contacts"
-    cg = eng.create("coarse_grainer")
-    tables = _inputs(eng, st, cg.input_tables)
-    if tables is None:
-        return "skipped: no " + " or ".join(cg.input_tables)
-    key = stage_key("stress", cg.cache_token(), [st.key, *(st.keys[t] for t in cg.input_tables)])
-    if eng.cached(st.name, "stress_profile", key):
-        return "cached"
-    # frames with solved contacts only (trajectories cover every frame, and a frame
-    # without contacts is not a stress-free frame but one that was not solved)
-    frames = frames_of({"contacts": tables["contacts"]}) if "contacts" in tables else (
-        frames_of(tables))
-    eng.per_frame(st, "stress", cg, "stress_profile", frames, tables, key)
-    return "done"
-
-
-def _fluctuations(eng: Engine, st: ExpState, fopts: Any) -> str:
-    from .pipeline import need
-
-    status = "skipped: provided"
-    if "fluctuation_profile" not in st.provided:
-        stage_cls = need("granlab.core.fluctuations", "FluctuationStage", "stress")
-        stage = stage_cls(fopts)
-        tables = _inputs(eng, st, tuple(stage.input_tables))
-        if tables is None:
-            return "skipped: no " + " or ".join(stage.input_tables)
-        inputs = [st.keys[t] for t in stage.input_tables]
-        step = eng.cfg.stage("fluctuations").frame_step
-        token = {**stage.cache_token(), "frame_step": step}
-        key = stage_key("fluctuations", token, [st.key, *inputs])
-        status = "cached" if eng.cached(st.name, "fluctuation_profile", key) else "done"
-        if status == "done":
-            frames = frames_of(tables) if tables else list(range(eng.frame_count(st)))
-            frames = frames[::step]
-            eng.per_frame(st, "stress", stage, "fluctuation_profile", frames, tables, key)
-    key = st.keys["fluctuation_profile"]
-    fkey = stage_key("fluctuation_fit", {"options": fopts.model_dump(mode="json")}, [key])
-    if not _result_cached(eng, st.name, "fluctuations", fkey):
-        fit = need("granlab.core.fluctuations", "fluctuation_fit", "stress")
-        profile = eng.table(st.name, "fluctuation_profile")
-        info = _call("stress", "fluctuation_fit", fit, profile, st.experiment, fopts)
-        _save_result(eng, st.name, "fluctuations", dict(info), fkey)
-    return status
 
 
 def step_rheology(eng: Engine, rec: dict) -> None:

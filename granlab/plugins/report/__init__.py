@@ -1,22 +1,24 @@
 """Built-in report sections, one per figure of the paper plus tables and provenance.
 
-Order on the page: kinematics (v, γ̇), stress (τ, P), models (v and μ(I) with every
-model, parameters, comparison matrix), collapse (μθ^p vs I), fluctuations (F, MAE),
-slip (v_slip vs MAE, leave-one-wall-out), provenance. A third-party plugin adds its
-own section with ``register_report_sections``.
+Order on the page: steps (status, why a step was skipped), kinematics (v, γ̇), stress
+(τ, P), cell stress (box and none cells), models (v and μ(I) with every model,
+parameters, comparison matrix), collapse (μθ^p vs I), fluctuations (F, MAE), slip
+(v_slip vs MAE, leave-one-wall-out), provenance. A third-party plugin adds its own
+section with ``register_report_sections``.
 """
 
 from __future__ import annotations
 
 from granlab.core.hookspecs import hookimpl
 
+from .cell import CellStressSection, StepsSection
 from .flow import KinematicsSection, StressSection
 from .models import CollapseSection, ModelsSection
 from .provenance import ProvenanceSection
 from .wall import FluctuationsSection, SlipSection
 
-SECTIONS = (KinematicsSection, StressSection, ModelsSection, CollapseSection,
-            FluctuationsSection, SlipSection, ProvenanceSection)
+SECTIONS = (StepsSection, KinematicsSection, StressSection, CellStressSection, ModelsSection,
+            CollapseSection, FluctuationsSection, SlipSection, ProvenanceSection)
 
 
 @hookimpl

@@ -95,3 +95,31 @@ def mae_figure(rows: pd.DataFrame) -> Figure:
                     xytext=(3, 3), textcoords="offset points")
     ax.set(xscale="log", xlabel="MAE of F / ⟨I⟩", ylabel="v_slip (mm/s)")
     return fig
+
+
+def stress_map_figure(stress_map: pd.DataFrame, diameter_m: float, title: str = "") -> Figure:
+    """Pressure, shear stress τ and σ_xy of a ``stress_map`` table (frame averages) as
+    three maps over the cell, axes in mean diameters (cell frame, y up)."""
+    xs = np.unique(stress_map["x"].to_numpy(float))
+    ys = np.unique(stress_map["y"].to_numpy(float))
+    grid = stress_map.set_index(["y", "x"])
+    fig = Figure(figsize=(11, 3.8), layout="constrained")
+    axes = fig.subplots(1, 3)
+    ext = [(xs[0] - 0.5 * _step(xs)) / diameter_m, (xs[-1] + 0.5 * _step(xs)) / diameter_m,
+           (ys[0] - 0.5 * _step(ys)) / diameter_m, (ys[-1] + 0.5 * _step(ys)) / diameter_m]
+    for ax, col, label in zip(axes, ("pressure", "tau", "sigma_xy"),
+                              ("pressure P (N/m)", "shear stress τ (N/m)", "σ_xy (N/m)")):
+        z = grid[col].reindex(pd.MultiIndex.from_product([ys, xs])).to_numpy(float)
+        lim = float(np.nanmax(np.abs(z))) if col == "sigma_xy" and np.isfinite(z).any() else None
+        im = ax.imshow(z.reshape(len(ys), len(xs)), origin="lower", extent=ext,
+                       cmap="RdBu_r" if col == "sigma_xy" else "viridis",
+                       vmin=-lim if lim else None, vmax=lim)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+        ax.set(xlabel="x / d", ylabel="y / d", title=label)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def _step(v: np.ndarray) -> float:
+    return float(v[1] - v[0]) if len(v) > 1 else 1.0

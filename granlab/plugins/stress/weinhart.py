@@ -1,4 +1,6 @@
-"""The ``weinhart`` coarse-grainer: Goldhirsch/Weinhart contact stress, radial profiles.
+"""The ``weinhart`` coarse-grainer: Goldhirsch/Weinhart contact stress, radial profiles
+of an annulus (``stress_profile``), a Cartesian map and the cell tensor of a box or
+``none`` cell (``stress_map``, :mod:`.cartesian`).
 
 See docs/stages/coarse_grainer.md and :mod:`granlab.plugins.stress.kernels` for the
 conventions (compression positive, width = kernel standard deviation).
@@ -16,6 +18,7 @@ from granlab.core.geometry import polar_components
 from granlab.core.options import StageOptions, option
 from granlab.core.stages import CoarseGrainer, FrameData, StageContext
 
+from . import cartesian as C
 from . import kernels as K
 from .common import annulus_bins, contact_vectors, frame_rows, time_average
 
@@ -39,6 +42,8 @@ class WeinhartOptions(StageOptions):
         True, "add sum m v'v' phi when trajectories carry velocities vx, vy (m/s)")
     converged_only: bool = option(
         False, "use only contacts whose disk fit converged (default: all contacts)")
+    grid_spacing_d: float = option(
+        0.5, "box and none cells: spacing of the Cartesian stress map", unit="d", gt=0)
 
 
 def _kinetic_deposits(traj: pd.DataFrame, experiment: Experiment, edges: np.ndarray,
@@ -114,6 +119,7 @@ class WeinhartCoarseGrainer(CoarseGrainer):
 
     name = "weinhart"
     version = "1"
+    geometries = ("annulus", "box", "none")
     description = ("contact stress f⊗l spread along branches (Gaussian/Lucy, w = 1.3 d), "
                    "polar components averaged over θ")
     Options = WeinhartOptions
@@ -128,13 +134,25 @@ class WeinhartCoarseGrainer(CoarseGrainer):
         return cache[key]
 
     def prepare(self, ctx: StageContext) -> None:
-        self._table(ctx.experiment)
+        if ctx.experiment.geometry.kind == "annulus":
+            self._table(ctx.experiment)
+
+    def map_settings(self, experiment: Experiment) -> C.MapSettings:
+        o, d = self.options, experiment.mean_diameter_m
+        return C.MapSettings(width_m=o.width_d * d, spacing_m=o.grid_spacing_d * d,
+                             kind=o.kernel, cutoff_w=o.cutoff_w, branch_points=o.branch_points,
+                             boundary_correction=o.boundary_correction)
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
         contacts = frame.tables.get("contacts")
         traj = frame.tables.get("trajectories")
         if contacts is not None and not len(contacts):
             contacts = contacts.assign(frame=pd.Series([], dtype=np.int64))
+        if ctx.experiment.geometry.kind != "annulus":
+            cv = contact_vectors(contacts, traj, ctx.experiment, self.options.converged_only)
+            rows = C.frame_map(cv, C.cell_rectangle(ctx.experiment, traj),
+                               self.map_settings(ctx.experiment))
+            return rows.assign(frame=frame.frame)
         rows = coarse_grain_frames(contacts, traj, ctx.experiment, self.options,
                                    self._table(ctx.experiment))
         if not len(rows):  # a frame without any contact: zero contact stress
@@ -148,5 +166,18 @@ class WeinhartCoarseGrainer(CoarseGrainer):
         return rows
 
     def conclude(self, table: pd.DataFrame, ctx: StageContext) -> pd.DataFrame:
+        if ctx.experiment.geometry.kind != "annulus":
+            out, cell = C.average_map(table)
+            out.attrs["cell_stress"] = cell
+            return out
         w = self.options.width_d * ctx.experiment.mean_diameter_m
         return time_average(table, ctx.experiment, w, plugin=self.name)
+
+    def figures(self, table: pd.DataFrame, ctx: StageContext) -> dict:
+        """The map of a box/none cell (pressure, shear, σ_xy); none for an annulus."""
+        if "sigma_xx" not in table.columns:
+            return {}
+        from .figures import stress_map_figure
+
+        return {"map": stress_map_figure(table, ctx.experiment.mean_diameter_m,
+                                         ctx.extra.get("experiment_name", ""))}
