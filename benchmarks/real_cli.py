@@ -1,0 +1,262 @@
+"""The real data of ../shared/data/real/ through ``granlab analyze`` as a user runs it.
+
+Builds the experiment directories of docs/real-data.md (links to the lab's files, in a
+scratch directory), runs ``granlab analyze config.yaml --until forces`` in a subprocess
+and scores the ``contacts`` table:
+
+* ``annulus-pegs2-synth`` frames 6 and 7 (PeGS2's re-rendered fringes of its own force
+  solution, its centres, f_sigma 141 N/m): median normal force of the force-carrying
+  sides (f_n above PeGS2's fmin, 1e-6 N) and their total, against PeGS2's adjacency
+  list; disks without fringes (brightest 1 % of their pixels below 8/255) that were
+  given force. ``--window SIZE`` solves a SIZE-px crop at the inner wall instead of the
+  whole frame (the comparison is then against PeGS2's whole-frame statistics: the
+  median, and the total per disk);
+* ``square-compression`` frames 11-13 (no true forces): fraction of disks converged,
+  median |f_t|/f_n, fraction of sides with |f_t| > 0.5 f_n, fraction of angles at the
+  solver's bound (|alpha| >= alpha_max), median per-disk balance |sum F| / sum |F|.
+
+    python benchmarks/real_cli.py [--pegs2-frames 6 7] [--window 700]
+        [--square-frames 11 12 13] [--work DIR] [--json benchmarks/results/real_cli.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "plugins"))
+
+from _real_data import (  # noqa: E402
+    PEGS2,
+    PEGS2_FMIN_N,
+    PEGS2_PIXEL_M,
+    REAL,
+    pegs2_experiment,
+    square_experiment,
+)
+
+ALPHA_MAX = 1.2  # photoelastic default bound on |alpha| (rad)
+DARK = 8 / 255  # a disk whose brightest 1 % of pixels is below this shows no fringe
+
+
+def analyze(cfg: Path, out: Path, until: str = "forces") -> dict:
+    """``granlab analyze`` in a subprocess; wall and CPU seconds, the step summary."""
+    code = "import sys; from granlab.cli import main; sys.exit(main())"
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code, "analyze", str(cfg), "--out", str(out),
+                           "--until", until, "--json"], capture_output=True, text=True,
+                          cwd=cfg.parent)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode:
+        raise RuntimeError(f"granlab analyze failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"wall_s": wall, "cpu_s": cpu, "summary": json.loads(proc.stdout)}
+
+
+def _contacts(out: Path, name: str) -> pd.DataFrame:
+    return pd.read_parquet(out / "experiments" / name / "contacts.parquet")
+
+
+def dark_disks(image: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Disks (rows of x, y, r, edge; 1-based) whose brightest 1 % of pixels inside 0.9 R
+    is below DARK: no fringe, hence no measurable force."""
+    out = np.zeros(len(centres), bool)
+    for k, (x, y, r, _) in enumerate(centres):
+        x, y = x - 1, y - 1
+        x0, x1 = int(max(x - r, 0)), int(min(x + r + 1, image.shape[1]))
+        y0, y1 = int(max(y - r, 0)), int(min(y + r + 1, image.shape[0]))
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        m = (xx - x) ** 2 + (yy - y) ** 2 < (0.9 * r) ** 2
+        out[k] = np.percentile(image[y0:y1, x0:x1][m], 99) < DARK
+    return out
+
+
+def pegs2_frame(work: Path, frame: int, window: int | None, geometry: dict | None) -> dict:
+    import cv2
+
+    d = work / f"pegs2-{frame}"
+    if window:
+        cx, cy = geometry["centre_px"]
+        r_i = geometry["inner_radius_m"] / PEGS2_PIXEL_M
+        win = (int(cx + r_i) - 60, int(cy) - window // 2, window)
+        cfg = pegs2_experiment(d, frame, geometry=geometry, window=win)
+    else:
+        cfg = pegs2_experiment(d, frame)
+    res = analyze(cfg, d / "run")
+    name = f"pegs2-frame{frame}"
+    c = _contacts(d / "run", name)
+    centres = np.loadtxt(next(d.glob("*_centers.txt")), delimiter=",")
+    img = cv2.imread(str(next((d / "frames").iterdir())), cv2.IMREAD_GRAYSCALE) / 255.0
+    adj = np.loadtxt(PEGS2 / f"Img000{frame}_solved_update-Adjacency.txt", delimiter=",")
+    fn = c["f_n"].to_numpy()
+    carry = fn > PEGS2_FMIN_N
+    dark = dark_disks(img, centres)
+    per_disk = c.groupby("i")["f"].max().reindex(range(len(centres)), fill_value=0.0)
+    forced_dark = dark & (per_disk.to_numpy() > PEGS2_FMIN_N)
+    n_all = len(np.loadtxt(PEGS2 / f"Img000{frame}_centers.txt", delimiter=","))
+    return {
+        "frame": frame, "disks": len(centres), "sides": len(c),
+        "carrying": int(carry.sum()), "median_fn_mN": 1e3 * float(np.median(fn[carry])),
+        "pegs2_median_fn_mN": 1e3 * float(np.median(adj[:, 4])),
+        "total_fn_N": float(fn[carry].sum()), "pegs2_total_fn_N": float(adj[:, 4].sum()),
+        "total_per_disk_mN": 1e3 * float(fn[carry].sum()) / len(centres),
+        "pegs2_total_per_disk_mN": 1e3 * float(adj[:, 4].sum()) / n_all,
+        "dark_disks": int(dark.sum()), "dark_with_force": int(forced_dark.sum()),
+        "max_force_on_dark_mN": 1e3 * float(per_disk[forced_dark].max())
+        if forced_dark.any() else 0.0,
+        "converged": float(c.groupby("i")["converged"].first().mean()),
+        "wall_s": res["wall_s"], "cpu_s": res["cpu_s"],
+    }
+
+
+def balance(c: pd.DataFrame) -> np.ndarray:
+    """Per disk |sum F| / sum |F| of the contacts table (reconciled forces)."""
+    ang = c["beta"].to_numpy() + np.pi + c["alpha"].to_numpy()
+    f = c["f"].to_numpy()
+    df = pd.DataFrame({"i": c["i"].to_numpy(), "fx": f * np.cos(ang), "fy": f * np.sin(ang),
+                       "f": f})
+    g = df.groupby("i").sum()
+    g = g[g["f"] > 0]
+    return (np.hypot(g["fx"], g["fy"]) / g["f"]).to_numpy()
+
+
+def square(work: Path, frames: tuple[int, ...]) -> dict:
+    d = work / "square"
+    cfg = square_experiment(d, frames)
+    res = analyze(cfg, d / "run")
+    c = _contacts(d / "run", "square-compression")
+    rows = []
+    for f, cf in c.groupby("frame"):
+        fn, ft = cf["f_n"].to_numpy(), cf["f_t"].to_numpy()
+        pos = fn > 0
+        rows.append({
+            "frame": frames[int(f)], "disks": int(cf["i"].nunique()),
+            "converged": float(cf.groupby("i")["converged"].first().mean()),
+            "median_ft_over_fn": float(np.median(np.abs(ft[pos]) / fn[pos])),
+            "above_0.5": float(np.mean(np.abs(ft[pos]) > 0.5 * fn[pos])),
+            "at_bound": float(np.mean(np.abs(cf["alpha"].to_numpy()) >= ALPHA_MAX - 1e-3)),
+            "median_balance": float(np.median(balance(cf))),
+        })
+    return {"frames": rows, "wall_s": res["wall_s"], "cpu_s": res["cpu_s"]}
+
+
+def fitted_geometry(work: Path, frame: int) -> dict:
+    """The annulus fitted from frame ``frame``'s wall rows (a run up to tracking)."""
+    d = work / f"pegs2-{frame}-fit"
+    analyze(pegs2_experiment(d, frame), d / "run", until="tracking")
+    exp = yaml.safe_load((d / "run" / "experiments" / f"pegs2-frame{frame}" /
+                          "experiment.yaml").read_text())
+    return exp["geometry"]
+
+
+def tables(pegs: list[dict], sq: dict, window: int | None) -> list[dict]:
+    what = f"{window}-px crop at the inner wall" if window else "whole frame"
+    cols = ["frame", "disks", "force-carrying sides", "median f_n (mN)", "PeGS2 median f_n (mN)",
+            "ratio", "total f_n (N)", "PeGS2 total (N)", "total per disk ratio",
+            "dark disks given force", "converged", "CPU (s)"]
+    rows = [[p["frame"], p["disks"], p["carrying"], round(p["median_fn_mN"], 4),
+             round(p["pegs2_median_fn_mN"], 4),
+             round(p["median_fn_mN"] / p["pegs2_median_fn_mN"], 3),
+             round(p["total_fn_N"], 4), round(p["pegs2_total_fn_N"], 4),
+             round(p["total_per_disk_mN"] / p["pegs2_total_per_disk_mN"], 3),
+             f"{p['dark_with_force']} / {p['dark_disks']}", round(p["converged"], 3),
+             round(p["cpu_s"], 1)] for p in pegs]
+    sq_cols = ["frame", "disks", "converged", "median |f_t|/f_n", "|f_t| > 0.5 f_n",
+               "angles at bound", "median balance"]
+    sq_rows = [[r["frame"], r["disks"], round(r["converged"], 3),
+                round(r["median_ft_over_fn"], 3), round(r["above_0.5"], 3),
+                round(r["at_bound"], 3), round(r["median_balance"], 4)] for r in sq["frames"]]
+    return [
+        {"title": f"annulus-pegs2-synth through the CLI ({what})", "columns": cols,
+         "rows": rows, "notes": "Force-carrying sides: f_n > 1e-6 N (PeGS2's fmin). PeGS2 "
+         "columns: its adjacency list of the whole frame; 'total per disk ratio' compares "
+         "sum f_n per disk of the solved disks with PeGS2's per disk of the frame. Dark "
+         "disks: brightest 1 % of pixels below 8/255."},
+        {"title": "square-compression through the CLI (no true forces)", "columns": sq_cols,
+         "rows": sq_rows, "notes": f"Three frames in one run, CPU {sq['cpu_s']:.0f} s. "
+         "Angles at bound: |alpha| >= 1.2 rad. Balance: |sum F| / sum |F| per disk of the "
+         "reconciled forces, median over disks with force."},
+    ]
+
+
+def targets(pegs: list[dict], sq: dict) -> list[dict]:
+    out = []
+    for p in pegs:
+        r = p["median_fn_mN"] / p["pegs2_median_fn_mN"]
+        out.append({"what": f"PeGS2 frame {p['frame']}: median f_n vs PeGS2",
+                    "target": "within 10 %", "measured": f"x{r:.2f}",
+                    "met": bool(abs(r - 1) <= 0.1)})
+        t = p["total_per_disk_mN"] / p["pegs2_total_per_disk_mN"]
+        out.append({"what": f"PeGS2 frame {p['frame']}: total f_n vs PeGS2 (per disk)",
+                    "target": "within 10 %", "measured": f"x{t:.2f}",
+                    "met": bool(abs(t - 1) <= 0.1)})
+        out.append({"what": f"PeGS2 frame {p['frame']}: no force on disks without fringes",
+                    "target": "0", "measured": f"{p['dark_with_force']} of {p['dark_disks']}",
+                    "met": p["dark_with_force"] == 0})
+    f = sq["frames"]
+    for what, key, target, ok in (
+            ("square: disks converged", "converged", ">= 0.90", lambda v: v >= 0.9),
+            ("square: median |f_t|/f_n", "median_ft_over_fn", "<= 0.3", lambda v: v <= 0.3),
+            ("square: angles at the bound", "at_bound", "<= 0.02", lambda v: v <= 0.02),
+            ("square: median per-disk balance", "median_balance", "<= 0.05",
+             lambda v: v <= 0.05)):
+        vals = [r[key] for r in f]
+        out.append({"what": what, "target": target,
+                    "measured": ", ".join(f"{v:.3f}" for v in vals),
+                    "met": all(ok(v) for v in vals)})
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pegs2-frames", type=int, nargs="*", default=[6, 7])
+    ap.add_argument("--window", type=int, default=None, help="crop size (px); whole frame "
+                    "when unset")
+    ap.add_argument("--square-frames", type=int, nargs="*", default=[11, 12, 13])
+    ap.add_argument("--work", type=Path, default=None, help="scratch directory")
+    ap.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" /
+                    "real_cli.json")
+    a = ap.parse_args(argv)
+    if not REAL.is_dir():
+        raise SystemExit(f"no real data at {REAL}")
+    work = a.work or Path(tempfile.mkdtemp(prefix="granlab-real-"))
+    geometry = {}
+    pegs = []
+    for frame in a.pegs2_frames:
+        if a.window and frame not in geometry:
+            geometry[frame] = fitted_geometry(work, frame)
+        pegs.append(pegs2_frame(work, frame, a.window, geometry.get(frame)))
+        print(json.dumps(pegs[-1]), flush=True)
+    sq = square(work, tuple(a.square_frames))
+    print(json.dumps(sq), flush=True)
+    cmd = "python benchmarks/real_cli.py" + (f" --window {a.window}" if a.window else "")
+    result = {
+        "benchmark": "real_cli", "title": "Real data through the CLI (forces)",
+        "command": cmd, "date": datetime.now(UTC).date().isoformat(),
+        "machine": f"{platform.machine()} build VM, {platform.system()}, Python "
+                   f"{platform.python_version()}",
+        "data": "real: annulus-pegs2-synth, square-compression",
+        "tables": tables(pegs, sq, a.window), "targets": targets(pegs, sq),
+    }
+    a.json.parent.mkdir(parents=True, exist_ok=True)
+    a.json.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
