@@ -209,7 +209,7 @@ def targets(pegs: list[dict], sq: dict) -> list[dict]:
                     "target": "0", "measured": f"{p['dark_with_force']} of {p['dark_disks']}",
                     "met": p["dark_with_force"] == 0})
     f = sq["frames"]
-    for what, key, target, ok in (
+    for what, key, target, ok in () if not f else (
             ("square: disks converged", "converged", ">= 0.90", lambda v: v >= 0.9),
             ("square: median |f_t|/f_n", "median_ft_over_fn", "<= 0.3", lambda v: v <= 0.3),
             ("square: angles at the bound", "at_bound", "<= 0.02", lambda v: v <= 0.02),
@@ -228,33 +228,46 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--window", type=int, default=None, help="crop size (px); whole frame "
                     "when unset")
     ap.add_argument("--square-frames", type=int, nargs="*", default=[11, 12, 13])
-    ap.add_argument("--work", type=Path, default=None, help="scratch directory")
+    ap.add_argument("--work", type=Path, default=None, help="scratch directory; each part's "
+                    "scores are kept there (part-*.json) and the result is assembled from "
+                    "every part found, so parts may run as separate processes")
     ap.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" /
                     "real_cli.json")
     a = ap.parse_args(argv)
     if not REAL.is_dir():
         raise SystemExit(f"no real data at {REAL}")
     work = a.work or Path(tempfile.mkdtemp(prefix="granlab-real-"))
-    geometry = {}
-    pegs = []
+    work.mkdir(parents=True, exist_ok=True)
     for frame in a.pegs2_frames:
-        if a.window and frame not in geometry:
-            geometry[frame] = fitted_geometry(work, frame)
-        pegs.append(pegs2_frame(work, frame, a.window, geometry.get(frame)))
-        print(json.dumps(pegs[-1]), flush=True)
-    sq = square(work, tuple(a.square_frames))
-    print(json.dumps(sq), flush=True)
-    cmd = "python benchmarks/real_cli.py" + (f" --window {a.window}" if a.window else "")
+        geometry = fitted_geometry(work, frame) if a.window else None
+        part = {"window": a.window, **pegs2_frame(work, frame, a.window, geometry)}
+        (work / f"part-pegs2-{frame}.json").write_text(json.dumps(part))
+        print(json.dumps(part), flush=True)
+    if a.square_frames:
+        sq = square(work, tuple(a.square_frames))
+        (work / "part-square.json").write_text(json.dumps(sq))
+        print(json.dumps(sq), flush=True)
+    return assemble(work, a.json)
+
+
+def assemble(work: Path, out: Path) -> dict:
+    """The result JSON from the part files of ``work``."""
+    pegs = [json.loads(p.read_text()) for p in sorted(work.glob("part-pegs2-*.json"))]
+    sq_file = work / "part-square.json"
+    sq = json.loads(sq_file.read_text()) if sq_file.is_file() else {"frames": [], "cpu_s": 0.0}
+    windows = sorted({p.get("window") or 0 for p in pegs})
+    window = windows[-1] or None
+    cmd = "python benchmarks/real_cli.py" + (f" --window {window}" if window else "")
     result = {
         "benchmark": "real_cli", "title": "Real data through the CLI (forces)",
         "command": cmd, "date": datetime.now(UTC).date().isoformat(),
         "machine": f"{platform.machine()} build VM, {platform.system()}, Python "
                    f"{platform.python_version()}",
         "data": "real: annulus-pegs2-synth, square-compression",
-        "tables": tables(pegs, sq, a.window), "targets": targets(pegs, sq),
+        "tables": tables(pegs, sq, window), "targets": targets(pegs, sq),
     }
-    a.json.parent.mkdir(parents=True, exist_ok=True)
-    a.json.write_text(json.dumps(result, indent=2) + "\n")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
     return result
 
 

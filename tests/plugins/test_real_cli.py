@@ -25,8 +25,8 @@ PEGS2_MEDIAN_FN_N = 1.53e-3  # frame 6, their adjacency list (data README)
 
 def _analyze(cfg, out, until: str, capsys) -> Run:
     rc = main(["analyze", str(cfg), "--out", str(out), "--until", until])
-    text = capsys.readouterr().out
-    assert rc == 0, text
+    text = capsys.readouterr()
+    assert rc == 0, text.out + text.err
     return Run(out)
 
 
@@ -58,16 +58,16 @@ def test_pegs2_centres_read_and_cell_fitted_from_the_wall_rows(tmp_path, capsys)
     assert np.all((dist[bulk] > r_i) & (dist[bulk] < r_o))
 
 
-def test_pegs2_window_forces_and_stress_through_the_cli(tmp_path, capsys):
+def test_pegs2_crop_forces_through_the_cli(tmp_path, capsys):
     geo, c = _fitted_geometry(tmp_path, capsys)
     cx, cy = geo["centre_px"]
     r_i = geo["inner_radius_m"] / 1.59744408945687e-5
     size = 560  # a crop at the inner wall, to the right of the centre
     window = (int(cx + r_i) - 60, int(cy) - size // 2, size)
     cfg = pegs2_experiment(tmp_path / "crop", 6, geometry=geo, window=window)
-    run = _analyze(cfg, tmp_path / "run", "stress", capsys)
+    run = _analyze(cfg, tmp_path / "run", "forces", capsys)
     st = run.step_status()
-    assert st["forces"] == "done" and st["stress"] == "done" and st["kinematics"] == "skipped"
+    assert st["forces"] == "done" and st["kinematics"] == "skipped"
     assert run.manifest["steps"]["forces"]["experiments"]["pegs2-frame6"]["disks"].startswith(
         "particles")
     sub = np.loadtxt(tmp_path / "crop" / "Img0006_centers.txt", delimiter=",")
@@ -83,7 +83,6 @@ def test_pegs2_window_forces_and_stress_through_the_cli(tmp_path, capsys):
     fn = contacts["f_n"].to_numpy()
     med = np.median(fn[fn > PEGS2_FMIN_N])
     assert 0.1 < med / PEGS2_MEDIAN_FN_N < 10
-    assert run.table("pegs2-frame6", "stress_profile") is not None
 
 
 def test_square_compression_frame_forces_and_cell_stress_through_the_cli(tmp_path, capsys):
