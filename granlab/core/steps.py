@@ -176,7 +176,9 @@ def step_forces(eng: Engine, rec: dict) -> None:
             if isinstance(found, str):
                 r["status"] = found
                 continue
-            tables, inputs, r["disks"] = found
+            tables, inputs, origin = found
+            if origin:
+                r["disks"] = origin  # tracked, or untracked particles with per-frame ids
             step = eng.cfg.stage("force_solver").frame_step
             token = {**solver.cache_token(), "frame_step": step}
             if getattr(solver, "wants_previous", ""):  # warm start: chunks shape results
