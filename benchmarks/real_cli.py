@@ -8,9 +8,10 @@ and scores the ``contacts`` table:
   solution, its centres, f_sigma 141 N/m): median normal force of the force-carrying
   sides (f_n above PeGS2's fmin, 1e-6 N) and their total, against PeGS2's adjacency
   list; disks without fringes (brightest 1 % of their pixels below 8/255) that were
-  given force. ``--window SIZE`` solves a SIZE-px crop at the inner wall instead of the
-  whole frame (the comparison is then against PeGS2's whole-frame statistics: the
-  median, and the total per disk);
+  given force. ``--window SIZE`` solves a SIZE-px crop instead of the whole frame: at
+  the inner wall below the centre, where this frame's force chains are (the upper half
+  of the cell carries almost no force); the comparison is then against PeGS2's
+  whole-frame statistics (the median, and the total per disk);
 * ``square-compression`` frames 11-13 (no true forces): fraction of disks converged,
   median |f_t|/f_n, fraction of sides with |f_t| > 0.5 f_n, fraction of angles at the
   solver's bound (|alpha| >= alpha_max), median per-disk balance |sum F| / sum |F|.
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import resource
 import subprocess
@@ -93,7 +95,7 @@ def pegs2_frame(work: Path, frame: int, window: int | None, geometry: dict | Non
     if window:
         cx, cy = geometry["centre_px"]
         r_i = geometry["inner_radius_m"] / PEGS2_PIXEL_M
-        win = (int(cx + r_i) - 60, int(cy) - window // 2, window)
+        win = (int(cx) - window // 2, int(cy + r_i) - 60, window)  # below the centre
         cfg = pegs2_experiment(d, frame, geometry=geometry, window=win)
     else:
         cfg = pegs2_experiment(d, frame)
@@ -165,7 +167,7 @@ def fitted_geometry(work: Path, frame: int) -> dict:
 
 
 def tables(pegs: list[dict], sq: dict, window: int | None) -> list[dict]:
-    what = f"{window}-px crop at the inner wall" if window else "whole frame"
+    what = f"{window}-px crop at the inner wall, below the centre" if window else "whole frame"
     cols = ["frame", "disks", "force-carrying sides", "median f_n (mN)", "PeGS2 median f_n (mN)",
             "ratio", "total f_n (N)", "PeGS2 total (N)", "total per disk ratio",
             "dark disks given force", "converged", "CPU (s)"]
@@ -184,9 +186,11 @@ def tables(pegs: list[dict], sq: dict, window: int | None) -> list[dict]:
     return [
         {"title": f"annulus-pegs2-synth through the CLI ({what})", "columns": cols,
          "rows": rows, "notes": "Force-carrying sides: f_n > 1e-6 N (PeGS2's fmin). PeGS2 "
-         "columns: its adjacency list of the whole frame; 'total per disk ratio' compares "
-         "sum f_n per disk of the solved disks with PeGS2's per disk of the frame. Dark "
-         "disks: brightest 1 % of pixels below 8/255."},
+         "columns: its adjacency list of the whole frame (its ids do not index the centres, "
+         "so its contacts cannot be cut to a crop); 'total per disk ratio' compares sum f_n "
+         "per solved disk with PeGS2's per disk of the frame (a crop on the force chains "
+         "is biased high). Dark disks: brightest 1 % of pixels below 8/255. CPU: the "
+         "analyze subprocess."},
         {"title": "square-compression through the CLI (no true forces)", "columns": sq_cols,
          "rows": sq_rows, "notes": f"Three frames in one run, CPU {sq['cpu_s']:.0f} s. "
          "Angles at bound: |alpha| >= 1.2 rad. Balance: |sum F| / sum |F| per disk of the "
@@ -198,13 +202,16 @@ def targets(pegs: list[dict], sq: dict) -> list[dict]:
     out = []
     for p in pegs:
         r = p["median_fn_mN"] / p["pegs2_median_fn_mN"]
-        out.append({"what": f"PeGS2 frame {p['frame']}: median f_n vs PeGS2",
+        crop = " (crop vs PeGS2's whole frame)" if p.get("window") else ""
+        out.append({"what": f"PeGS2 frame {p['frame']}: median f_n vs PeGS2{crop}",
                     "target": "within 10 %", "measured": f"x{r:.2f}",
                     "met": bool(abs(r - 1) <= 0.1)})
-        t = p["total_per_disk_mN"] / p["pegs2_total_per_disk_mN"]
-        out.append({"what": f"PeGS2 frame {p['frame']}: total f_n vs PeGS2 (per disk)",
-                    "target": "within 10 %", "measured": f"x{t:.2f}",
-                    "met": bool(abs(t - 1) <= 0.1)})
+        t = p["total_fn_N"] / p["pegs2_total_fn_N"]
+        out.append({"what": f"PeGS2 frame {p['frame']}: total f_n vs PeGS2",
+                    "target": "within 10 %",
+                    "measured": "not measured: a crop (needs the whole frame)"
+                    if p.get("window") else f"x{t:.2f}",
+                    "met": bool(not p.get("window") and abs(t - 1) <= 0.1)})
         out.append({"what": f"PeGS2 frame {p['frame']}: no force on disks without fringes",
                     "target": "0", "measured": f"{p['dark_with_force']} of {p['dark_disks']}",
                     "met": p["dark_with_force"] == 0})
@@ -261,8 +268,8 @@ def assemble(work: Path, out: Path) -> dict:
     result = {
         "benchmark": "real_cli", "title": "Real data through the CLI (forces)",
         "command": cmd, "date": datetime.now(UTC).date().isoformat(),
-        "machine": f"{platform.machine()} build VM, {platform.system()}, Python "
-                   f"{platform.python_version()}",
+        "machine": f"{os.cpu_count()}-core {platform.machine()} VM, {platform.system()}, "
+                   f"Python {platform.python_version()}",
         "data": "real: annulus-pegs2-synth, square-compression",
         "tables": tables(pegs, sq, window), "targets": targets(pegs, sq),
     }

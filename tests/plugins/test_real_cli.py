@@ -62,8 +62,8 @@ def test_pegs2_crop_forces_through_the_cli(tmp_path, capsys):
     geo, c = _fitted_geometry(tmp_path, capsys)
     cx, cy = geo["centre_px"]
     r_i = geo["inner_radius_m"] / 1.59744408945687e-5
-    size = 560  # a crop at the inner wall, to the right of the centre
-    window = (int(cx + r_i) - 60, int(cy) - size // 2, size)
+    size = 560  # a crop at the inner wall below the centre, where the force chains are
+    window = (int(cx) - size // 2, int(cy + r_i) - 60, size)
     cfg = pegs2_experiment(tmp_path / "crop", 6, geometry=geo, window=window)
     run = _analyze(cfg, tmp_path / "run", "forces", capsys)
     st = run.step_status()
