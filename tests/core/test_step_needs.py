@@ -128,3 +128,24 @@ def test_single_frame_untracked_reaches_forces_and_stress_from_the_cli(tmp_path,
     assert sorted(contacts["i"]) == list(range(9))
     table = "stress_profile" if kind == "annulus" else "stress_map"
     assert run.table(kind, table) is not None
+
+
+def test_disks_tracked_or_untracked_and_a_warm_start_needs_tracks():
+    from types import SimpleNamespace
+
+    from granlab.core.errors import ConfigError
+    from granlab.core.stepneeds import disks
+
+    parts, _ = _lattice(2)
+    two = pd.concat([parts, parts.assign(frame=1)], ignore_index=True)
+    tables = {"particles": two}
+    eng = SimpleNamespace(table=lambda exp, name: tables.get(name))
+    st = SimpleNamespace(name="e", keys={"particles": "k1", "trajectories": "k2"})
+    df, key, origin = disks(eng, st)
+    assert df["particle"].tolist() == [0, 1, 2, 3] * 2 and origin.startswith("particles")
+    assert key != "k1"  # untracked ids are part of the cache key
+    with pytest.raises(ConfigError, match="warm_start"):
+        disks(eng, st, warm_start=True)
+    tables["trajectories"] = two.assign(particle=[7, 8, 9, 10] * 2)
+    df, key, origin = disks(eng, st, warm_start=True)
+    assert key == "k2" and origin == "trajectories" and df["particle"].iloc[0] == 7
