@@ -4,9 +4,9 @@
     python benchmarks/make_results.py --check    # exit 1 if it is stale or too large
 
 Every ``benchmarks/results/*.json`` (format: ``benchmarks/_results.py``) becomes one
-section of the summary page: its command, date, machine and data, its targets and its
-first (headline) table where it states no targets, with a link to ``docs/results/<name>.md``, the benchmark's page
-with every table. The pages hold the current numbers only; earlier ones live in git and
+section of the summary page: its command, date, machine and data, its targets (or, where
+it states none, its first table), with a link to ``docs/results/<name>.md``, the
+benchmark's page with every table. The pages hold the current numbers only; earlier ones live in git and
 CHANGELOG.md.
 """
 
