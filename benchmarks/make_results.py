@@ -6,8 +6,8 @@
 Every ``benchmarks/results/*.json`` (format: ``benchmarks/_results.py``) becomes one
 section of the summary page: its command, date, machine and data, its targets (or, where
 it states none, its first table), with a link to ``docs/results/<name>.md``, the
-benchmark's page with every table. The pages hold the current numbers only; earlier ones live in git and
-CHANGELOG.md.
+benchmark's page with every table. The pages hold the current numbers only; earlier
+ones live in git and CHANGELOG.md.
 """
 
 from __future__ import annotations
