@@ -32,8 +32,10 @@ def _help(cmd: click.Command, name: str, parent: click.Context | None) -> str:
 
 
 def cli_markdown() -> str:
+    import granlab.cli_group
     from granlab.cli import make_cli
 
+    granlab.cli_group.third_party_plugins = lambda: []  # the page must not depend on them
     cli = make_cli()
     root = click.Context(cli, info_name="granlab", terminal_width=WIDTH, max_content_width=WIDTH,
                          **cli.context_settings)
@@ -54,8 +56,8 @@ def cli_markdown() -> str:
         _help(cli, "granlab", None),
         "```",
     ]
-    for name in cli.list_commands(root):
-        cmd = cli.get_command(root, name)
+    for name in sorted(cli.commands):  # the core commands (plugins document their own)
+        cmd = cli.commands[name]
         out += ["", f"## granlab {name}", "", "```text", _help(cmd, name, root), "```"]
     return "\n".join(out) + "\n"
 

@@ -17,8 +17,12 @@ from typing import Any
 import click
 
 from granlab import __version__
+from granlab.cli_group import LazyGroup
 from granlab.core.errors import GranlabError, ThresholdError
-from granlab.core.pipeline import STEPS
+
+#: the steps of ``granlab.core.pipeline.STEPS``, here so that ``--help`` need not import
+#: the pipeline (pandas, ...); tests/core/test_cli_help.py keeps the two equal
+STEPS = ("detection", "tracking", "kinematics", "forces", "stress", "rheology", "slip", "report")
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_THRESHOLD = 0, 1, 2, 3
 
@@ -57,15 +61,36 @@ def _table(rows: list[dict], cols: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
-def make_cli() -> click.Group:
-    """A fresh ``granlab`` command group (core commands only; no global state)."""
+def _load_plugin_commands(group: click.Group) -> None:
+    """Add the plugins' commands to ``group`` (imports the plugins)."""
+    ctx = click.get_current_context(silent=True)
+    state = ctx.find_object(State) if ctx is not None else None
+    (state or State()).registry().commands(group)
 
-    @click.group(context_settings={"help_option_names": ["-h", "--help"]})
+
+WALLS_NOTE = """\
+phi is the area fraction of particle_count disks (the paper's 50/50 mix of 9 and 11 mm)
+in the area between the inner wall's and this wall's outline: phi = N <pi d^2/4> / A.
+target_phi is the packing density the paper states for every wall (0.65); the paper's
+particle counts give phi of about 0.77 by this plain definition, so the two differ by
+the definition of the area, not by a mistake in the counts. Wall names: the paper's
+labels (S.I., S.O., L.I., L.O.) are accepted wherever a wall name is asked for."""
+
+
+def make_cli() -> click.Group:
+    """A fresh ``granlab`` command group (core commands; plugin commands on first need)."""
+
+    @click.group(cls=LazyGroup, load_plugins=_load_plugin_commands,
+                 context_settings={"help_option_names": ["-h", "--help"]})
     @click.version_option(__version__, "--version", prog_name="granlab",
                           message="%(prog)s %(version)s")
     @click.option("--debug", is_flag=True, help="Show the full traceback of an error.")
     def cli(debug: bool) -> None:
-        """granlab: images of sheared photoelastic disks to granular rheology."""
+        """granlab: images of sheared photoelastic disks to granular rheology.
+
+        Start with the demo (a synthetic six-wall experiment, from images to a report
+        that compares the rheology models): see the examples below and docs/tutorial.md.
+        """
 
     @cli.command("plugins")
     @click.option("--json", "as_json", is_flag=True, help="Print JSON on stdout.")
@@ -80,13 +105,13 @@ def make_cli() -> click.Group:
         else:
             click.echo(_table(rows, ["family", "name", "version", "source", "description"]))
 
-    @cli.command("walls")
+    @cli.command("walls", epilog=WALLS_NOTE)
     @click.option("--json", "as_json", is_flag=True, help="Print JSON on stdout.")
     def walls_cmd(as_json: bool) -> None:
         """The wall catalogue: features, particle counts, area between walls, phi.
 
-        phi = N <pi d^2/4> / A, A the area between the inner wall's and this wall's
-        outline polygons, for the paper's 50/50 mix of 9 and 11 mm disks.
+        phi (computed from the geometry) and target_phi (the paper's stated value)
+        are explained below the table.
         """
         from granlab.core.api import walls
 
@@ -96,8 +121,9 @@ def make_cli() -> click.Group:
         else:
             click.echo(_table(rows, ["name", "label", "position", "shape", "features",
                                      "particle_count", "area_between_m2", "phi", "target_phi"]))
+            click.echo("\n" + WALLS_NOTE)
 
-    @cli.command("analyze")
+    @cli.command("analyze", epilog=ANALYZE_EXAMPLES)
     @click.argument("config", required=False, type=click.Path(dir_okay=False))
     @click.option("--out", "out", type=click.Path(file_okay=False),
                   help="Run directory (default: ./runs/<config name>).")
@@ -120,14 +146,16 @@ def make_cli() -> click.Group:
     def analyze_cmd(ctx: click.Context, config: str | None, out: str | None, until: str,
                     executor: str | None, workers: int | None, scheduler: str | None, as_json: bool,
                     demo: bool, quick: bool) -> None:
-        """Run the pipeline of CONFIG into a run directory."""
+        """Run the pipeline of CONFIG (a pipeline YAML file) into a run directory.
+
+        CONFIG lists the experiments and the plugin and options of every stage
+        (docs/configuration.md); --demo needs no CONFIG. A run directory that holds
+        an earlier run is resumed: unchanged steps are reused.
+        """
         from granlab.core.api import analyze
         from granlab.core.api import demo as run_demo
 
-        if demo == bool(config):
-            raise click.UsageError("give either CONFIG or --demo")
-        if quick and not demo:
-            raise click.UsageError("--quick only goes with --demo")
+        _check_analyze_usage(config, demo, quick)
         registry = _state(ctx).registry()
         if executor is None:
             executor = "processes" if demo and not scheduler else "serial"
@@ -152,6 +180,9 @@ def make_cli() -> click.Group:
             if truth is not None:
                 click.echo(f"truth-table run: {truth.dir}", err=True)
             click.echo(f"demo wall time: {wall:.1f} s", err=True)
+        from granlab.core.announce import closing_block
+
+        click.echo(closing_block(run.dir), err=True)
 
     @cli.command("report")
     @click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
@@ -162,28 +193,62 @@ def make_cli() -> click.Group:
 
         click.echo(str(report(run_dir, _state(ctx).registry())))
 
-    @cli.command("check")
+    @cli.command("check", epilog=CHECK_EXAMPLES)
     @click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
     @click.option("--thresholds", required=True, type=click.Path(exists=True, dir_okay=False),
                   help="YAML file of thresholds on report.json.")
     @click.option("--json", "as_json", is_flag=True, help="Print the checks as JSON.")
     def check_cmd(run_dir: str, thresholds: str, as_json: bool) -> None:
-        """Check a run's report.json against thresholds (exit 3 on a miss)."""
-        from granlab.core.api import check
+        """Check a run's report.json against thresholds (exit 3 on a miss).
 
-        result = check(run_dir, thresholds)
+        Prints every check (ok or MISS); with --json the same as a JSON list, also
+        when a threshold is missed.
+        """
+        from granlab.core.api import check
+        from granlab.core.check import format_results
+
+        try:
+            result = check(run_dir, thresholds)
+        except ThresholdError as exc:
+            results = getattr(exc, "results", None)
+            if results is not None:
+                click.echo(json.dumps(results, indent=2, default=str) if as_json
+                           else format_results(results))
+            raise
         if as_json:
             click.echo(json.dumps(result, indent=2, default=str))
             return
-        import granlab.core.check as checks
+        click.echo(format_results(result))
+        click.echo(f"all {len(result)} thresholds met")
 
-        fmt = getattr(checks, "format_results", None)
-        if fmt is not None and isinstance(result, list):
-            click.echo(fmt(result))
-        click.echo(f"all {len(result) if isinstance(result, list) else ''} thresholds met"
-                   .replace("all  ", "all "))
-
+    cli.freeze_core()
     return cli
+
+
+ANALYZE_EXAMPLES = """\b
+Examples:
+  granlab analyze --demo --quick --out demo-quick    # reduced demo (3 walls)
+  granlab analyze --demo --out demo-run              # full six-wall demo
+  granlab analyze pipeline.yaml --out runs/mine
+  granlab analyze pipeline.yaml --out runs/mine --until kinematics
+  granlab analyze pipeline.yaml --executor processes --workers 4 --json"""
+
+CHECK_EXAMPLES = """\b
+Examples:
+  granlab check demo-quick --thresholds .ci/thresholds.yaml   # CI gate of the quick demo
+  granlab check demo-quick --thresholds .ci/thresholds.yaml --json"""
+
+
+def _check_analyze_usage(config: str | None, demo: bool, quick: bool) -> None:
+    """One message per mistake in the CONFIG / --demo / --quick combination."""
+    if config and demo:
+        raise click.UsageError(f"give CONFIG ({config}) or --demo, not both")
+    if quick and not demo:
+        raise click.UsageError("--quick selects the reduced demo: use it with --demo "
+                               "(granlab analyze --demo --quick)")
+    if not config and not demo:
+        raise click.UsageError("missing CONFIG (a pipeline YAML file, see "
+                               "docs/configuration.md), or --demo for the demo")
 
 
 def _one_line(exc: BaseException) -> str:
@@ -207,11 +272,6 @@ def main(argv: Sequence[str] | None = None,
     debug = "--debug" in args
     cli = make_cli()
     state = State(registry_factory)
-    if not set(args) & {"--version", "walls"}:
-        try:  # plugin commands need the registry up front
-            state.registry().commands(cli)
-        except GranlabError as exc:
-            state = State(error=exc)
     try:
         rv = cli.main(args, prog_name="granlab", standalone_mode=False, obj=state)
     except click.exceptions.Exit as exc:

@@ -128,19 +128,32 @@ def demo(registry: Registry | None = None, quick: bool = False,
     import json
     import time
 
+    from .announce import phase
     from .runstore import atomic_write_json
 
     t0 = time.perf_counter()
-    reg = registry or default_registry()
-    config = demo_config(reg, quick=quick, work_dir=work_dir)
+    show = bool(analyze_kw.get("progress"))
+    which = "reduced (quick)" if quick else "full"
+    with phase(f"demo 1/3: the {which} demo data", enabled=show,
+               detail=f"the digital twin's synthetic experiments, kept under "
+                      f"{Path(work_dir) if work_dir else demo_data_dir()}"):
+        reg = registry or default_registry()
+        config = demo_config(reg, quick=quick, work_dir=work_dir)
     out_dir = Path(out or "demo-run").resolve()
     truth_cfg = config.parent / TRUTH_CONFIG
     truth = None
     if truth_cfg.is_file():
-        truth = analyze(truth_cfg, out_dir / TRUTH_RUN, until=until, registry=reg, **analyze_kw)
+        with phase("demo 2/3: the truth-table run", enabled=show,
+                   detail=f"the pipeline from the twin's exact trajectories and contacts "
+                          f"(no image steps) into {out_dir / TRUTH_RUN}"):
+            truth = analyze(truth_cfg, out_dir / TRUTH_RUN, until=until, registry=reg,
+                            **analyze_kw)
     reference = truth.dir if truth is not None and until == "report" else None
-    run = analyze(config, out_dir, until=until, registry=reg, reference=reference,
-                  **analyze_kw)
+    with phase("demo 3/3: the image run", enabled=show,
+               detail=f"the pipeline from the rendered images into {out_dir}"
+                      + (", compared with the truth-table run" if reference else "")):
+        run = analyze(config, out_dir, until=until, registry=reg, reference=reference,
+                      **analyze_kw)
     wall = time.perf_counter() - t0
     with RunLock(run.dir):
         path = run.dir / "manifest.json"

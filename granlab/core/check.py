@@ -145,8 +145,10 @@ def check_run(run_dir: str | Path, thresholds_file: str | Path) -> list[dict[str
     missed = [r for r in results if not r["ok"]]
     if missed:
         listing = "; ".join(f"{r['path']}: {r['message']}" for r in missed)
-        raise ThresholdError(f"{len(missed)} of {len(results)} thresholds missed: {listing}",
+        err = ThresholdError(f"{len(missed)} of {len(results)} thresholds missed: {listing}",
                              path=str(thresholds_file))
+        err.results = results  # every check, for `granlab check --json` on a miss
+        raise err
     return results
 
 

@@ -41,11 +41,18 @@ class GranlabError(Exception):
         return (_rebuild, (type(self), self.message, self.fields))
 
     def __str__(self) -> str:
-        ctx = ", ".join(f"{k}={v}" for k, v in self.fields.items() if k != "hint")
+        # a field the message already names (a path in "file not found: X") is not repeated
+        ctx = ", ".join(f"{k}={v}" for k, v in self.fields.items()
+                        if k != "hint" and not _named(v, self.message))
         text = f"{self.message} ({ctx})" if ctx else self.message
         if "hint" in self.fields:
             text += f"; {self.fields['hint']}"
         return text
+
+
+def _named(value: Any, message: str) -> bool:
+    """True when ``message`` already contains the text ``value`` (a path, a name)."""
+    return isinstance(value, str) and len(value) > 2 and value in message
 
 
 def _rebuild(cls: type[GranlabError], message: str, fields: dict[str, Any]) -> GranlabError:

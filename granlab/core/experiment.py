@@ -52,6 +52,12 @@ class Geometry(_Strict):
 
     @model_validator(mode="after")
     def _check(self) -> Geometry:
+        for key in ("inner_wall", "outer_wall"):  # the paper's labels: S.I. -> SI
+            name = getattr(self, key)
+            if name is not None:
+                from .walls import canonical_wall_name
+
+                object.__setattr__(self, key, canonical_wall_name(name) or name)
         if self.kind == "annulus":
             if self.inner_radius_m is None or self.outer_radius_m is None:
                 raise ValueError("an annulus needs inner_radius_m and outer_radius_m")

@@ -38,6 +38,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import least_squares
 
+from .announce import phase
 from .errors import DataError
 from .fit_optimise import intervals, multistart, wald_covariance
 from .fit_problem import NUMERIC_FAILURES, FitProblem, aligned_prediction
@@ -279,9 +280,11 @@ def fit_models(models: Sequence[RheologyModel], data: Sequence[ExperimentProfile
     if not data:
         raise DataError("no experiments to fit", stage="fit")
     out: dict[str, FitResult] = {}
-    for model in models:
+    for i, model in enumerate(models, 1):
         try:
-            out[model.name] = fit_model(model, data, options)
+            with phase(f"fitting {model.name} ({i}/{len(models)})",
+                       detail=f"to {', '.join(model.targets)} of {len(data)} experiments"):
+                out[model.name] = fit_model(model, data, options)
         except NUMERIC_FAILURES as exc:
             out[model.name] = _failed(model, data, options or FitOptions(), exc)
     return out

@@ -24,6 +24,7 @@ from typing import Any
 import pandas as pd
 import yaml
 
+from .announce import step_phase
 from .config import PLUGIN_BLOCKS, PipelineConfig, load_config, parse_config
 from .errors import ConfigError, DataError, GranlabError, StageError
 from .executors import Executor, make_executor
@@ -223,7 +224,8 @@ class Engine:
         self.write_manifest()
         t0 = time.perf_counter()
         try:
-            getattr(steps, f"step_{step}")(self, rec)
+            with step_phase(step, STEPS, self.progress):  # announced, with a heartbeat
+                getattr(steps, f"step_{step}")(self, rec)
         except BaseException:
             rec["status"] = "failed"
             rec["seconds"] = round(time.perf_counter() - t0, 3)

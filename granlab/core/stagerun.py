@@ -15,6 +15,7 @@ from typing import Any
 
 import pandas as pd
 
+from .announce import track
 from .errors import ConfigError, DataError, GranlabError, StageError
 from .executors import ChunkResult, ChunkTask, Executor, portable_registry
 from .progress import Progress
@@ -66,7 +67,8 @@ def run_per_frame(
         bar.update(len(task.frames))
 
     try:
-        executor.run(tasks, on_result)
+        with track(label or step, lambda: (bar.done, bar.total)):  # for the heartbeat
+            executor.run(tasks, on_result)
     finally:
         bar.close()
     ordered = [done[c[0]] for c in chunks]

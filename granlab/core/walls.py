@@ -125,13 +125,35 @@ def catalogue() -> dict[str, Wall]:
     return dict(_load_catalogue(str(walls_dir())))
 
 
-def get_wall(name: str) -> Wall:
+def _key(name: str) -> str:
+    return "".join(ch for ch in name.lower() if ch.isalnum())
+
+
+def canonical_wall_name(name: str) -> str | None:
+    """The catalogue name of ``name``, or None when no wall has it.
+
+    A wall is found by its name (``SI``) or its label as the paper writes it
+    (``S.I.``), ignoring case, dots, spaces, hyphens and underscores
+    (``s.i.``, ``Leaf-spring``)."""
     cat = catalogue()
-    if name not in cat:
-        raise ConfigError(
-            f"unknown wall {name!r}; catalogue has: {', '.join(sorted(cat))}", field="wall"
-        )
-    return cat[name]
+    if name in cat:
+        return name
+    key = _key(str(name))
+    for wall in cat.values():
+        if key in (_key(wall.name), _key(wall.label)):
+            return wall.name
+    return None
+
+
+def get_wall(name: str) -> Wall:
+    """The catalogue wall of that name or label (``SI`` or ``S.I.``)."""
+    cat = catalogue()
+    found = canonical_wall_name(name)
+    if found is None:
+        labels = ", ".join(f"{w.name} ({w.label})" if w.label != w.name else w.name
+                           for w in sorted(cat.values(), key=lambda w: w.name))
+        raise ConfigError(f"unknown wall {name!r}; catalogue has: {labels}", field="wall")
+    return cat[found]
 
 
 def mean_disk_area(diameters_m: list[float], fractions: list[float]) -> float:

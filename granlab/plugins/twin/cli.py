@@ -8,7 +8,8 @@ import click
 @click.command("synth")
 @click.argument("out_dir", type=click.Path(file_okay=False))
 @click.option("--wall", default="smooth", show_default=True,
-              help="outer wall of the catalogue (SI, SO, smooth, LI, LO, leafspring)")
+              help="outer wall of the catalogue (SI, SO, smooth, LI, LO, leafspring; the "
+                   "paper's labels S.I., S.O., L.I., L.O. work too)")
 @click.option("--cell", type=click.Choice(["paper", "mini"]), default="mini", show_default=True)
 @click.option("--frames", type=int, default=20, show_default=True, help="number of frames")
 @click.option("--interval", type=float, default=None,

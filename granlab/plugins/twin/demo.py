@@ -13,8 +13,11 @@ import json
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 import yaml
+
+from granlab.core.announce import phase, say
 
 from .cell import OUTER_WALLS
 
@@ -69,27 +72,45 @@ def _one(args):
     return wall
 
 
+#: measured wall time of the generation (s) with 2 processes on 2 cores, for the ETA
+#: shown before the first wall is done (docs/tutorial.md gives the same figures)
+EXPECTED_GENERATION_S = {"quick": 65.0, "full": 840.0}
+
+
+def _generate(jobs: list, processes: int, ph: Any) -> None:
+    """Run the per-wall generators, announcing each finished wall."""
+    if processes > 1 and len(jobs) > 2:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(min(processes, len(jobs))) as pool:
+            for wall in pool.imap_unordered(_one, jobs):
+                ph.advance(1, f"wall {wall} written")
+    else:
+        for j in jobs:
+            ph.advance(1, f"wall {_one(j)} written")
+
+
 def synth_demo(out_dir: str | Path, quick: bool = False, seed: int = 0,
                processes: int = 2) -> Path:
     """Generate (or reuse) the demo set in ``out_dir``; returns the image config path."""
     out = Path(out_dir)
     p = demo_parameters(quick, seed)
     key = _hash(p)
-    if not _valid(out, key):
+    if _valid(out, key):
+        say(f"  reusing the demo data in {out} (generated earlier; delete it to regenerate)")
+    else:
         # build beside the target and swap it in, so that a reader (or a second
         # generator running at the same time) never sees a half-written set
         tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         jobs = [(w, tmp / w, p) for w in p["walls"]]
-        if processes > 1 and len(jobs) > 2:
-            import multiprocessing as mp
-
-            with mp.get_context("spawn").Pool(min(processes, len(jobs))) as pool:
-                list(pool.imap(_one, jobs))
-        else:
-            for j in jobs:
-                _one(j)
+        detail = (f"{len(jobs)} walls x {p['frames']} frames (contact dynamics, then "
+                  f"rendering) into {out}; once only, then reused")
+        with phase("generating the demo data", total=len(jobs), unit="walls",
+                   expected_s=EXPECTED_GENERATION_S["quick" if quick else "full"],
+                   detail=detail) as ph:
+            _generate(jobs, processes, ph)
         figures = {}
         for w in p["walls"]:
             t = json.loads((tmp / w / "truth" / "truth.json").read_text())

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from granlab.core.errors import ConfigError
+from granlab.core.walls import canonical_wall_name
 
 from .cell import Cell, make_cell
 from .kinematic import Motion, kinematic_motion, prescribed_stress, velocity_callable
@@ -132,7 +133,8 @@ def synth(
     Parameters
     ----------
     out_dir : experiment directory to write (created).
-    wall : outer wall of the catalogue (SI, SO, smooth, LI, LO, leafspring).
+    wall : outer wall of the catalogue (SI, SO, smooth, LI, LO, leafspring, or the
+        paper's labels S.I., S.O., L.I., L.O.).
     cell : ``paper`` or ``mini``.
     frames, interval_s : number of frames and time between frames (s; default: the
         inner wall moves 0.1 d per frame).
@@ -149,6 +151,7 @@ def synth(
     dem : options of :class:`granlab.plugins.twin.dem.DemOptions` (mode ``dem``).
     """
     out = Path(out_dir)
+    wall = canonical_wall_name(wall) or wall  # the paper's labels (S.I.) name walls too
     ropts = render if isinstance(render, RenderOptions) else dataclasses.replace(
         RenderOptions(f_sigma_n_per_m=F_SIGMA_N_PER_M), **dict(render or {}))
     sense_sign = 1.0 if sense == "ccw" else -1.0
