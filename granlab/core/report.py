@@ -34,6 +34,8 @@ from .runview import open_run
 from .slip import to_jsonable
 
 REPORT_VERSION = 1
+#: sections of this order or more (provenance) are an appendix, after the comparison
+APPENDIX_ORDER = 1000
 RC = {
     "svg.hashsalt": "granlab", "path.simplify": True, "figure.dpi": 100,
     "savefig.dpi": 100, "font.size": 9, "axes.titlesize": 9, "legend.fontsize": 7,
@@ -75,6 +77,30 @@ def collect(run: Any, registry: Any) -> dict[str, Any]:
     return doc
 
 
+def conclude(doc: dict[str, Any], registry: Any) -> None:
+    """Second pass: a section with ``conclude(doc)`` (the summary) writes its data from
+    the finished document; its ``sentences`` become ``doc["conclusions"]``."""
+    for sec in _sections(registry):
+        if not callable(getattr(sec, "conclude", None)):
+            continue
+        try:
+            data = to_jsonable(sec.conclude(doc))
+        except Exception as exc:  # noqa: BLE001 - the rest of the report stands
+            doc["errors"][sec.name] = f"{type(exc).__name__}: {exc}"
+            continue
+        if data is None:
+            continue
+        doc["sections"][sec.name] = {
+            "title": sec.title or sec.name, "order": int(getattr(sec, "order", 100)),
+            "plugin": type(sec).__module__, "version": str(sec.version), "data": data}
+        if sec.name not in doc["order"]:
+            doc["order"].append(sec.name)
+        doc["order"].sort(key=lambda n: (doc["sections"][n]["order"], n))
+        if isinstance(data, dict) and data.get("sentences"):
+            doc["conclusions"] = list(data["sentences"])
+    json.dumps(doc, allow_nan=False)  # what is written must read back
+
+
 def _png(fig: Any) -> bytes:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
@@ -112,8 +138,13 @@ def render_markdown(doc: dict[str, Any], registry: Any, figures: dict[str, dict[
     head = [f"# granlab report: {run['name']}", "",
             f"Experiments: {', '.join(run['experiments'])}.", ""]
     parts: list[tuple[str, str]] = []
+    compared = False
     for name in doc["order"]:
         entry = doc["sections"][name]
+        if entry.get("order", 100) >= APPENDIX_ORDER and doc.get("comparison") and not compared:
+            parts.append(("Comparison with the reference run",
+                          _comparison_markdown(doc["comparison"])))
+            compared = True
         sec = by_name.get(name)
         text = sec.markdown(entry["data"]) if sec is not None else ""
         lines = [text.strip(), ""] if text.strip() else []
@@ -122,7 +153,7 @@ def render_markdown(doc: dict[str, Any], registry: Any, figures: dict[str, dict[
                    if inline else f"figures/{name}-{fig}.png")
             lines += [f"![{name} {fig}]({src})", ""]
         parts.append((entry["title"], "\n".join(lines)))
-    if doc.get("comparison"):
+    if doc.get("comparison") and not compared:
         parts.append(("Comparison with the reference run",
                       _comparison_markdown(doc["comparison"])))
     if doc["errors"]:
@@ -141,6 +172,16 @@ def _leaves(obj: Any, prefix: str = "") -> dict[str, float]:
     if isinstance(obj, (int, float)) and not isinstance(obj, bool):
         return {prefix: float(obj)}
     return {}
+
+
+def _text_leaves(obj: Any, prefix: str = "") -> dict[str, str]:
+    """The string leaves of a summary (e.g. the best model's name)."""
+    if isinstance(obj, dict):
+        out: dict[str, str] = {}
+        for k in sorted(obj):
+            out.update(_text_leaves(obj[k], f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: obj} if isinstance(obj, str) else {}
 
 
 #: Summary leaves compared by their difference only: model-selection statistics (AIC, BIC
@@ -169,7 +210,10 @@ def compare_summaries(doc: dict[str, Any], ref: dict[str, Any]) -> dict[str, Any
         rows.append({"path": f"summary.{key}", "value": a[key], "reference": b[key],
                      "difference": diff, "relative": rel})
     rels = [abs(r["relative"]) for r in rows if r["relative"] is not None]
-    return {"reference_run": ref.get("run", {}).get("name"), "values": rows,
+    ta, tb = _text_leaves(doc.get("summary", {})), _text_leaves(ref.get("summary", {}))
+    text = [{"path": f"summary.{k}", "value": ta[k], "reference": tb[k]}
+            for k in sorted(set(ta) & set(tb)) if ta[k] != tb[k]]
+    return {"reference_run": ref.get("run", {}).get("name"), "values": rows, "text": text,
             "max_abs_relative": max(rels) if rels else None,
             "median_abs_relative": sorted(rels)[len(rels) // 2] if rels else None}
 
@@ -185,6 +229,8 @@ def _comparison_markdown(cmp: dict[str, Any]) -> str:
              f"{_g(cmp['max_abs_relative'])} (model-selection statistics, counts and fractions are "
              "compared by their difference only).", "",
              "| quantity | this run | reference | relative difference |", "|---|---|---|---|"]
+    for r in cmp.get("text") or []:
+        lines.append(f"| `{r['path']}` | {r['value']} | {r['reference']} | differs |")
     for r in cmp["values"]:
         rel = (f"Δ {r['difference']:+.3g}" if r["relative"] is None
                else f"{r['relative']:+.3g}")
@@ -215,6 +261,7 @@ def build_report(run_dir: str | Path, registry: Any = None,
             raise StageError(f"reference run has no report at {ref_json}", stage="report",
                              path=str(ref_json))
         doc["comparison"] = to_jsonable(compare_summaries(doc, json.loads(ref_json.read_text())))
+    conclude(doc, registry)
     out = Path(run.dir) / "report"
     figures = render_figures(doc, registry)
     text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n"

@@ -114,8 +114,8 @@ def test_html_is_self_contained(built):
 def test_report_json_numbers(built):
     run_dir, out, _ = built
     doc = json.loads((out / "report.json").read_text())
-    assert doc["order"][:6] == ["kinematics", "stress", "models", "collapse", "fluctuations",
-                                "slip"]
+    assert doc["order"][:7] == ["summary", "kinematics", "stress", "models", "collapse",
+                                "fluctuations", "slip"]
     assert doc["order"][-1] == "provenance"
     slip = json.loads((run_dir / "slip" / "slip.json").read_text())
     assert doc["summary"]["slip"] == slip["summary"]

@@ -1,7 +1,8 @@
 """Built-in report sections, one per figure of the paper plus tables and provenance.
 
-Order on the page: kinematics (v, γ̇), stress (τ, P), models (v and μ(I) with every
-model, parameters, comparison matrix), collapse (μθ^p vs I), fluctuations (F, MAE),
+Order on the page: summary (the conclusions in sentences, written last), kinematics
+(v, γ̇), stress (τ, P), models (v and μ(I) with every model, parameters, comparison
+matrices per fitted target), collapse (μθ^p vs I), fluctuations (F, MAE),
 slip (v_slip vs MAE, leave-one-wall-out), provenance. A third-party plugin adds its
 own section with ``register_report_sections``.
 """
@@ -13,9 +14,10 @@ from granlab.core.hookspecs import hookimpl
 from .flow import KinematicsSection, StressSection
 from .models import CollapseSection, ModelsSection
 from .provenance import ProvenanceSection
+from .summary import SummarySection
 from .wall import FluctuationsSection, SlipSection
 
-SECTIONS = (KinematicsSection, StressSection, ModelsSection, CollapseSection,
+SECTIONS = (SummarySection, KinematicsSection, StressSection, ModelsSection, CollapseSection,
             FluctuationsSection, SlipSection, ProvenanceSection)
 
 

@@ -17,6 +17,7 @@ from granlab.core.stages import ReportSection
 
 from .common import LINESTYLES, arr, color, column, diameter, figure, md_table, positive
 from .fits import comparison_matrix, model_stats, param_rows, predictions_by_experiment
+from .summary import identifiability
 
 
 class ModelsSection(ReportSection):
@@ -114,35 +115,49 @@ class ModelsSection(ReportSection):
     def markdown(self, data: Mapping[str, Any]) -> str:
         fits = data["fits"]
         prow = [(m, p["name"], p["value"], p.get("lo"), p.get("hi"), p.get("unit", ""),
-                 "fixed" if p.get("fixed") else ("at bound" if any(p.get("ci_at_bound") or [])
-                                                 else ""))
-                for m, f in fits.items() for p in f["params"]]
-        srow = [(m, f.get("N"), f.get("k"), f.get("chi2_red"), f.get("rmse_log_v"),
-                 f.get("aic"), f.get("delta_aic"), f.get("weight"), f.get("bic"),
-                 "yes" if f.get("success") in (True, None) else f"no: {f.get('message')}")
-                for m, f in fits.items()]
+                 identifiability(p)) for m, f in fits.items() for p in f["params"]]
         levels = sorted({str(f.get("ci_level")) for f in fits.values() if f.get("ci_level")})
         methods = sorted({str(f.get("ci_method")) for f in fits.values() if f.get("ci_method")})
         ci = f" ({', '.join(methods)}, level {', '.join(levels)})" if levels else ""
         parts = [f"### Parameters with confidence intervals{ci}",
-                 md_table(["model", "parameter", "value", "CI low", "CI high", "unit", "note"],
-                          prow),
-                 "### Fit statistics (all walls together)",
-                 "ΔAIC and Akaike weights compare models fitted to the same targets: "
-                 + "; ".join(f"{g}: {', '.join(ms)}" for g, ms in
-                             sorted(data["matrix"].get("groups", {}).items())) + ".",
-                 md_table(["model", "N", "k", "χ²_red", "RMSE ln v", "AIC", "ΔAIC",
-                           "Akaike weight", "BIC", "converged"], srow)]
+                 "identifiability: *not identified* when the interval spans the whole "
+                 "allowed range, *one-sided* when it reaches one limit of it.",
+                 md_table(["model", "parameter", "value", "CI low", "CI high", "unit",
+                           "identifiability"], prow)]
         mat = data["matrix"]
-        for key, label in (("rmse_log_v", "RMSE of ln v"), ("chi2_red", "χ²_red"),
-                           ("aic", "AIC"), ("delta_aic", "ΔAIC"), ("weight", "Akaike weight")):
-            cells = mat.get(key) or {}
-            if not any(v is not None for row in cells.values() for v in row.values()):
-                continue
-            rows = [(m, *[cells[m].get(e) for e in mat["experiments"]]) for m in sorted(cells)]
-            parts += [f"### Models × experiments: {label}",
-                      md_table(["model", *mat["experiments"]], rows)]
+        groups = mat.get("groups") or {"v_theta": sorted(fits)}
+        for group, members in sorted(groups.items(), key=lambda g: g[0] != "v_theta"):
+            parts += _group_tables(group, members, fits, mat)
         return "\n\n".join(parts)
+
+
+def _group_tables(group: str, members: list[str], fits: Mapping[str, Any],
+                  mat: Mapping[str, Any]) -> list[str]:
+    """Statistics and the models × experiments tables of the models fitted to ``group``
+    (AIC, ΔAIC and Akaike weights compare only models fitted to the same target)."""
+    ranked = len(members) > 1  # ΔAIC and weights of a model alone say nothing
+    srow = [(m, fits[m].get("N"), fits[m].get("k"), fits[m].get("chi2_red"),
+             fits[m].get("rmse_log_v"), fits[m].get("aic"),
+             fits[m].get("delta_aic") if ranked else None,
+             fits[m].get("weight") if ranked else None, fits[m].get("bic"),
+             "yes" if fits[m].get("success") in (True, None) else f"no: {fits[m].get('message')}")
+            for m in members]
+    parts = [f"### Models fitted to {group}: statistics (all walls together)",
+             f"Ranked among themselves only: {', '.join(members)}." if ranked else
+             f"{members[0]} is the only model fitted to {group}: it is not ranked.",
+             md_table(["model", "N", "k", "χ²_red", "RMSE ln v", "AIC", "ΔAIC",
+                       "Akaike weight", "BIC", "converged"], srow)]
+    for key, label in (("rmse_log_v", "RMSE of ln v"), ("chi2_red", "χ²_red"),
+                       ("aic", "AIC"), ("delta_aic", "ΔAIC"), ("weight", "Akaike weight")):
+        cells = {m: (mat.get(key) or {}).get(m) or {} for m in members}
+        if not any(v is not None for row in cells.values() for v in row.values()):
+            continue
+        if key in ("delta_aic", "weight") and len(members) < 2:
+            continue
+        rows = [(m, *[cells[m].get(e) for e in mat["experiments"]]) for m in members]
+        parts += [f"### Models fitted to {group} × experiments: {label}",
+                  md_table(["model", *mat["experiments"]], rows)]
+    return parts
 
 
 class CollapseSection(ReportSection):

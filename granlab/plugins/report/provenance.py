@@ -44,10 +44,16 @@ class ProvenanceSection(ReportSection):
     def markdown(self, data: Mapping[str, Any]) -> str:
         man = data["manifest"]
         parts = []
-        scalars = [(k, v) for k, v in sorted(man.items())
+        scalars = [(k, run_status(man) if k == "status" else v) for k, v in sorted(man.items())
                    if isinstance(v, (str, int, float, bool)) or v is None]
         if scalars:
             parts.append(md_table(["field", "value"], scalars))
+        steps = man.get("steps") or {}
+        if isinstance(steps, Mapping) and steps:
+            parts += ["### Steps", md_table(["step", "status", "seconds"], [
+                (k, "writing this report" if k == "report" and (v or {}).get("status")
+                 == "running" else (v or {}).get("status"), (v or {}).get("seconds"))
+                for k, v in steps.items()])]
         versions = man.get("versions") or man.get("dependencies") or {}
         if isinstance(versions, Mapping) and versions:
             parts += ["### Versions", md_table(["package", "version"], sorted(versions.items()))]
@@ -71,7 +77,34 @@ class ProvenanceSection(ReportSection):
             parts += ["### Plugins", md_table(["key", "value"],
                                               [(k, str(v)) for k, v in sorted(plugins.items())])]
         if data["input_hashes"]:
-            parts += ["### Input files (sha256, first 16 hex digits; full hashes in "
-                      "report.json)", md_table(["file", "sha256"], [
-                          (h["file"], h["sha256"][:16]) for h in data["input_hashes"]])]
+            rows = _per_experiment(man.get("inputs") or {}, data["input_hashes"])
+            total = sum(r[1] for r in rows) or len(data["input_hashes"])
+            parts += ["### Input files",
+                      f"{total} input files are hashed (sha256); the "
+                      "hashes are in report.json (`sections.provenance.data.input_hashes`) "
+                      "and in the run's manifest.json (`inputs`). Per experiment:",
+                      md_table(["experiment", "files", "key of its inputs"], rows)]
         return "\n\n".join(parts)
+
+
+def run_status(man: Mapping[str, Any]) -> str:
+    """The run's status as the report sees it: the manifest says ``running`` while the
+    report (the last step) is written, which is "complete" when every other step ended."""
+    status = str(man.get("status"))
+    steps = man.get("steps") or {}
+    if status != "running" or not isinstance(steps, Mapping):
+        return status
+    others = [str((v or {}).get("status", "")) for k, v in steps.items() if k != "report"]
+    if "report" in steps and not any(s in ("running", "failed") for s in others):
+        return "complete (this report is its last step)"
+    return status
+
+
+def _per_experiment(inputs: Mapping[str, Any], hashes: list[dict[str, str]]
+                    ) -> list[tuple[str, int, str]]:
+    rows = []
+    for name in sorted(inputs):
+        entry = inputs[name] if isinstance(inputs[name], Mapping) else {}
+        n = sum(1 for h in hashes if h["file"].startswith(f"{name}/files/"))
+        rows.append((name, n, str(entry.get("key", ""))[:16]))
+    return rows
