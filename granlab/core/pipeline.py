@@ -112,6 +112,12 @@ class Engine:
             "models": [m.name for m in self.cfg.models],
             "inputs": {}, "steps": {}, "bad_frames": {}, **self.manifest_extra,
         }
+        for key in ("reference", "demo"):  # a re-run keeps what the directory was made for
+            if key in self.previous and key not in self.manifest:
+                self.manifest[key] = self.previous[key]
+        if self.reference is None and self.manifest.get("reference"):
+            ref = Path(self.manifest["reference"])
+            self.reference = ref if (ref / "report" / "report.json").is_file() else None
         if self.reference is not None:
             self.manifest["reference"] = str(self.reference)
         for k, c in self.cfg.stages.items():
@@ -205,7 +211,7 @@ class Engine:
             for step in STEPS[: STEPS.index(self.until) + 1]:
                 self.run_step(step)
             for step in STEPS[STEPS.index(self.until) + 1:]:
-                self.manifest["steps"][step] = {"status": "not run (until)"}
+                self.manifest["steps"][step] = self.later_step(step)
             self.manifest["status"] = "done"
         except BaseException as exc:
             self.manifest["status"] = "failed"
@@ -215,6 +221,16 @@ class Engine:
             for st in self.exps.values():
                 self.save_experiment(st)
             self.write_manifest()
+
+    def later_step(self, step: str) -> dict[str, Any]:
+        """The record of a step after ``until``: a finished result of the previous run in
+        this directory is kept (a partial re-run never discards it) when the stages and
+        models are unchanged; it is re-checked by its cache key on the next full run."""
+        prev = (self.previous.get("steps") or {}).get(step) or {}
+        same = all(self.previous.get(k) == self.manifest.get(k) for k in ("stages", "models"))
+        if same and str(prev.get("status", "")).startswith(("done", "cached")):
+            return {**prev, "kept": f"from the previous run (this run stopped at {self.until})"}
+        return {"status": "not run (until)"}
 
     def run_step(self, step: str) -> None:
         from . import steps

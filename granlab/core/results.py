@@ -18,13 +18,26 @@ from .experiment import Experiment, load_experiment
 from .runstore import RunStore, read_table, read_table_meta
 
 
+class RunData(dict):
+    """A dict of run data (``Run.models``, ``Run.slip``). Calling it returns itself, so
+    code written as ``run.models()`` keeps working beside ``run.models``."""
+
+    def __call__(self) -> RunData:
+        return self
+
+
 class Run:
     """A run directory written by ``granlab analyze``.
+
+    Data are properties (``config``, ``manifest``, ``experiments``, ``models``,
+    ``slip``); what needs an argument is a method (``table(exp, name)``,
+    ``results(exp)``, ``experiment(name)``, ``step_status()``).
 
     Examples
     --------
     >>> run = Run("demo-run")                                   # doctest: +SKIP
     >>> run.table("smooth", "velocity_profile").head()          # doctest: +SKIP
+    >>> sorted(run.models)                                      # doctest: +SKIP
     """
 
     def __init__(self, run_dir: str | Path) -> None:
@@ -89,9 +102,11 @@ class Run:
         res.pop("_keys", None)
         return res
 
-    def models(self) -> dict[str, dict[str, Any]]:
-        """Fitted models: ``{model: {"fit": dict, "predictions": DataFrame | None}}``."""
-        out: dict[str, dict[str, Any]] = {}
+    @property
+    def models(self) -> RunData:
+        """Fitted models: ``{model: {"fit": dict, "predictions": DataFrame | None}}``
+        (empty when the run fitted none)."""
+        out = RunData()
         root = self.dir / "models"
         if not root.is_dir():
             return out
@@ -104,9 +119,12 @@ class Run:
                            "predictions": read_table(pred) if pred.is_file() else None}
         return out
 
-    def slip(self) -> dict[str, Any] | None:
+    @property
+    def slip(self) -> RunData:
+        """``slip/slip.json``: the slip relation and its leave-one-wall-out validation
+        (empty when the run has no slip step)."""
         p = self.dir / "slip" / "slip.json"
-        return json.loads(p.read_text()) if p.is_file() else None
+        return RunData(json.loads(p.read_text()) if p.is_file() else {})
 
     def step_status(self) -> dict[str, str]:
         """Status of each step, in pipeline order."""

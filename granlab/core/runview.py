@@ -2,7 +2,7 @@
 
 :func:`open_run` checks the directory and returns :class:`granlab.core.results.Run`
 (read-only: ``config``, ``manifest``, ``experiments``, ``experiment(name)``,
-``table(exp, name)``, ``results(exp)``, ``models()``, ``slip()``).
+``table(exp, name)``, ``results(exp)``, ``models``, ``slip``).
 """
 
 from __future__ import annotations

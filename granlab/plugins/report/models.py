@@ -30,7 +30,7 @@ class ModelsSection(ReportSection):
     description = "v(Δr), μ(I) with every model; parameters with intervals; comparison matrix"
 
     def build(self, results: Any) -> dict[str, Any] | None:
-        models = results.models() or {}
+        models = results.models
         if not models:
             return None
         measured, d_of = [], {}
@@ -178,7 +178,7 @@ class CollapseSection(ReportSection):
                              "theta": column(m, "theta_T")})
         if not exps:
             return None
-        models = results.models() or {}
+        models = results.models
         p, source = 0.125, "p = 1/8 (2-D value of Kim & Kamrin)"
         kk = (models.get("kim-kamrin") or {}).get("fit")
         if kk:
