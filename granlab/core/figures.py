@@ -114,6 +114,19 @@ def force_segments(disks: pd.DataFrame, contacts: pd.DataFrame) -> tuple[list, n
     return segs, np.asarray(forces, float)
 
 
+def force_scale(ax: Any, fmax_n: float, color: str = "r") -> None:
+    """A legend that reads line width as force: lines of 1/4, 1/2 and all of ``fmax_n``
+    (N), drawn with the width rule of the force-network figures (0.3 + 4 f / fmax)."""
+    from matplotlib.lines import Line2D
+
+    if not fmax_n > 0:
+        return
+    handles = [Line2D([], [], color=color, lw=0.3 + 4.0 * q, label=f"{q * fmax_n:.3g} N")
+               for q in (0.25, 0.5, 1.0)]
+    ax.legend(handles=handles, title="contact force", loc="upper right", fontsize=7,
+              title_fontsize=7, framealpha=0.85)
+
+
 def force_network_figure(image: np.ndarray | None, disks: pd.DataFrame, contacts: pd.DataFrame,
                          channel: str = "green", title: str = "") -> Any:
     """The frame's fringe channel (grey) with disk outlines and the force network:
@@ -139,6 +152,7 @@ def force_network_figure(image: np.ndarray | None, disks: pd.DataFrame, contacts
     if segs:
         widths = 0.3 + 4.0 * f / max(fmax, 1e-30)
         ax.add_collection(LineCollection(segs, linewidths=widths, colors="r", alpha=0.85))
+    force_scale(ax, fmax)
     ax.set_xlim(0, w)
     ax.set_ylim(h, 0)
     ax.set_aspect("equal")

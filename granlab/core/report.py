@@ -38,7 +38,8 @@ REPORT_VERSION = 1
 APPENDIX_ORDER = 1000
 RC = {
     "svg.hashsalt": "granlab", "path.simplify": True, "figure.dpi": 100,
-    "savefig.dpi": 100, "font.size": 9, "axes.titlesize": 9, "legend.fontsize": 7,
+    "savefig.dpi": 100, "svg.fonttype": "path", "font.size": 9, "axes.titlesize": 9,
+    "legend.fontsize": 7,
     "figure.max_open_warning": 0,
 }
 
@@ -110,8 +111,20 @@ def _png(fig: Any) -> bytes:
     return buf.getvalue()
 
 
-def render_figures(doc: dict[str, Any], registry: Any) -> dict[str, dict[str, bytes]]:
-    """PNG bytes of every section's figures, by section and figure name."""
+def _svg(fig: Any) -> bytes:
+    from matplotlib.backends.backend_svg import FigureCanvasSVG
+
+    FigureCanvasSVG(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None})
+    return buf.getvalue()
+
+
+def render_figures(doc: dict[str, Any], registry: Any,
+                   svg: dict[str, dict[str, bytes]] | None = None
+                   ) -> dict[str, dict[str, bytes]]:
+    """PNG bytes of every section's figures, by section and figure name; ``svg``, when
+    given, receives the same figures as SVG (vector, for print)."""
     import matplotlib
 
     by_name = {s.name: s for s in _sections(registry)}
@@ -127,6 +140,8 @@ def render_figures(doc: dict[str, Any], registry: Any) -> dict[str, dict[str, by
                 doc["errors"][f"{name}.figures"] = f"{type(exc).__name__}: {exc}"
                 continue
             out[name] = {k: _png(figs[k]) for k in sorted(figs)}
+            if svg is not None:
+                svg[name] = {k: _svg(figs[k]) for k in sorted(figs)}
     return out
 
 
@@ -240,7 +255,7 @@ def _comparison_markdown(cmp: dict[str, Any]) -> str:
 
 def build_report(run_dir: str | Path, registry: Any = None,
                  reference: str | Path | None = None) -> Path:
-    """Write ``RUN_DIR/report/{report.json, report.md, report.html, figures/*.png}``.
+    """Write ``RUN_DIR/report/{report.json, report.md, report.html, figures/*.{png,svg}}``.
 
     ``reference``: another run directory whose ``report/report.json`` exists (e.g. the
     truth-table run of the demo); the report then carries ``comparison`` (every numeric
@@ -263,12 +278,14 @@ def build_report(run_dir: str | Path, registry: Any = None,
         doc["comparison"] = to_jsonable(compare_summaries(doc, json.loads(ref_json.read_text())))
     conclude(doc, registry)
     out = Path(run.dir) / "report"
-    figures = render_figures(doc, registry)
+    vector: dict[str, dict[str, bytes]] = {}
+    figures = render_figures(doc, registry, vector)
     text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n"
     atomic_write_bytes(out / "report.json", text.encode())
     for sec, figs in figures.items():
         for fig, png in figs.items():
             atomic_write_bytes(out / "figures" / f"{sec}-{fig}.png", png)
+            atomic_write_bytes(out / "figures" / f"{sec}-{fig}.svg", vector[sec][fig])
     md, _ = render_markdown(doc, registry, figures)
     atomic_write_bytes(out / "report.md", md.encode())
     _, parts = render_markdown(doc, registry, figures, inline=True)

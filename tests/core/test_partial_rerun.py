@@ -26,7 +26,10 @@ def test_partial_rerun_keeps_finished_later_steps_and_the_reference(tmp_path):
     assert first["steps"]["stress"]["status"] == "done"
     assert first["reference"] == str(ref.resolve())
 
+    later = [out / "experiments" / "e1" / f"{t}.parquet" for t in ("contacts", "stress_profile")]
+    assert all(p.is_file() for p in later)
     run = granlab.analyze(cfg, out, until="kinematics", registry=test_registry())
+    assert all(p.is_file() for p in later)  # the later steps' results are still there
     man = _manifest(out)
     assert man["reference"] == str(ref.resolve())  # not dropped
     for step in ("forces", "stress"):  # finished before: kept, with a note

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from granlab.core.figures import force_scale
+
 
 def draw_force_network(image: np.ndarray, disks: pd.DataFrame, contacts: pd.DataFrame,
                        path: str | Path, pixel_size_m: float, title: str = "") -> Path:
@@ -41,6 +43,7 @@ def draw_force_network(image: np.ndarray, disks: pd.DataFrame, contacts: pd.Data
             segs.append([(a.x_px, a.y_px), (xc, yc)])
         widths.append(0.3 + 4.0 * c.f / max(fmax, 1e-30))
     ax.add_collection(LineCollection(segs, linewidths=widths, colors="r", alpha=0.8))
+    force_scale(ax, fmax if len(contacts) else 0.0)
     ax.set_title(title or f"contact forces (max {fmax:.3g} N)")
     ax.axis("off")
     p = Path(path)

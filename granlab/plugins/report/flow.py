@@ -52,14 +52,14 @@ class KinematicsSection(ReportSection):
         for i, e in enumerate(data["experiments"]):
             x, v, s = positive(arr(e["dr_d"]), arr(e["v_m_s"]), arr(e["v_sem_m_s"]))
             ax_v.errorbar(x, v, yerr=np.nan_to_num(s), fmt="o", ms=3, color=color(i),
-                          label=e["name"], capsize=1.5, lw=0.8)
+                          label=f"wall {e['name']}", capsize=1.5, lw=0.8)
             x, g, s = positive(arr(e["dr_d"]), np.abs(arr(e["gamma_dot_1_s"])),
                                arr(e["gamma_dot_sem_1_s"]))
             ax_g.errorbar(x, g, yerr=np.nan_to_num(s), fmt="o", ms=3, color=color(i),
                           capsize=1.5, lw=0.8)
-        for ax, lab in ((ax_v, "v (m/s)"), (ax_g, "|γ̇| (1/s)")):
+        for ax, lab in ((ax_v, "speed v (m/s)"), (ax_g, "shear rate |γ̇| (1/s)")):
             ax.set_yscale("log")
-            ax.set_xlabel("Δr / d")
+            ax.set_xlabel("distance from the inner wall, Δr / d")
             ax.set_ylabel(lab)
         ax_v.set_title("(a) speed")
         ax_g.set_title("(b) shear rate ½(∂v/∂r − v/r)")
@@ -112,15 +112,15 @@ class StressSection(ReportSection):
             x = arr(e["dr_d"])
             for ax, key in ((ax_t, "tau"), (ax_p, "pressure")):
                 y, s = arr(e[f"{key}_n_per_m"]), arr(e[f"{key}_std_n_per_m"])
-                ax.plot(x, y, "-o", ms=2.5, lw=1, color=color(i), label=e["name"])
+                ax.plot(x, y, "-o", ms=2.5, lw=1, color=color(i), label=f"wall {e['name']}")
                 if s.size == y.size and np.isfinite(s).any():
                     ax.fill_between(x, y - s, y + s, color=color(i), alpha=0.12, lw=0)
-        ax_t.set_ylabel("τ = |σ_rθ| (N/m)")
-        ax_p.set_ylabel("P (N/m)")
+        ax_t.set_ylabel("shear stress τ = |σ_rθ| (N/m)")
+        ax_p.set_ylabel("pressure P (N/m)")
         ax_t.set_title("(a) shear stress")
         ax_p.set_title("(b) pressure")
         for ax in (ax_t, ax_p):
-            ax.set_xlabel("Δr / d")
+            ax.set_xlabel("distance from the inner wall, Δr / d")
         ax_t.legend()
         return {"profiles": fig}
 

@@ -78,39 +78,12 @@ class ModelsSection(ReportSection):
                     px, pv = positive(arr(p["dr_d"]), arr(p["v_m_s"]))
                     ax.plot(px, pv, ls=LINESTYLES[j % 6], color=color(j + 1), lw=1.2, label=m)
             ax.set_yscale("log")
-            ax.set_title(e["name"])
-            ax.set_xlabel("Δr / d")
-            ax.set_ylabel("v (m/s)")
+            ax.set_title(f"wall {e['name']}")
+            ax.set_xlabel("distance from the inner wall, Δr / d")
+            ax.set_ylabel("speed v (m/s)")
         if axes:
             axes[0].legend()
-        fig_mu, (ax,) = figure(1, panel_size=(5.5, 4.0))
-        measured_i = []
-        for i, e in enumerate(exps):
-            i_num, mu = positive(arr(e["I"]), arr(e["mu"]))[:2] if e["I"] else ([], [])
-            if len(i_num):
-                ax.plot(i_num, mu, "o", ms=3, color=color(i), label=e["name"], alpha=0.8)
-                measured_i.append(i_num[i_num > 0])
-        for j, m in enumerate(models):
-            drawn = False
-            for i, e in enumerate(exps):  # one line per wall, along the profile
-                p = data["predictions"].get(m, {}).get(e["name"]) or {}
-                if p.get("I") and p.get("mu"):
-                    x, y = arr(p["I"]), arr(p["mu"])
-                    ok = np.isfinite(x) & np.isfinite(y) & (x > 0)
-                    ax.plot(x[ok], y[ok], ls=LINESTYLES[j % 6], color=color(i), lw=1)
-                    drawn = True
-            if drawn:
-                ax.plot([], [], ls=LINESTYLES[j % 6], color="k", lw=1, label=m)
-        if measured_i:
-            allx = np.concatenate(measured_i)
-            if allx.size:
-                ax.set_xlim(allx.min() / 3, allx.max() * 3)
-        ax.set_xscale("log")
-        ax.set_xlabel("I")
-        ax.set_ylabel("μ = τ/P")
-        ax.set_title("μ(I), measured and predicted")
-        ax.legend(ncols=2)
-        return {"speed": fig_v, "mu_I": fig_mu}
+        return {"speed": fig_v, "mu_I": mu_figure(data)}
 
     def markdown(self, data: Mapping[str, Any]) -> str:
         fits = data["fits"]
@@ -129,6 +102,39 @@ class ModelsSection(ReportSection):
         for group, members in sorted(groups.items(), key=lambda g: g[0] != "v_theta"):
             parts += _group_tables(group, members, fits, mat)
         return "\n\n".join(parts)
+
+
+def mu_figure(data: Mapping[str, Any]) -> Any:
+    """μ(I): one panel per model (its curve for every wall over the measured points),
+    so that no panel holds more than one model's lines; walls by colour."""
+    exps, models = data["measured"], sorted(data["fits"])
+    fig, axes = figure(max(len(models), 1), ncols=2, panel_size=(3.6, 2.9),
+                       sharex=True, sharey=True)
+    allx = [positive(arr(e["I"]), arr(e["mu"]))[0] for e in exps if e["I"]]
+    allx = np.concatenate(allx) if allx else np.array([])
+    allx = allx[np.isfinite(allx) & (allx > 0)]
+    for ax, m in zip(axes, models or [None]):
+        for i, e in enumerate(exps):
+            i_num, mu = positive(arr(e["I"]), arr(e["mu"]))[:2] if e["I"] else ([], [])
+            ax.plot(i_num, mu, "o", ms=3, color=color(i), alpha=0.7, label=f"wall {e['name']}")
+            p = (data["predictions"].get(m, {}) if m else {}).get(e["name"]) or {}
+            if p.get("I") and p.get("mu"):
+                x, y = arr(p["I"]), arr(p["mu"])
+                ok = np.isfinite(x) & np.isfinite(y) & (x > 0)
+                order = np.argsort(x[ok])
+                ax.plot(x[ok][order], y[ok][order], "-", color=color(i), lw=1.2)
+        fit = data["fits"].get(m, {}) if m else {}
+        target = "+".join(fit.get("targets") or ["v_theta"])
+        ax.set_title(f"{m} (fitted to {'μ(I)' if target == 'mu' else 'v(Δr)'})" if m
+                     else "measured")
+        ax.set_xscale("log")
+        ax.set_xlabel("inertial number I")
+        ax.set_ylabel("friction coefficient μ = τ/P")
+    if allx.size:
+        axes[0].set_xlim(allx.min() / 2, allx.max() * 2)
+    if axes:
+        axes[0].legend(title="points: measured; lines: model")
+    return fig
 
 
 def _group_tables(group: str, members: list[str], fits: Mapping[str, Any],
@@ -198,11 +204,12 @@ class CollapseSection(ReportSection):
         for i, e in enumerate(data["experiments"]):
             i_num, mu, th = arr(e["I"]), arr(e["mu"]), arr(e["theta"])
             ok = np.isfinite(i_num) & (i_num > 0) & np.isfinite(mu) & (th > 0)
-            ax0.plot(i_num[ok], mu[ok], "o", ms=3, color=color(i), label=e["name"])
+            ax0.plot(i_num[ok], mu[ok], "o", ms=3, color=color(i), label=f"wall {e['name']}")
             ax1.plot(i_num[ok], mu[ok] * th[ok] ** p, "o", ms=3, color=color(i))
-        for ax, lab in ((ax0, "μ"), (ax1, f"μ θ^{p:.3g}")):
+        for ax, lab in ((ax0, "friction coefficient μ = τ/P"),
+                        (ax1, f"rescaled friction μ θ^p, p = {p:.3g}")):
             ax.set_xscale("log")
-            ax.set_xlabel("I")
+            ax.set_xlabel("inertial number I")
             ax.set_ylabel(lab)
         ax0.set_title("(a) μ(I)")
         ax1.set_title("(b) rescaled")

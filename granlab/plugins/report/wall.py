@@ -18,6 +18,12 @@ from granlab.core.stages import ReportSection
 
 from .common import arr, color, column, diameter, figure, fmt, md_table, positive
 
+#: axis labels in words for the fluctuation columns
+FLUCTUATION_LABELS = {
+    "F_norm": "fringe-intensity fluctuation F / ⟨I⟩",
+    "F": "fringe-intensity fluctuation F (grey levels)",
+}
+
 
 def _region(value: Any, x: np.ndarray) -> list[float] | None:
     if value is None or not x.size:
@@ -97,9 +103,9 @@ class FluctuationsSection(ReportSection):
                 sel = (x >= inner[0]) & (x <= inner[1])
                 ax.plot(x[sel], line[sel], "-", color="k", lw=1)
                 ax.plot(x[x >= inner[1]], line[x >= inner[1]], "--", color="k", lw=1)
-            ax.set_title(f"{e['name']}  MAE = {fmt(e['mae'], 3)}")
-            ax.set_xlabel("Δr / d")
-            ax.set_ylabel(e.get("column") or "F")
+            ax.set_title(f"wall {e['name']}: MAE = {fmt(e['mae'], 3)}")
+            ax.set_xlabel("distance from the inner wall, Δr / d")
+            ax.set_ylabel(FLUCTUATION_LABELS.get(e.get("column") or "", e.get("column") or "F"))
         ax = axes[-1]
         names = [e["name"] for e in exps]
         mae = arr([e["mae"] for e in exps])
@@ -107,7 +113,7 @@ class FluctuationsSection(ReportSection):
                color=[color(i) for i in range(len(names))])
         ax.set_xticks(range(len(names)), names, rotation=45, ha="right")
         ax.set_yscale("log")
-        ax.set_ylabel("MAE")
+        ax.set_ylabel("MAE (excess over the inner line)")
         ax.set_title("excess fluctuation near the outer wall")
         return {"profiles": fig}
 
@@ -178,9 +184,12 @@ class SlipSection(ReportSection):
                             lw=0, label="prediction interval")
             ax.plot(x, arr(curve["v_slip_pred"]), "k-", lw=1.2,
                     label=f"fit ({data['fit']['form']})" if data.get("fit") else "fit")
+        ys = []
         for i, w in enumerate(data["walls"]):
-            ax.errorbar([w["mae"]], [w["v_slip"]], yerr=[w.get("v_slip_sem") or 0], fmt="o",
-                        color=color(i), ms=5, label=w["experiment"])
+            sem = w.get("v_slip_sem") or 0.0  # a log axis: the lower bar stops at v/10
+            ax.errorbar([w["mae"]], [w["v_slip"]], yerr=[[min(sem, 0.9 * w["v_slip"])], [sem]],
+                        fmt="o", color=color(i), ms=5, label=f"wall {w['experiment']}")
+            ys += [w["v_slip"], w.get("v_slip_loo")]
             if w.get("v_slip_loo") is not None:
                 lo, hi = w.get("v_slip_loo_lo") or w["v_slip_loo"], w.get("v_slip_loo_hi")
                 hi = hi if hi is not None else w["v_slip_loo"]
@@ -188,9 +197,16 @@ class SlipSection(ReportSection):
                 ax.errorbar([w["mae"]], [w["v_slip_loo"]], yerr=yerr, fmt="x", color=color(i),
                             ms=6, capsize=2, lw=0.8)
         ax.set_xscale("log")
-        ax.set_xlabel("MAE (excess force fluctuation)")
-        ax.set_ylabel("v_slip (m/s)")
-        ax.set_title("slip vs MAE: measured (o), left out and predicted (x)")
+        ax.set_yscale("log")  # slips span decades; the band must not flatten the points
+        from matplotlib.ticker import NullFormatter
+
+        ax.xaxis.set_minor_formatter(NullFormatter())  # overlapping minor labels
+        pos = [y for y in ys if y is not None and y > 0]
+        if pos:
+            ax.set_ylim(min(pos) / 5, max(pos) * 5)
+        ax.set_xlabel("excess force fluctuation near the outer wall, MAE")
+        ax.set_ylabel("wall slip v_slip (m/s)")
+        ax.set_title("slip against MAE: measured (o), predicted leaving the wall out (x)")
         ax.legend(ncols=2)
         out["slip_mae"] = fig
         profs = data.get("profiles") or []
@@ -205,9 +221,9 @@ class SlipSection(ReportSection):
                     px, pv = positive(arr(p["dr_d"]), arr(p[key]))
                     ax.plot(px, pv, style, lw=1.2, label=lab)
                 ax.set_yscale("log")
-                ax.set_title(p["name"])
-                ax.set_xlabel("Δr / d")
-                ax.set_ylabel("v (m/s)")
+                ax.set_title(f"wall {p['name']}")
+                ax.set_xlabel("distance from the inner wall, Δr / d")
+                ax.set_ylabel("speed v (m/s)")
             axes[0].legend()
             out["loo_profiles"] = fig2
         return out
