@@ -1,0 +1,86 @@
+"""Progress from the first second to the last: phases, heartbeat with ETA, closing block."""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+
+import pytest
+from _coreplugins import test_registry, write_config, write_experiment
+
+from granlab.cli import main
+from granlab.core import announce
+
+
+@pytest.fixture()
+def stream(monkeypatch):
+    buf = io.StringIO()
+    announce.set_stream(buf)
+    monkeypatch.setattr(announce, "HEARTBEAT_S", 0.3)
+    yield buf
+    announce.set_stream(None)
+
+
+def test_phases_nest_inherit_and_time(stream):
+    with announce.phase("outer", enabled=True, detail="what it does"):
+        with announce.phase("inner") as ph:  # inherits enabled
+            ph.total, ph.unit = 2, "walls"
+            ph.advance(1, "wall SI written")
+    with announce.phase("silent", enabled=False):
+        announce.say("never printed")
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "==> outer: what it does"
+    assert lines[1] == "==> inner"
+    assert lines[2] == "  inner: wall SI written (1/2 walls)"
+    assert lines[3].startswith("<== inner: done in ") and lines[4].startswith("<== outer: done")
+    assert "silent" not in stream.getvalue() and "never" not in stream.getvalue()
+
+
+def test_heartbeat_names_the_innermost_work_with_counts_and_eta(stream):
+    done = [0]
+    with announce.phase("step 4/8 forces", enabled=True):
+        with announce.track("forces [solver] SI", lambda: (done[0], 4)):
+            time.sleep(1.6)  # nothing done yet: a heartbeat without ETA
+            done[0] = 2
+            time.sleep(1.6)
+    beats = [x for x in stream.getvalue().splitlines() if x.startswith("... ")]
+    assert beats, stream.getvalue()
+    assert beats[0].startswith("... forces [solver] SI: ") and "0/4 frames" in beats[0]
+    assert any("2/4 frames" in b and "left" in b for b in beats)
+
+
+def test_heartbeat_uses_the_expected_time_without_counts(stream):
+    with announce.phase("generating", enabled=True, expected_s=100.0):
+        time.sleep(1.2)
+    beats = [x for x in stream.getvalue().splitlines() if x.startswith("... ")]
+    assert beats and "typically about" in beats[0] and "left" in beats[0]
+
+
+def test_a_failed_phase_says_so(stream):
+    with pytest.raises(RuntimeError), announce.phase("report", enabled=True):
+        raise RuntimeError("x")
+    assert "<== report: failed after" in stream.getvalue()
+
+
+def test_closing_block_names_the_report_and_its_conclusions(tmp_path):
+    (tmp_path / "report").mkdir()
+    (tmp_path / "report" / "report.json").write_text(json.dumps(
+        {"conclusions": ["nonlocal-kk describes the walls best."]}))
+    text = announce.closing_block(tmp_path)
+    assert str(tmp_path / "report" / "report.html") in text
+    assert "- nonlocal-kk describes the walls best." in text
+    assert "no report yet" in announce.closing_block(tmp_path / "elsewhere")
+
+
+def test_analyze_announces_every_step_and_ends_with_the_report(tmp_path, capsys):
+    exp = write_experiment(tmp_path / "data", n_frames=3, n_disks=4)
+    cfg = write_config(tmp_path, [exp])
+    code = main(["analyze", str(cfg), "--out", str(tmp_path / "r"), "--until", "stress"],
+                registry_factory=test_registry)
+    err = capsys.readouterr().err
+    assert code == 0, err
+    for i, step in enumerate(("detection", "tracking", "kinematics", "forces", "stress"), 1):
+        assert f"==> step {i}/8 {step}: " in err and f"<== step {i}/8 {step}: done in" in err
+    assert "rheology" not in err.split("<== step 5/8 stress")[0].split("==> step 5/8")[0]
+    assert err.rstrip().splitlines()[-1].startswith("   no report yet")
