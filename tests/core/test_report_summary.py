@@ -37,7 +37,10 @@ def _doc():
                         "n_slip_within_factor": 0, "n_walls": 2, "slip_factor_target": 1.5,
                         "n_loo_identified": 0}}
     kin = {"summary": {"v_slip_m_s": {"A": 1e-4, "B": 6e-4}}}
+    fluct = {"experiments": [{"name": "A", "mae": 0.03, "mae_noise": 0.02, "mae_sem": 0.003},
+                             {"name": "B", "mae": 0.06, "mae_noise": 0.02, "mae_sem": 0.024}]}
     return {"sections": {"models": {"data": {"fits": fits, "matrix": matrix}},
+                         "fluctuations": {"data": fluct},
                          "slip": {"data": slip}, "kinematics": {"data": kin}},
             "summary": {"models": {"best_model_aic": "good"}}}
 
@@ -64,6 +67,8 @@ def test_summary_names_the_best_model_per_target_and_its_error():
     assert "worse A = 5 is one-sided" in ident and "mu_s" not in ident
     slip = " ".join(data["topics"]["slip"])
     assert "median factor 3.2" in slip and "factor 6.0" in slip  # 6e-4 / 1e-4
+    assert "(MAE) is 1.5–3.0× the level noise alone would give" in slip
+    assert "standard error of 10–40 %" in slip
     assert data["sentences"] and all(s.endswith(".") for s in data["sentences"])
 
 

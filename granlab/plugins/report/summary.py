@@ -138,8 +138,22 @@ def _identifiability_sentences(data: Mapping[str, Any]) -> list[str]:
     return out
 
 
-def _slip_sentences(data: Mapping[str, Any] | None, kin: Mapping[str, Any] | None
-                    ) -> list[str]:
+def _mae_sentences(fluct: Mapping[str, Any] | None) -> list[str]:
+    """How well the MAE of each wall is measured: its noise ratio and standard error."""
+    rows = [e for e in (fluct or {}).get("experiments") or []
+            if e.get("mae") and e.get("mae_noise") and e.get("mae_sem") is not None]
+    if not rows:
+        return []
+    ratios = [e["mae"] / e["mae_noise"] for e in rows]
+    sems = [e["mae_sem"] / e["mae"] for e in rows]
+    return [f"The excess force fluctuation (MAE) is {min(ratios):.1f}–{max(ratios):.1f}× "
+            f"the level noise alone would give, with a standard error of "
+            f"{100 * min(sems):.0f}–{100 * max(sems):.0f} %; the slip prediction cannot be "
+            "sharper than that."]
+
+
+def _slip_sentences(data: Mapping[str, Any] | None, kin: Mapping[str, Any] | None,
+                    fluct: Mapping[str, Any] | None = None) -> list[str]:
     out = []
     v = ((kin or {}).get("summary") or {}).get("v_slip_m_s") or {}
     v = {k: x for k, x in v.items() if x is not None and x > 0}
@@ -147,6 +161,7 @@ def _slip_sentences(data: Mapping[str, Any] | None, kin: Mapping[str, Any] | Non
         lo, hi = min(v, key=v.get), max(v, key=v.get)
         out.append(f"The walls slip differently: from {v[lo]:.2g} m/s ({lo}) to {v[hi]:.2g} "
                    f"m/s ({hi}), a factor {v[hi] / v[lo]:.1f}.")
+    out += _mae_sentences(fluct)
     s = (data or {}).get("summary") or {}
     if s.get("slip_factor_median") is not None:
         n, tot = s.get("n_slip_within_factor"), s.get("n_walls")
@@ -192,7 +207,8 @@ def conclusions(doc: Mapping[str, Any]) -> dict[str, list[str]]:
     models = sec.get("models") or {}
     return {"models": _model_sentences(models),
             "identifiability": _identifiability_sentences(models),
-            "slip": _slip_sentences(sec.get("slip"), sec.get("kinematics")),
+            "slip": _slip_sentences(sec.get("slip"), sec.get("kinematics"),
+                                    sec.get("fluctuations")),
             "reference": _comparison_sentences(doc.get("comparison"))}
 
 

@@ -84,7 +84,8 @@ class FluctuationsSection(ReportSection):
                          "F": column(prof, ycol), "line": None if line is None else
                          [float(v) for v in line], "line_source": source,
                          "inner_region_d": inner, "outer_region_d": outer,
-                         "mae": fl.get("mae"), "mae_from_line": mae_check})
+                         "mae": fl.get("mae"), "mae_from_line": mae_check,
+                         "mae_sem": fl.get("mae_sem"), "mae_noise": fl.get("mae_noise")})
         if not exps:
             return None
         return {"experiments": exps, "summary": {"mae": {e["name"]: e["mae"] for e in exps}}}
@@ -118,12 +119,20 @@ class FluctuationsSection(ReportSection):
         return {"profiles": fig}
 
     def markdown(self, data: Mapping[str, Any]) -> str:
-        rows = [(e["name"], e["mae"], e["mae_from_line"], _rng(e["inner_region_d"]),
-                 _rng(e["outer_region_d"]), e["line_source"]) for e in data["experiments"]]
+        rows = [(e["name"], e["mae"], e.get("mae_sem"), _ratio(e["mae"], e.get("mae_noise")),
+                 e["mae_from_line"], _rng(e["inner_region_d"]), _rng(e["outer_region_d"]),
+                 e["line_source"]) for e in data["experiments"]]
         return ("F: normalised standard deviation of the fringe intensity in rings; "
-                "MAE = ⟨|F′ − F|⟩ over the shaded outer region, F′ the inner linear fit.\n\n"
-                + md_table(["experiment", "MAE", "MAE (redrawn line)", "inner region (d)",
-                            "outer region (d)", "line"], rows))
+                "MAE = ⟨|F′ − F|⟩ over the shaded outer region, F′ the inner linear fit. "
+                "± sem: its standard error (jackknife over frame groups); MAE / noise: the "
+                "MAE over the MAE that noise of the measured size alone gives around the "
+                "line (near 1: the excess is not resolved).\n\n"
+                + md_table(["experiment", "MAE", "± sem", "MAE / noise", "MAE (redrawn line)",
+                            "inner region (d)", "outer region (d)", "line"], rows))
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return a / b if a is not None and b else None
 
 
 def _interval(lo: float | None, hi: float | None) -> str:
