@@ -152,11 +152,14 @@ def make_cli() -> click.Group:
         (docs/configuration.md); --demo needs no CONFIG. A run directory that holds
         an earlier run is resumed: unchanged steps are reused.
         """
+        _check_analyze_usage(config, demo, quick)
+        from granlab.core.announce import phase
+
+        with phase("loading the plugins", enabled=True, quiet=True):  # seconds of imports
+            registry = _state(ctx).registry()
         from granlab.core.api import analyze
         from granlab.core.api import demo as run_demo
 
-        _check_analyze_usage(config, demo, quick)
-        registry = _state(ctx).registry()
         if executor is None:
             executor = "processes" if demo and not scheduler else "serial"
         kw = {"executor": executor, "workers": workers, "scheduler": scheduler,

@@ -118,15 +118,18 @@ def _beat() -> None:
 @contextmanager
 def phase(title: str, *, enabled: bool | None = None, total: int = 0, unit: str = "",
           expected_s: float | None = None, detail: str = "",
-          compile_hint: bool = False) -> Iterator[Phase]:
+          compile_hint: bool = False, quiet: bool = False) -> Iterator[Phase]:
     """Announce ``title`` (and ``detail``), keep a heartbeat while it runs, then say how
-    long it took (or that it failed). ``enabled=None`` inherits the outer phase's."""
+    long it took (or that it failed). ``enabled=None`` inherits the outer phase's.
+    ``quiet``: no start and end lines, only the heartbeat if it takes long (a short
+    preparation that must not add lines in front of an error message)."""
     if enabled is None:
         enabled = bool(_stack) and _stack[-1].enabled
     ph = Phase(title, enabled, total, unit, expected_s, compile_hint=compile_hint)
-    _say(f"==> {title}" + (f": {detail}" if detail else ""), enabled)
+    _say(f"==> {title}" + (f": {detail}" if detail else ""), enabled and not quiet)
     with _lock:
         _stack.append(ph)
+        _last[0] = max(_last[0], ph.t0)  # a heartbeat counts from the phase's start
         if enabled and _thread[0] is None:
             t = threading.Thread(target=_beat, name="granlab-heartbeat", daemon=True)
             _thread[0] = t
@@ -140,7 +143,7 @@ def phase(title: str, *, enabled: bool | None = None, total: int = 0, unit: str 
             _stack.remove(ph)
         took = _dur(time.monotonic() - ph.t0)
         _say(f"<== {title}: done in {took}" if ok else f"<== {title}: failed after {took}",
-             enabled)
+             enabled and not quiet)
 
 
 @contextmanager
