@@ -25,7 +25,9 @@ runs as written):
   test module.
 
 The demo data go to one shared folder (``$GRANLAB_DOCS_DEMO_DIR`` if set, else a
-temporary one), so the pages share one generation of the quick demo set. On 2 cores the
+temporary one), so the pages share one generation of the quick demo set; ``.ci/run``
+points it at the folder its own quick demo uses. ``$GRANLAB_DOCS_WORKDIR`` keeps the
+scratch directory between runs (a developer's rerun then hits every cache). On 2 cores the
 module costs about the quick demo once (about 4 min from nothing, including the numba
 compilation) plus a few seconds per block.
 """
@@ -141,10 +143,13 @@ def run_page(page: str, text: str, cwd: Path, env: dict[str, str]) -> int:
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
-    work = tmp_path_factory.mktemp("docs-blocks")
-    (work / ".ci").symlink_to(ROOT / ".ci")
-    (work / QUICK_DEMO_OUT).mkdir()
-    (work / FULL_DEMO_OUT).symlink_to(work / QUICK_DEMO_OUT)
+    work = Path(os.environ.get("GRANLAB_DOCS_WORKDIR") or tmp_path_factory.mktemp("docs"))
+    work.mkdir(parents=True, exist_ok=True)
+    for link, target in ((work / ".ci", ROOT / ".ci"),
+                         (work / FULL_DEMO_OUT, work / QUICK_DEMO_OUT)):
+        if not link.is_symlink():
+            link.symlink_to(target)
+    (work / QUICK_DEMO_OUT).mkdir(exist_ok=True)
     demo_dir = os.environ.get("GRANLAB_DOCS_DEMO_DIR") or str(work / "demo-data")
     env = dict(os.environ, GRANLAB_DEMO_DIR=demo_dir,
                PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",

@@ -38,6 +38,8 @@ class Phase:
     done: int = 0
     counter: Callable[[], tuple[int, int]] | None = None
     compile_hint: bool = False
+    hinted: bool = False
+    outcome: Callable[[], str] | None = None  # e.g. "cached", said in the closing line
 
     def advance(self, n: int = 1, what: str | None = None) -> None:
         """``n`` more units done; ``what`` (the next item) is announced when given."""
@@ -57,9 +59,12 @@ class Phase:
             parts.append(f"{done}/{total} {self.unit}".rstrip())
             if done:
                 parts.append(f"about {_dur(elapsed / done * (total - done))} left")
-            elif self.compile_hint and elapsed > COMPILE_HINT_S:
+            elif self.compile_hint and elapsed > COMPILE_HINT_S and not self.hinted:
+                self.hinted = True
                 parts.append("nothing finished yet: a fresh environment compiles the numba "
                              "kernels first (about 100 s, cached on disk afterwards)")
+            elif self.compile_hint and self.hinted:
+                parts.append("still compiling or on the first frames")
         elif self.expected_s:
             left = self.expected_s - elapsed
             parts.append(f"typically about {_dur(left)} left" if left > 0
@@ -142,7 +147,8 @@ def phase(title: str, *, enabled: bool | None = None, total: int = 0, unit: str 
         with _lock:
             _stack.remove(ph)
         took = _dur(time.monotonic() - ph.t0)
-        _say(f"<== {title}: done in {took}" if ok else f"<== {title}: failed after {took}",
+        how = (ph.outcome() if ph.outcome is not None else "") or "done"
+        _say(f"<== {title}: {how} in {took}" if ok else f"<== {title}: failed after {took}",
              enabled and not quiet)
 
 
@@ -208,8 +214,27 @@ STEP_DETAILS: dict[str, str] = {
 
 
 @contextmanager
-def step_phase(step: str, steps: tuple[str, ...], enabled: bool) -> Iterator[Phase]:
-    """The phase of one pipeline step: ``step 3/8: kinematics: <what it does>``."""
+def step_phase(step: str, steps: tuple[str, ...], enabled: bool,
+               record: dict | None = None) -> Iterator[Phase]:
+    """The phase of one pipeline step: ``step 3/8 kinematics: <what it does>``; its
+    closing line says whether the step was computed, reused (cached) or skipped, from
+    the step's manifest ``record``."""
     with phase(f"step {steps.index(step) + 1}/{len(steps)} {step}", enabled=enabled,
                detail=STEP_DETAILS.get(step, "")) as ph:
+        if record is not None:
+            ph.outcome = lambda: step_outcome(record)
         yield ph
+
+
+def step_outcome(record: dict) -> str:
+    """``done``, ``cached`` (every part reused) or ``skipped: why`` of a step record."""
+    status = str(record.get("status", ""))
+    if status and status != "running":
+        return status
+    parts = [str(e.get("status", "")) for e in (record.get("experiments") or {}).values()]
+    parts += [str(v) for v in (record.get("models") or {}).values()]
+    if parts and all(p.startswith("skipped") for p in parts):
+        return parts[0] if len(set(parts)) == 1 else "skipped"
+    if parts and all(p == "cached" or p.startswith("skipped") for p in parts):
+        return "cached"
+    return "done"

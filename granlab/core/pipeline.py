@@ -240,7 +240,7 @@ class Engine:
         self.write_manifest()
         t0 = time.perf_counter()
         try:
-            with step_phase(step, STEPS, self.progress):  # announced, with a heartbeat
+            with step_phase(step, STEPS, self.progress, rec):  # announced, with a heartbeat
                 getattr(steps, f"step_{step}")(self, rec)
         except BaseException:
             rec["status"] = "failed"

@@ -81,6 +81,19 @@ def test_analyze_announces_every_step_and_ends_with_the_report(tmp_path, capsys)
     err = capsys.readouterr().err
     assert code == 0, err
     for i, step in enumerate(("detection", "tracking", "kinematics", "forces", "stress"), 1):
-        assert f"==> step {i}/8 {step}: " in err and f"<== step {i}/8 {step}: done in" in err
+        assert f"==> step {i}/8 {step}: " in err and f"<== step {i}/8 {step}: " in err
+    assert "<== step 4/8 forces: done in" in err
+    assert "<== step 1/8 detection: skipped" in err  # the tables were provided
     assert "rheology" not in err.split("<== step 5/8 stress")[0].split("==> step 5/8")[0]
     assert err.rstrip().splitlines()[-1].startswith("   no report yet")
+
+
+def test_step_outcome_says_computed_reused_or_skipped():
+    rec = {"status": "running", "experiments": {"a": {"status": "cached"},
+                                                "b": {"status": "skipped: provided"}}}
+    assert announce.step_outcome(rec) == "cached"
+    rec["experiments"]["a"]["status"] = "skipped: provided"
+    assert announce.step_outcome(rec) == "skipped: provided"
+    rec["experiments"]["a"]["status"] = "done"
+    assert announce.step_outcome(rec) == "done"
+    assert announce.step_outcome({"status": "skipped: needs 2 walls"}) == "skipped: needs 2 walls"
