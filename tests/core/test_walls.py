@@ -69,5 +69,5 @@ def test_phi_is_computed_from_the_geometry():
 
 
 def test_unknown_wall_lists_the_catalogue():
-    with pytest.raises(ConfigError, match="catalogue has: LI, LO"):
+    with pytest.raises(ConfigError, match=r"catalogue has: LI \(L\.I\.\), LO \(L\.O\.\)"):
         get_wall("rough")
