@@ -1,9 +1,12 @@
 """Every fenced ``bash``/``sh``/``python`` block of README.md and docs/tutorial.md runs.
 
 The blocks of each page run in order, in one scratch directory, so a later block sees
-what an earlier one wrote (the demo's run folder). A block fails the test when it exits
-non-zero; the message names the page, the line of the block and the output's tail.
-Blocks fenced as ``text`` (directory listings, sample output) are not run.
+what an earlier one wrote (the demo's run folder). The pages say to work from the
+source directory; the scratch directory stands in for it, with links to the source's
+``.ci/``, ``tests/`` and ``pyproject.toml``, so nothing is written into the source. A
+block fails the test when it exits non-zero; the message names the page, the line of
+the block and the output's tail. Blocks fenced as ``text`` (directory listings, sample
+output) are not run.
 
 What is not run verbatim, and why (the rules are in :func:`adapt`; every other line
 runs as written):
@@ -145,7 +148,8 @@ def run_page(page: str, text: str, cwd: Path, env: dict[str, str]) -> int:
 def workdir(tmp_path_factory):
     work = Path(os.environ.get("GRANLAB_DOCS_WORKDIR") or tmp_path_factory.mktemp("docs"))
     work.mkdir(parents=True, exist_ok=True)
-    for link, target in ((work / ".ci", ROOT / ".ci"),
+    for link, target in ((work / ".ci", ROOT / ".ci"), (work / "tests", ROOT / "tests"),
+                         (work / "pyproject.toml", ROOT / "pyproject.toml"),
                          (work / FULL_DEMO_OUT, work / QUICK_DEMO_OUT)):
         if not link.is_symlink():
             link.symlink_to(target)
