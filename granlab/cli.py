@@ -192,9 +192,12 @@ def make_cli() -> click.Group:
     @click.pass_context
     def report_cmd(ctx: click.Context, run_dir: str) -> None:
         """Re-render RUN_DIR/report/ from the stored results."""
+        from granlab.core.announce import closing_block
         from granlab.core.api import report
 
-        click.echo(str(report(run_dir, _state(ctx).registry())))
+        out = report(run_dir, _state(ctx).registry())
+        click.echo(str(out))
+        click.echo(closing_block(out.parent), err=True)
 
     @cli.command("check", epilog=CHECK_EXAMPLES)
     @click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
