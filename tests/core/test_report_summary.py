@@ -78,12 +78,15 @@ def test_disagreements_with_the_reference_are_called_out():
            "summary": {"models": {"best_model_aic": "worse"},
                        "kinematics": {"v_slip_m_s": {"A": 2e-4, "B": 6.1e-4}}}}
     doc["summary"]["kinematics"] = {"v_slip_m_s": {"A": 1e-4, "B": 6e-4}}
+    doc["summary"]["models"]["models"] = {"good": {"b": 50.0}}  # b is not identified
+    ref["summary"]["models"]["models"] = {"good": {"b": 8.0}}
     doc["comparison"] = compare_summaries(doc, ref)
     assert doc["comparison"]["text"] == [{"path": "summary.models.best_model_aic",
                                           "value": "good", "reference": "worse"}]
     text = " ".join(SummarySection().conclude(doc)["topics"]["reference"])
     assert "disagree on the best model of the speed profiles: good here, worse there" in text
     assert "kinematics.v_slip_m_s.A (-50%)" in text and "v_slip_m_s.B" not in text
+    assert "good.b" not in text  # a parameter the data do not determine is no disagreement
 
 
 def test_model_tables_rank_only_within_a_target():

@@ -177,7 +177,21 @@ def _slip_sentences(data: Mapping[str, Any] | None, kin: Mapping[str, Any] | Non
     return out
 
 
-def _comparison_sentences(cmp: Mapping[str, Any] | None) -> list[str]:
+def _undetermined(models: Mapping[str, Any] | None) -> set[str]:
+    """Summary paths of parameters the data do not determine (their difference between
+    two runs means nothing): ``summary.models.models.<model>.<param>``."""
+    out = set()
+    for m, f in ((models or {}).get("fits") or {}).items():
+        for p in f.get("params") or []:
+            if identifiability(p) in ("not identified", "one-sided"):
+                out.add(f"summary.models.models.{m}.{p['name']}")
+                if m == "kim-kamrin" and p["name"] == "p":  # the collapse uses it
+                    out.add("summary.collapse.p")
+    return out
+
+
+def _comparison_sentences(cmp: Mapping[str, Any] | None,
+                          skip: set[str] = frozenset()) -> list[str]:
     if not cmp:
         return []
     ref = cmp.get("reference_run") or "the reference run"
@@ -187,15 +201,16 @@ def _comparison_sentences(cmp: Mapping[str, Any] | None) -> list[str]:
         out.append(f"This run and {ref} disagree on {what}: {t['value']} here, "
                    f"{t['reference']} there: the ranking depends on the "
                    "measurement errors of the image steps and is not a robust conclusion.")
-    big = [r for r in cmp.get("values") or []
-           if r.get("relative") is not None and abs(r["relative"]) > DISAGREE_REL]
+    big = [r for r in cmp.get("values") or [] if r["path"] not in skip
+           and r.get("relative") is not None and abs(r["relative"]) > DISAGREE_REL]
     big.sort(key=lambda r: -abs(r["relative"]))
     if big:
         listed = ", ".join(f"{r['path'].removeprefix('summary.')} ({r['relative']:+.0%})"
                            for r in big[:6])
         more = f" and {len(big) - 6} more" if len(big) > 6 else ""
         out.append(f"Compared with {ref}, {len(big)} summary numbers differ by more than "
-                   f"{DISAGREE_REL:.0%}: {listed}{more} (the comparison table lists all).")
+                   f"{DISAGREE_REL:.0%}: {listed}{more} (the comparison table lists all; "
+                   "parameters the data do not determine are left out here).")
     elif cmp.get("values"):
         out.append(f"Every summary number is within {DISAGREE_REL:.0%} of {ref}.")
     return out
@@ -209,7 +224,7 @@ def conclusions(doc: Mapping[str, Any]) -> dict[str, list[str]]:
             "identifiability": _identifiability_sentences(models),
             "slip": _slip_sentences(sec.get("slip"), sec.get("kinematics"),
                                     sec.get("fluctuations")),
-            "reference": _comparison_sentences(doc.get("comparison"))}
+            "reference": _comparison_sentences(doc.get("comparison"), _undetermined(models))}
 
 
 class SummarySection(ReportSection):
