@@ -113,6 +113,7 @@ def adapt(code: str) -> str:
     """A shell block as the test runs it (see the module docstring for every rule)."""
     lines = []
     for line in code.splitlines():
+        line = re.sub(r"(^|\s)#.*$", "", line)  # a comment is no command (it may hold ';')
         rest, redirect = line, ""
         m = re.search(r"\s(>|2>|>>)\s*\S+\s*$", line)
         if m:
@@ -175,6 +176,7 @@ def test_adapt_rules():
         "> checks.json")
     assert "--collect-only" in adapt("python -m pytest -q")
     assert "--collect-only" not in adapt("python -m pytest -q tests/core")
+    assert adapt("granlab walls   # S.I. and SI; same").splitlines()[1] == "granlab walls"
 
 
 def test_a_broken_block_fails(tmp_path):
