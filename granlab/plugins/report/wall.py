@@ -110,9 +110,9 @@ class FluctuationsSection(ReportSection):
         ax = axes[-1]
         names = [e["name"] for e in exps]
         mae = arr([e["mae"] for e in exps])
-        sem = arr([e.get("mae_sem") for e in exps])
-        ax.bar(range(len(names)), np.where(mae > 0, mae, np.nan),
-               yerr=np.minimum(np.nan_to_num(sem), 0.9 * np.nan_to_num(mae)),  # log axis
+        sem = np.nan_to_num(arr([e.get("mae_sem") for e in exps]))
+        low = np.minimum(sem, 0.9 * np.nan_to_num(mae))  # a log axis: stop above zero
+        ax.bar(range(len(names)), np.where(mae > 0, mae, np.nan), yerr=[low, sem],
                capsize=3, color=[color(i) for i in range(len(names))])
         ax.set_xticks(range(len(names)), names, rotation=45, ha="right")
         ax.set_yscale("log")
