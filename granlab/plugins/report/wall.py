@@ -116,7 +116,7 @@ class FluctuationsSection(ReportSection):
                capsize=3, color=[color(i) for i in range(len(names))])
         ax.set_xticks(range(len(names)), names, rotation=45, ha="right")
         ax.set_yscale("log")
-        ax.set_ylabel("MAE (excess over the inner line) ± sem")
+        ax.set_ylabel("MAE ± sem")
         ax.set_title("excess fluctuation near the outer wall")
         return {"profiles": fig}
 
