@@ -17,6 +17,7 @@ from granlab.core.stages import ReportSection
 
 from .common import LINESTYLES, arr, color, column, diameter, figure, md_table, positive
 from .fits import comparison_matrix, model_stats, param_rows, predictions_by_experiment
+from .summary import identifiability
 
 _SANDWICH_NOTE = (
     "Sandwich intervals: a covariance robust to errors correlated along r (HAC within each "
@@ -35,7 +36,7 @@ class ModelsSection(ReportSection):
     description = "v(Δr), μ(I) with every model; parameters with intervals; comparison matrix"
 
     def build(self, results: Any) -> dict[str, Any] | None:
-        models = results.models() or {}
+        models = results.models
         if not models:
             return None
         measured, d_of = [], {}
@@ -83,73 +84,93 @@ class ModelsSection(ReportSection):
                     px, pv = positive(arr(p["dr_d"]), arr(p["v_m_s"]))
                     ax.plot(px, pv, ls=LINESTYLES[j % 6], color=color(j + 1), lw=1.2, label=m)
             ax.set_yscale("log")
-            ax.set_title(e["name"])
-            ax.set_xlabel("Δr / d")
-            ax.set_ylabel("v (m/s)")
+            ax.set_title(f"wall {e['name']}")
+            ax.set_xlabel("distance from the inner wall, Δr / d")
+            ax.set_ylabel("speed v (m/s)")
         if axes:
             axes[0].legend()
-        fig_mu, (ax,) = figure(1, panel_size=(5.5, 4.0))
-        measured_i = []
-        for i, e in enumerate(exps):
-            i_num, mu = positive(arr(e["I"]), arr(e["mu"]))[:2] if e["I"] else ([], [])
-            if len(i_num):
-                ax.plot(i_num, mu, "o", ms=3, color=color(i), label=e["name"], alpha=0.8)
-                measured_i.append(i_num[i_num > 0])
-        for j, m in enumerate(models):
-            drawn = False
-            for i, e in enumerate(exps):  # one line per wall, along the profile
-                p = data["predictions"].get(m, {}).get(e["name"]) or {}
-                if p.get("I") and p.get("mu"):
-                    x, y = arr(p["I"]), arr(p["mu"])
-                    ok = np.isfinite(x) & np.isfinite(y) & (x > 0)
-                    ax.plot(x[ok], y[ok], ls=LINESTYLES[j % 6], color=color(i), lw=1)
-                    drawn = True
-            if drawn:
-                ax.plot([], [], ls=LINESTYLES[j % 6], color="k", lw=1, label=m)
-        if measured_i:
-            allx = np.concatenate(measured_i)
-            if allx.size:
-                ax.set_xlim(allx.min() / 3, allx.max() * 3)
-        ax.set_xscale("log")
-        ax.set_xlabel("I")
-        ax.set_ylabel("μ = τ/P")
-        ax.set_title("μ(I), measured and predicted")
-        ax.legend(ncols=2)
-        return {"speed": fig_v, "mu_I": fig_mu}
+        return {"speed": fig_v, "mu_I": mu_figure(data)}
 
     def markdown(self, data: Mapping[str, Any]) -> str:
         fits = data["fits"]
         prow = [(m, p["name"], p["value"], p.get("lo"), p.get("hi"), p.get("unit", ""),
-                 "fixed" if p.get("fixed") else ("at bound" if any(p.get("ci_at_bound") or [])
-                                                 else ""))
-                for m, f in fits.items() for p in f["params"]]
-        srow = [(m, f.get("N"), f.get("k"), f.get("chi2_red"), f.get("rmse_log_v"),
-                 f.get("aic"), f.get("delta_aic"), f.get("weight"), f.get("bic"),
-                 "yes" if f.get("success") in (True, None) else f"no: {f.get('message')}")
-                for m, f in fits.items()]
+                 identifiability(p)) for m, f in fits.items() for p in f["params"]]
         levels = sorted({str(f.get("ci_level")) for f in fits.values() if f.get("ci_level")})
         methods = sorted({str(f.get("ci_method")) for f in fits.values() if f.get("ci_method")})
         ci = f" ({', '.join(methods)}, level {', '.join(levels)})" if levels else ""
         parts = [f"### Parameters with confidence intervals{ci}",
-                 md_table(["model", "parameter", "value", "CI low", "CI high", "unit", "note"],
-                          prow),
-                 *([_SANDWICH_NOTE] if "sandwich" in methods else []),
-                 "### Fit statistics (all walls together)",
-                 "ΔAIC and Akaike weights compare models fitted to the same targets: "
-                 + "; ".join(f"{g}: {', '.join(ms)}" for g, ms in
-                             sorted(data["matrix"].get("groups", {}).items())) + ".",
-                 md_table(["model", "N", "k", "χ²_red", "RMSE ln v", "AIC", "ΔAIC",
-                           "Akaike weight", "BIC", "converged"], srow)]
+                 "identifiability: *not identified* when the interval spans the whole "
+                 "allowed range, *one-sided* when it reaches one limit of it.",
+                 md_table(["model", "parameter", "value", "CI low", "CI high", "unit",
+                           "identifiability"], prow),
+                 *([_SANDWICH_NOTE] if "sandwich" in methods else [])]
         mat = data["matrix"]
-        for key, label in (("rmse_log_v", "RMSE of ln v"), ("chi2_red", "χ²_red"),
-                           ("aic", "AIC"), ("delta_aic", "ΔAIC"), ("weight", "Akaike weight")):
-            cells = mat.get(key) or {}
-            if not any(v is not None for row in cells.values() for v in row.values()):
-                continue
-            rows = [(m, *[cells[m].get(e) for e in mat["experiments"]]) for m in sorted(cells)]
-            parts += [f"### Models × experiments: {label}",
-                      md_table(["model", *mat["experiments"]], rows)]
+        groups = mat.get("groups") or {"v_theta": sorted(fits)}
+        for group, members in sorted(groups.items(), key=lambda g: g[0] != "v_theta"):
+            parts += _group_tables(group, members, fits, mat)
         return "\n\n".join(parts)
+
+
+def mu_figure(data: Mapping[str, Any]) -> Any:
+    """μ(I): one panel per model (its curve for every wall over the measured points),
+    so that no panel holds more than one model's lines; walls by colour."""
+    exps, models = data["measured"], sorted(data["fits"])
+    fig, axes = figure(max(len(models), 1), ncols=2, panel_size=(3.6, 2.9),
+                       sharex=True, sharey=True)
+    allx = [positive(arr(e["I"]), arr(e["mu"]))[0] for e in exps if e["I"]]
+    allx = np.concatenate(allx) if allx else np.array([])
+    allx = allx[np.isfinite(allx) & (allx > 0)]
+    for ax, m in zip(axes, models or [None]):
+        for i, e in enumerate(exps):
+            i_num, mu = positive(arr(e["I"]), arr(e["mu"]))[:2] if e["I"] else ([], [])
+            ax.plot(i_num, mu, "o", ms=3, color=color(i), alpha=0.7, label=f"wall {e['name']}")
+            p = (data["predictions"].get(m, {}) if m else {}).get(e["name"]) or {}
+            if p.get("I") and p.get("mu"):
+                x, y = arr(p["I"]), arr(p["mu"])
+                ok = np.isfinite(x) & np.isfinite(y) & (x > 0)
+                order = np.argsort(x[ok])
+                ax.plot(x[ok][order], y[ok][order], "-", color=color(i), lw=1.2)
+        fit = data["fits"].get(m, {}) if m else {}
+        target = "+".join(fit.get("targets") or ["v_theta"])
+        ax.set_title(f"{m} (fitted to {'μ(I)' if target == 'mu' else 'v(Δr)'})" if m
+                     else "measured")
+        ax.set_xscale("log")
+        ax.set_xlabel("inertial number I")
+        ax.set_ylabel("friction coefficient μ = τ/P")
+    if allx.size:
+        axes[0].set_xlim(allx.min() / 2, allx.max() * 2)
+    if axes:
+        axes[0].legend(title="points: measured; lines: model")
+    return fig
+
+
+def _group_tables(group: str, members: list[str], fits: Mapping[str, Any],
+                  mat: Mapping[str, Any]) -> list[str]:
+    """Statistics and the models × experiments tables of the models fitted to ``group``
+    (AIC, ΔAIC and Akaike weights compare only models fitted to the same target)."""
+    ranked = len(members) > 1  # ΔAIC and weights of a model alone say nothing
+    srow = [(m, fits[m].get("N"), fits[m].get("k"), fits[m].get("chi2_red"),
+             fits[m].get("rmse_log_v"), fits[m].get("aic"),
+             fits[m].get("delta_aic") if ranked else None,
+             fits[m].get("weight") if ranked else None, fits[m].get("bic"),
+             "yes" if fits[m].get("success") in (True, None) else f"no: {fits[m].get('message')}")
+            for m in members]
+    parts = [f"### Models fitted to {group}: statistics (all walls together)",
+             f"Ranked among themselves only: {', '.join(members)}." if ranked else
+             f"{members[0]} is the only model fitted to {group}: it is not ranked.",
+             md_table(["model", "N", "k", "χ²_red", "RMSE ln v", "AIC", "ΔAIC",
+                       "Akaike weight", "BIC", "converged"], srow)]
+    for key, label in (("rmse_log_v", "RMSE of ln v"), ("chi2_red", "χ²_red"),
+                       ("aic", "AIC"), ("delta_aic", "ΔAIC"), ("weight", "Akaike weight")):
+        cells = {m: (mat.get(key) or {}).get(m) or {} for m in members}
+        if not any(v is not None for row in cells.values() for v in row.values()):
+            continue
+        if key in ("delta_aic", "weight") and len(members) < 2:
+            continue
+        rows = [(m, *[cells[m].get(e) for e in mat["experiments"]]) for m in members]
+        parts += [f"### Models fitted to {group} × experiments: {label}",
+                  md_table(["model", *mat["experiments"]], rows)]
+    return parts
 
 
 class CollapseSection(ReportSection):
@@ -170,7 +191,7 @@ class CollapseSection(ReportSection):
                              "theta": column(m, "theta_T")})
         if not exps:
             return None
-        models = results.models() or {}
+        models = results.models
         p, source = 0.125, "p = 1/8 (2-D value of Kim & Kamrin)"
         kk = (models.get("kim-kamrin") or {}).get("fit")
         if kk:
@@ -190,11 +211,12 @@ class CollapseSection(ReportSection):
         for i, e in enumerate(data["experiments"]):
             i_num, mu, th = arr(e["I"]), arr(e["mu"]), arr(e["theta"])
             ok = np.isfinite(i_num) & (i_num > 0) & np.isfinite(mu) & (th > 0)
-            ax0.plot(i_num[ok], mu[ok], "o", ms=3, color=color(i), label=e["name"])
+            ax0.plot(i_num[ok], mu[ok], "o", ms=3, color=color(i), label=f"wall {e['name']}")
             ax1.plot(i_num[ok], mu[ok] * th[ok] ** p, "o", ms=3, color=color(i))
-        for ax, lab in ((ax0, "μ"), (ax1, f"μ θ^{p:.3g}")):
+        for ax, lab in ((ax0, "friction coefficient μ = τ/P"),
+                        (ax1, f"rescaled friction μ θ^p, p = {p:.3g}")):
             ax.set_xscale("log")
-            ax.set_xlabel("I")
+            ax.set_xlabel("inertial number I")
             ax.set_ylabel(lab)
         ax0.set_title("(a) μ(I)")
         ax1.set_title("(b) rescaled")
