@@ -4,8 +4,11 @@ Kernel-rendered disks at 50 px per diameter, 2–6 contacts, |alpha| <= 0.4 rad,
 in balance; noise-free and with the twin's default optics (blur 0.8 px, noise 0.015;
 the solver models the blur, ``blur_px`` 0.8, unless stated). Measures granlab's
 `photoelastic` solver (one core; times are CPU seconds of this process), the `gsquared`
-estimate, and pepe-granular on the same disks in the same run (pepe lives in its own
-virtual environment, default /work/venv-pepe, pinned pepe-granular==1.2.9).
+estimate, and pepe-granular 1.2.9 on the same disks in the same run (``PEPE_PYTHON``: its
+interpreter, default this one). One clock for both: CPU time of a single-threaded process.
+pepe runs at its defaults and with its angle/force box opened and its budget raised, and
+is compared at its most accurate settings, on disks of an exact integer radius (pepe takes
+the radius as an integer).
 Convergence is checked against the truth on several seeds: the fraction of converged
 disks with a force off by more than 10 %, and of right disks flagged unconverged.
 
@@ -25,7 +28,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -36,30 +38,89 @@ from granlab.plugins.forces.solver import SolverSettings, pack_batch, solve_batc
 from granlab.plugins.forces.synthetic import synthetic_disks
 
 S, FS = 2e-4, 250.0
-PEPE_PY = os.environ.get("PEPE_PYTHON", "/work/venv-pepe/bin/python")
+# pepe-granular 1.2.9 (``pip install pepe-granular==1.2.9 lmfit``); its image I/O and
+# masking extras (rawpy, alphashape, scikit-image, ...) are not used by forceOptimize and
+# are stubbed in the worker when missing. PEPE_PYTHONPATH: where lmfit lives if not in
+# the interpreter's site-packages.
+PEPE_PY = os.environ.get("PEPE_PYTHON", sys.executable)
+ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                               "NUMBA_NUM_THREADS")}
 
 PEPE_WORKER = r'''
-import sys, time, numpy as np
-from pepe.analysis import forceOptimize
+import json, re, sys, time, types
+import numpy as np
+for _ in range(40):  # stub the optional extras pepe imports at package level
+    try:
+        from pepe.analysis import forceOptimize
+        break
+    except ImportError as exc:
+        m = re.match(r"cannot import name '(\w+)' from '([\w.]+)'", str(exc))
+        if m and not m.group(2).startswith("pepe"):
+            setattr(sys.modules[m.group(2)], m.group(1), types.ModuleType(m.group(1)))
+            continue
+        if not exc.name or exc.name.split(".")[0] in ("pepe", "lmfit"):
+            raise
+        sys.modules[exc.name] = types.ModuleType(exc.name)
 d = np.load(sys.argv[1], allow_pickle=True)
-out_f, out_a, times = [], [], []
-for i in [0] + list(range(len(d["crops"]))):  # the first call compiles pepe's numba code
-    img = d["crops"][i]; r = float(d["radius"][i]); fx, fy = d["frac"][i]
-    h = (img.shape[0] - 1) / 2
-    beta_p = d["beta"][i] + np.pi / 2          # granlab beta -> pepe beta
-    f0 = d["guess"][i]
-    t = time.perf_counter()
-    f, b, a, res = forceOptimize(f0, beta_p, np.zeros_like(f0), r, np.array([h + fy, h + fx]),
-                                 img, float(d["fs"]), 1.0 / float(d["s"]), False,
-                                 parametersToFit=["f", "a"], allowAddForces=False,
-                                 allowRemoveForces=False)
-    times.append(time.perf_counter() - t)
-    if len(times) == 1:
-        continue
-    out_f.append(np.asarray(f, float)); out_a.append(-np.asarray(a, float))
-np.savez(sys.argv[2], f=np.array(out_f, dtype=object), a=np.array(out_a, dtype=object),
-         t=np.array(times[1:]))
+variants = json.loads(sys.argv[3])
+out = {}
+for name, kw in variants.items():
+    if "alphaBounds" in kw:
+        kw["alphaBounds"] = tuple(kw["alphaBounds"])
+    if "forceBounds" in kw:
+        kw["forceBounds"] = tuple(kw["forceBounds"])
+    fs_, as_, ts = [], [], []
+    for i in [0] + list(range(len(d["crops"]))):  # the first call compiles pepe's numba code
+        img = d["crops"][i]; r = float(d["radius"][i]); fx, fy = d["frac"][i]
+        h = (img.shape[0] - 1) / 2
+        beta_p = d["beta"][i] + np.pi / 2          # granlab beta -> pepe beta
+        f0 = d["guess"][i]
+        t = time.process_time()
+        f, b, a, res = forceOptimize(f0, beta_p, np.zeros_like(f0), r,
+                                     np.array([h + fy, h + fx]), img, float(d["fs"]),
+                                     1.0 / float(d["s"]), False, parametersToFit=["f", "a"],
+                                     allowAddForces=False, allowRemoveForces=False, **kw)
+        ts.append(time.process_time() - t)
+        if len(ts) == 1:
+            continue
+        fs_.append(np.asarray(f, float).tolist()); as_.append((-np.asarray(a, float)).tolist())
+    out[name] = {"f": fs_, "a": as_, "cpu_s": ts[1:]}
+open(sys.argv[2], "w").write(json.dumps(out))
 '''
+
+#: pepe settings tried (forceOptimize keywords; Nelder-Mead, its documented default):
+#: its defaults (each angle boxed to +-0.1 rad and each force to +-0.5 N about the guess),
+#: then the box opened to the whole range (|alpha| <= pi/2: the true angles reach 0.4 rad;
+#: forces 0-10 N) with a growing evaluation budget. The best of them (lowest median force
+#: error) is the one compared.
+PEPE_VARIANTS = {
+    "defaults (box +-0.1 rad, 300 evals)": {},
+    "open box, 300 evals": {"useTolerance": False, "alphaBounds": [-1.5708, 1.5708],
+                            "forceBounds": [0.0, 10.0], "maxEvals": 300},
+    "open box, 1000 evals": {"useTolerance": False, "alphaBounds": [-1.5708, 1.5708],
+                             "forceBounds": [0.0, 10.0], "maxEvals": 1000},
+    "open box, 3000 evals": {"useTolerance": False, "alphaBounds": [-1.5708, 1.5708],
+                             "forceBounds": [0.0, 10.0], "maxEvals": 3000},
+}
+
+
+def integer_radius_disks(n: int, seed: int, noise: float = 0.0, blur_px: float = 0.0
+                         ) -> list[dict]:
+    """:func:`synthetic_disks` rendered again at the nearest integer radius (pepe takes
+    the radius as an integer): both solvers then get the exact radius."""
+    from granlab.core.kernels.photoelastic import disk_model
+
+    rng = np.random.default_rng(seed + 1000)
+    out = []
+    for d in synthetic_disks(n, seed=seed, pixel_size_m=S, f_sigma_n_per_m=FS):
+        r = float(round(d["radius_px"]))
+        img, inside = disk_model(r, S, d["beta"], d["alpha"], d["f"], FS, "dark",
+                                 d["x0_frac"], d["y0_frac"], scale=1.0, offset=0.0,
+                                 blur_px=blur_px)
+        if noise > 0:
+            img = np.where(inside, img + rng.normal(0.0, noise, img.shape), 0.0)
+        out.append(dict(d, image=img, radius_px=r))
+    return out
 
 
 def _arrays(disks):
@@ -135,44 +196,51 @@ def _warm():
     run_granlab(synthetic_disks(2, seed=99, pixel_size_m=S, f_sigma_n_per_m=FS))
 
 
-def _solve_chunk(seed_n):
-    seed, n = seed_n
-    disks = synthetic_disks(n, seed=seed, pixel_size_m=S, f_sigma_n_per_m=FS)
-    t = time.perf_counter()
-    run_granlab(disks)
-    return time.perf_counter() - t  # wall time: compared across processes
-
-
-def run_pepe(disks, guesses):
+def run_pepe(disks, guesses, variants=None):
+    """pepe's forceOptimize on ``disks`` from ``guesses`` (N) for each settings variant,
+    in a single-threaded child process; per variant: forces, angles, CPU s per disk."""
     crops, radii, fracs, betas = _arrays(disks)
+    env = dict(os.environ, **ONE_THREAD)
+    if os.environ.get("PEPE_PYTHONPATH"):
+        env["PYTHONPATH"] = os.environ["PEPE_PYTHONPATH"]
     with tempfile.TemporaryDirectory() as tmp:
-        inp, outp, worker = (Path(tmp) / n for n in ("in.npz", "out.npz", "w.py"))
+        inp, outp, worker = (Path(tmp) / n for n in ("in.npz", "out.json", "w.py"))
         worker.write_text(PEPE_WORKER)
         np.savez(inp, crops=np.array(crops, dtype=object), radius=radii, frac=fracs,
                  beta=np.array(betas, dtype=object), guess=np.array(guesses, dtype=object),
                  fs=FS, s=S)
-        subprocess.run([PEPE_PY, str(worker), str(inp), str(outp)], check=True)
-        r = np.load(outp, allow_pickle=True)
-        return list(r["f"]), list(r["a"]), r["t"]
+        subprocess.run([PEPE_PY, str(worker), str(inp), str(outp),
+                        json.dumps(variants or PEPE_VARIANTS)], check=True, env=env)
+        return json.loads(outp.read_text())
 
 
 def compare_pepe(args) -> dict:
-    """pepe-granular and granlab on the same disks with the same G^2 initial guesses."""
-    disks = synthetic_disks(args.n, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS)[: args.n_pepe]
-    g = run_granlab(disks)
-    guesses = [np.asarray(x) for x in g["g2_f"]]
-    try:
-        pf, pa, pt = run_pepe(disks, guesses)
-    except (OSError, subprocess.CalledProcessError) as exc:
-        return {"error": str(exc)}
-    pfe, pae = errors(disks, pf, pa)
-    gfe, gae = errors(disks, g["f"], g["a"])
-    return {"version": "pepe-granular 1.2.9", "n_disks": len(disks),
-            "pepe_s_per_disk": float(np.mean(pt)),
-            "granlab_s_per_disk": g["t_total"] / len(disks),
-            "speed_ratio": float(np.mean(pt)) / (g["t_total"] / len(disks)),
-            "pepe_force_err_median": pfe, "pepe_alpha_err_median": pae,
-            "granlab_force_err_median": gfe, "granlab_alpha_err_median": gae}
+    """pepe-granular and granlab on the same disks (exact integer radius) with the same G^2
+    initial guesses, noise-free and noisy, both timed in CPU seconds of a single-threaded
+    process; pepe at each of PEPE_VARIANTS, the ratio at its most accurate one."""
+    out = {"version": "pepe-granular 1.2.9", "clock": "process CPU time, one thread each"}
+    for label, kw, blur in (("noise_free", {}, 0.0), ("noisy", NOISY, 0.8)):
+        disks = integer_radius_disks(args.n_pepe, 1, **kw)
+        g = run_granlab(disks, blur_px=blur)
+        guesses = [np.asarray(x) for x in g["g2_f"]]
+        try:
+            pepe = run_pepe(disks, guesses)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            return {"error": str(exc)}
+        g_ms = 1e3 * g["t_total"] / len(disks)
+        gfe, gae = errors(disks, g["f"], g["a"])
+        rows = []
+        for name, r in pepe.items():
+            fe, ae = errors(disks, r["f"], r["a"])
+            rows.append({"settings": name, "ms_per_disk": 1e3 * float(np.mean(r["cpu_s"])),
+                         "force_err_median": fe, "alpha_err_median": ae})
+        best = min(rows, key=lambda r: r["force_err_median"])
+        out[label] = {"n_disks": len(disks), "granlab_ms_per_disk": g_ms,
+                      "granlab_force_err_median": gfe, "granlab_alpha_err_median": gae,
+                      "pepe": rows, "pepe_best": best["settings"],
+                      "speed_ratio": best["ms_per_disk"] / g_ms}
+        print("pepe", label, json.dumps(out[label]), flush=True)
+    return out
 
 
 def z4_timing(n, seeds) -> dict:
@@ -211,7 +279,7 @@ def main(argv=None):
     if args.pepe_only:
         res["pepe"] = compare_pepe(args)
         print(json.dumps(res, indent=2))
-        return res
+        return res  # the full run writes benchmarks/results/bench_forces.json
     seeds = [int(v) for v in args.seeds.split(",")]
     for label, kw, blur in (("noise_free", {}, 0.0), ("noisy", NOISY, 0.8)):
         disks = synthetic_disks(args.n, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS, **kw)
@@ -235,30 +303,68 @@ def main(argv=None):
     # seed's 3n disks hold only ~15-20: too few for a mean over a long-tailed distribution)
     res.update(z4_timing(args.n, seeds))
     res["frame_1700_s_estimate"] = res["z4_ms_per_disk"] * 1.7
-    # two processes on two cores vs one, both timed over the same work (rendering the
-    # chunk's disks + solving them): _solve_chunk's own return is the solve alone
-    n2 = max(args.n // 2, 8)
-    t = time.perf_counter()
-    for s in (21, 22):
-        _solve_chunk((s, n2))
-    t_one = time.perf_counter() - t
-    with ProcessPoolExecutor(2, initializer=_warm) as ex:
-        list(ex.map(_solve_chunk, [(99, 1), (98, 1)]))  # wait for both workers
-        t = time.perf_counter()
-        list(ex.map(_solve_chunk, [(21, n2), (22, n2)]))
-        t_two = time.perf_counter() - t
-    res["speedup_2_processes"] = t_one / t_two
+    # the process-pool speed-up: benchmarks/bench_forces_parallel.py (enough work to
+    # amortise the pool's start-up)
     res["pepe"] = compare_pepe(args)
     res["restarts"] = EXTRA.get("n_restarts", RESTARTS)
     res["settings_overrides"] = EXTRA
-    s_disk = res["z4_ms_per_disk"] / 1e3
-    res["paper_scale"] = {"cpu_hours": s_disk * 1700 * 2000 / 3600,
-                          "dask_wall_hours": {str(n): s_disk * 1700 * 2000 / 3600 / n
-                                              for n in (16, 64, 256)}}
     print(json.dumps(res, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
+    write_result(res, argv)
     return res
+
+
+def write_result(res: dict, argv) -> None:
+    """benchmarks/results/bench_forces.json (the results-page format)."""
+    import platform
+
+    rows = [[label, res[label]["n_disks"], round(res[label]["ms_per_disk"], 2),
+             round(res[label]["force_err_median"], 4), round(res[label]["alpha_err_median"], 4),
+             round(res[label]["converged_fraction"], 3),
+             round(res[label]["converged_but_wrong_fraction"], 3)]
+            for label in ("noise_free", "noisy")]
+    rows += [[f"{lab} z = 4 (pooled seeds)", res[f"{lab}_n_disks"],
+              round(res[f"{lab}_ms_per_disk"], 2), "", "",
+              round(res[f"{lab}_converged_fraction"], 3), ""] for lab in ("z4", "z4_noisy")]
+    tables = [{"title": "Isolated kernel-rendered disks (granlab photoelastic)",
+               "columns": ["disks", "n", "CPU ms/disk", "median force error",
+                           "median |dalpha| rad", "converged", "converged but wrong"],
+               "rows": rows, "notes": "50 px/d, 2-6 contacts, |alpha| <= 0.4 rad; noisy: "
+               "blur 0.8 px (modelled) + noise 0.015. CPU time of one single-threaded "
+               "process. The cost per disk on realistic frames is in bench_forces_warm."}]
+    targets = []
+    pepe = res.get("pepe", {})
+    for label in ("noise_free", "noisy"):
+        if label not in pepe:
+            continue
+        p = pepe[label]
+        prow = [[f"pepe: {r['settings']}", round(r["ms_per_disk"], 1),
+                 round(r["force_err_median"], 4), round(r["alpha_err_median"], 4)]
+                for r in p["pepe"]]
+        prow.append(["granlab photoelastic", round(p["granlab_ms_per_disk"], 2),
+                     round(p["granlab_force_err_median"], 4),
+                     round(p["granlab_alpha_err_median"], 4)])
+        tables.append({"title": f"pepe-granular 1.2.9 vs granlab, {label.replace('_', '-')} "
+                                f"({p['n_disks']} disks, exact integer radius)",
+                       "columns": ["solver", "CPU ms/disk", "median force error",
+                                   "median |dalpha| rad"],
+                       "rows": prow, "notes": f"same disks and G^2 starts; one clock (process "
+                       f"CPU, one thread each). Ratio at pepe's most accurate settings "
+                       f"({p['pepe_best']}): {p['speed_ratio']:.0f}x"})
+        targets.append({"what": f"speed vs pepe at its most accurate settings, {label}",
+                        "target": ">= 50x", "measured": f"{p['speed_ratio']:.0f}x",
+                        "met": bool(p["speed_ratio"] >= 50)})
+    out = {"benchmark": "bench_forces", "title": "Photoelastic force solver on isolated disks",
+           "command": "python benchmarks/bench_forces.py " + " ".join(argv or sys.argv[1:]),
+           "date": time.strftime("%Y-%m-%d", time.gmtime()),
+           "machine": f"{os.cpu_count()}-core {platform.machine()} shared build VM, "
+                      f"{platform.system()}, Python {platform.python_version()}",
+           "data": "twin kernel renders (granlab-generated); the peer is pepe-granular",
+           "tables": tables, "targets": targets}
+    path = Path(__file__).resolve().parent / "results" / "bench_forces.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

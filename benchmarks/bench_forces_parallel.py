@@ -10,8 +10,10 @@ only the force step runs and every contact can be scored against ``truth/contact
    fraction of disks that started warm;
 2. serial vs the process pool with ``--workers`` workers on the same frames, same chunks,
    in the same run: CPU and wall, speed-up; a check that both give identical tables;
-3. a paper-scale estimate: 1700 disks x 2000 frames, CPU hours and wall on a dask
-   cluster of N single-core workers (at the measured parallel efficiency);
+3. a paper-scale estimate: 6 walls x 2000 frames x 1700 disks from the serial run's CPU
+   seconds per disk, CPU hours and wall on N single-core workers at the measured CPU
+   efficiency (serial CPU / pool CPU, start-up included: load-independent, unlike the
+   wall speed-up on a shared machine);
 4. with ``--calibration FILE`` (``granlab calibrate`` output): ``gsquared`` and
    ``photoelastic`` with the file's per-size constants vs its global ones.
 
@@ -200,17 +202,64 @@ def main() -> None:
            "speedup_wall": t1["forces_step_s"] / tn["forces_step_s"],
            "cpu_ratio": tn["cpu_s"] / t1["cpu_s"]}
     par["efficiency"] = par["speedup_wall"] / a.workers
-    cpu_disk = t1["forces_step_s"] / disks
-    cpu_h = 1700 * 2000 * cpu_disk / 3600
-    par["paper_scale"] = {"s_per_disk_one_core": cpu_disk, "cpu_hours": cpu_h,
-                          "wall_h_on_workers": {str(n): cpu_h / (n * min(par["efficiency"], 1))
-                                                for n in (16, 64, 256)}}
+    # CPU efficiency: the serial run's CPU over the pool's (parent + workers: start-up,
+    # imports, cache loads, pickling included); on idle cores the speed-up is at most
+    # workers x this, whatever the machine's load was during the measurement
+    par["cpu_efficiency"] = t1["cpu_s"] / tn["cpu_s"]
+    par["speedup_idle_bound"] = a.workers * par["cpu_efficiency"]
+    cpu_disk = t1["cpu_s"] / disks  # CPU seconds (one clock), not the step's wall time
+    cpu_h = 6 * 1700 * 2000 * cpu_disk / 3600
+    par["paper_scale"] = {"cpu_s_per_disk": cpu_disk, "cpu_hours": cpu_h,
+                          "wall_h_on_workers": {str(n): cpu_h / (n * par["cpu_efficiency"])
+                                                for n in (16, 64)}}
     out["parallel"] = par
     out["load_after"] = os.getloadavg()
     print(json.dumps(par, indent=1), flush=True)
     if a.json:
         a.json.write_text(json.dumps(out, indent=1))
+    write_result(out, a)
     shutil.rmtree(work, ignore_errors=True)
+
+
+def write_result(out: dict, a: argparse.Namespace) -> None:
+    """benchmarks/results/bench_forces_parallel.json (the results-page format)."""
+    import platform
+
+    p = out["parallel"]
+    rows = [["serial", 1, p["disks"], round(p["serial"]["cpu_s"], 1),
+             round(p["serial"]["wall_s"], 1), "", ""],
+            ["processes", a.workers, p["disks"], round(p["processes"]["cpu_s"], 1),
+             round(p["processes"]["wall_s"], 1), round(p["speedup_wall"], 2),
+             round(p["cpu_efficiency"], 3)]]
+    ps = p["paper_scale"]
+    res = {"benchmark": "bench_forces_parallel",
+           "title": "Force step: serial vs the process pool (DEM twin frames)",
+           "command": f"python benchmarks/bench_forces_parallel.py DEMO_DIR --experiment "
+                      f"{a.experiment} --frames {a.frames} --workers {a.workers} --skip-warm",
+           "date": time.strftime("%Y-%m-%d", time.gmtime()),
+           "machine": f"{os.cpu_count()}-core {platform.machine()} shared build VM, "
+                      f"{platform.system()}, Python {platform.python_version()}",
+           "data": f"twin (granlab-generated): {a.experiment}, truth positions",
+           "tables": [{"title": "granlab analyze --until forces, same frames and chunks",
+                       "columns": ["executor", "workers", "disks", "CPU s (all processes)",
+                                   "wall s", "wall speed-up", "CPU efficiency"],
+                       "rows": rows,
+                       "notes": f"identical tables: {p['identical_tables']}. CPU efficiency = "
+                       "serial CPU / pool CPU (start-up, imports, cache loads included); "
+                       f"idle-core speed-up bound {p['speedup_idle_bound']:.2f}x. Load "
+                       f"average {out['load_before'][0]:.1f} -> {out['load_after'][0]:.1f} "
+                       "on 2 cores: the wall speed-up is load-bound."},
+                      {"title": "Paper's force data (6 walls x 2000 frames x 1700 disks)",
+                       "columns": ["CPU ms/disk (realistic frames)", "CPU hours",
+                                   "wall h, 16 workers", "wall h, 64 workers"],
+                       "rows": [[round(1e3 * ps["cpu_s_per_disk"], 1), round(ps["cpu_hours"]),
+                                 round(ps["wall_h_on_workers"]["16"], 1),
+                                 round(ps["wall_h_on_workers"]["64"], 2)]],
+                       "notes": "per-disk CPU of the serial run (every disk of the frames); "
+                                "workers at the measured CPU efficiency"}]}
+    path = Path(__file__).resolve().parent / "results" / "bench_forces_parallel.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=1))
 
 
 if __name__ == "__main__":

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import abc
 import concurrent.futures as cf
+import contextlib
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,6 +43,7 @@ class ChunkTask:
     registry: Any = None  # reader-only Registry (see portable_registry)
     skip_bad_frames: bool = False
     step: str = ""
+    threads: int = 1  # OpenCV threads while the chunk runs (see opencv_threads)
 
     @property
     def start(self) -> int:
@@ -80,14 +82,67 @@ def _frame_error(exc: DataError, frame: int, label: str) -> DataError:
     return type(exc)(exc.message, **fields)
 
 
+@contextlib.contextmanager
+def opencv_threads(n: int) -> Iterator[None]:
+    """OpenCV's thread count set to ``n`` (>= 1) inside the block, restored after.
+
+    Every executor runs its chunks with the threads of :attr:`Executor.threads` (one by
+    default): a worker per core then uses its core only, and ``serial`` means one core.
+    """
+    try:
+        import cv2
+    except ImportError:  # no OpenCV: nothing to set
+        yield
+        return
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(max(int(n), 1))
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
+def open_source(task: ChunkTask) -> Any:
+    """The frame source of ``task``'s experiment, or None for a stage without images."""
+    if not task.stage.needs_image:
+        return None
+    from .frames import open_frames
+
+    return open_frames(task.ctx.experiment, task.registry)
+
+
+def frame_data(task: ChunkTask, source: Any, i: int) -> FrameData:
+    """Frame ``i`` of ``task`` as the stage sees it: the prepared image (``source`` not
+    None) and the frame's rows of the chunk's tables."""
+    image = None
+    if source is not None:
+        from .frames import prepare_image
+
+        image = prepare_image(source.read(i), task.ctx.experiment)
+    tables = {name: df[df["frame"] == i].reset_index(drop=True)
+              for name, df in task.tables.items()}
+    return FrameData(i, image, tables, source.label(i) if source is not None else f"frame {i}")
+
+
+def first_frame(task: ChunkTask) -> FrameData:
+    """The first frame of ``task`` (:func:`frame_data`), e.g. to warm kernels up on."""
+    source = open_source(task)
+    try:
+        return frame_data(task, source, task.frames[0])
+    finally:
+        if source is not None:
+            source.close()
+
+
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Process the frames of one chunk (runs in a worker, or in the parent for serial)."""
-    stage, ctx = task.stage, task.ctx
-    source = None
-    if stage.needs_image:
-        from .frames import open_frames, prepare_image
+    with opencv_threads(task.threads):
+        return _run_chunk(task)
 
-        source = open_frames(ctx.experiment, task.registry)
+
+def _run_chunk(task: ChunkTask) -> ChunkResult:
+    stage, ctx = task.stage, task.ctx
+    source = open_source(task)
     parts: list[pd.DataFrame] = []
     bad: list[dict] = []
     wants = getattr(stage, "wants_previous", "") or ""  # see PerFrameStage.wants_previous
@@ -96,12 +151,10 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         for i in task.frames:
             label = source.label(i) if source is not None else f"frame {i}"
             try:
-                image = prepare_image(source.read(i), ctx.experiment) if source else None
-                tables = {name: df[df["frame"] == i].reset_index(drop=True)
-                          for name, df in task.tables.items()}
+                data = frame_data(task, source, i)
                 if wants and previous is not None:
-                    tables[f"{wants}_previous"] = previous
-                part = stage.process_frame(FrameData(i, image, tables, label), ctx)
+                    data.tables[f"{wants}_previous"] = previous
+                part = stage.process_frame(data, ctx)
             except DataError as exc:
                 err = _frame_error(exc, i, label)
                 if not task.skip_bad_frames:
@@ -136,6 +189,7 @@ class Executor(abc.ABC):
 
     name = "base"
     workers = 1
+    threads = 1  # OpenCV threads per worker (ChunkTask.threads)
 
     @abc.abstractmethod
     def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:

@@ -45,6 +45,15 @@ class Progress:
                           f"{elapsed:6.1f} s{end}")
         self.stream.flush()
 
+    def note(self, text: str) -> None:
+        """A line of news above the bar (e.g. what a long pause is spent on)."""
+        if self._tty:
+            self.stream.write("\r\033[K")
+        self.stream.write(text + "\n")
+        if self._tty and self.enabled:
+            self._draw(self.done / self.total, end="\r")
+        self.stream.flush()
+
     def close(self) -> None:
         if self.enabled and self._tty:
             self.stream.write("\n")

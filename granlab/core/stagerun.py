@@ -2,7 +2,9 @@
 
 :func:`run_per_frame` splits the frames into chunks, reuses every chunk already
 stored under ``RUN_DIR/cache/chunks/<key>/`` (a run killed mid-stage resumes there),
-sends the missing chunks to the executor, stores each finished chunk atomically as
+compiles the stage's numba kernels in this process if they have no cached code yet
+(:func:`granlab.core.jit.precompile`, announced on the progress stream), sends the
+missing chunks to the executor, stores each finished chunk atomically as
 it arrives, then merges the chunks in frame order and calls ``conclude``.
 """
 
@@ -16,7 +18,8 @@ from typing import Any
 import pandas as pd
 
 from .errors import ConfigError, DataError, GranlabError, StageError
-from .executors import ChunkResult, ChunkTask, Executor, portable_registry
+from .executors import ChunkResult, ChunkTask, Executor, first_frame, portable_registry
+from .jit import precompile
 from .progress import Progress
 from .runstore import RunStore, read_table
 from .schemas import SCHEMAS, validate_table
@@ -56,9 +59,14 @@ def run_per_frame(
     bar.update(sum(len(c) for c in chunks if c[0] in done))
     portable = portable_registry(registry) if stage.needs_image else None
     tasks = [
-        ChunkTask(stage, ctx, chunk, _slice_tables(tables, chunk), portable, skip_bad_frames, step)
+        ChunkTask(stage, ctx, chunk, _slice_tables(tables, chunk), portable, skip_bad_frames, step,
+                  getattr(executor, "threads", 1))
         for chunk in chunks if chunk[0] not in done
     ]
+
+    if tasks:  # kernels compile here once, not in every worker at the same time
+        precompile(stage, ctx, lambda: first_frame(tasks[0]), bar.note if progress else None,
+                   label or step)
 
     def on_result(task: ChunkTask, res: ChunkResult) -> None:
         store.save_chunk(key, res.start, res.stop, res.table, res.bad_frames)

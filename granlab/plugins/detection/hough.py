@@ -149,14 +149,18 @@ class HoughDetector(Detector):
         """
         o = self.options
         radii = class_radii_px(experiment)
+        # one contiguous copy of a channel view serves both passes' refinement
+        channel = np.ascontiguousarray(channel, np.float32)
         mask = cell_mask(channel.shape, experiment)
         img8 = K.to_uint8(channel, mask)
         first = self._one_pass(img8, channel, radii, mask, o.accumulator)
         if not o.second_pass or not len(first["x_px"]):
             return first
         painted = img8.copy()
-        for x, y, r in zip(first["x_px"], first["y_px"], first["radius_px"]):
-            cv2.circle(painted, (int(round(x)), int(round(y))), int(np.ceil(r * 1.05)), 0, -1)
+        cx, cy = np.round(first["x_px"]).astype(int), np.round(first["y_px"]).astype(int)
+        rad = np.ceil(first["radius_px"] * 1.05).astype(int)
+        for x, y, r in zip(cx.tolist(), cy.tolist(), rad.tolist()):
+            cv2.circle(painted, (x, y), r, 0, -1)
         second = self._one_pass(painted, channel, radii, mask, o.second_pass_accumulator)
         both = {k: np.concatenate([first[k], second[k]]) for k in first}
         # first-pass disks win any overlap with a second-pass one
@@ -172,11 +176,10 @@ class HoughDetector(Detector):
         bounds = [(r * (1 - o.radius_tolerance), r * (1 + o.radius_tolerance))
                   for r in radii] if o.per_class else [
             (radii.min() * (1 - o.radius_tolerance), radii.max() * (1 + o.radius_tolerance))]
-        cands = []
-        for lo, hi in bounds:
-            acc = accumulator * 2 * np.pi * lo * scale
-            c = K.hough_candidates(img8, lo, hi, 0.7 * lo, o.canny_high, acc, scale)
-            cands.append(c)
+        im = K.hough_image(img8, scale)  # one resize and blur serve every size class
+        cands = [K.hough_circles(im, lo, hi, 0.7 * lo, o.canny_high,
+                                 accumulator * 2 * np.pi * lo * scale, scale)
+                 for lo, hi in bounds]
         c = np.concatenate(cands) if cands else np.empty((0, 4))
         if len(cands) > 1 and len(c):
             # passes of neighbouring classes find the same disks: keep one seed per disk

@@ -31,20 +31,26 @@ def to_uint8(channel: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
-def hough_candidates(img8: np.ndarray, r_min_px: float, r_max_px: float, min_dist_px: float,
-                     canny_high: float, accumulator: float, scale: float = 1.0,
-                     blur_px: float = 1.0) -> np.ndarray:
-    """OpenCV ``HOUGH_GRADIENT`` circles with radii in [r_min, r_max] px.
-
-    ``scale`` < 1 runs the transform on a resized image (radii ≥ ~12 px there keep the
-    accumulator sharp) and maps the result back. Returns (K, 3) x, y, r in px of the
-    full image, plus a 4th column with the accumulator rank (0 = strongest).
-    """
+def hough_image(img8: np.ndarray, scale: float = 1.0, blur_px: float = 1.0) -> np.ndarray:
+    """The image the Hough transform runs on: ``img8`` (H, W) uint8 resized by ``scale``
+    (``INTER_AREA``) and Gaussian-blurred (``blur_px``, px of the resized image). One call
+    serves every radius range of a pass (:func:`hough_circles`)."""
     im = img8
     if scale != 1.0:
         im = cv2.resize(img8, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     if blur_px > 0:
         im = cv2.GaussianBlur(im, (0, 0), blur_px)
+    return im
+
+
+def hough_circles(im: np.ndarray, r_min_px: float, r_max_px: float, min_dist_px: float,
+                  canny_high: float, accumulator: float, scale: float = 1.0) -> np.ndarray:
+    """OpenCV ``HOUGH_GRADIENT`` circles with radii in [r_min, r_max] px (full image) on
+    ``im`` = :func:`hough_image` of the full image at ``scale``.
+
+    Returns (K, 4): x, y, r in px of the full image and the accumulator rank
+    (0 = strongest).
+    """
     c = cv2.HoughCircles(im, cv2.HOUGH_GRADIENT, dp=1, minDist=max(min_dist_px * scale, 1.0),
                          param1=canny_high, param2=accumulator,
                          minRadius=max(int(np.floor(r_min_px * scale)), 1),
@@ -55,6 +61,20 @@ def hough_candidates(img8: np.ndarray, r_min_px: float, r_max_px: float, min_dis
     c[:, :2] = (c[:, :2] + 0.5) / scale - 0.5
     c[:, 2] /= scale
     return np.column_stack([c, np.arange(len(c), dtype=float)])
+
+
+def hough_candidates(img8: np.ndarray, r_min_px: float, r_max_px: float, min_dist_px: float,
+                     canny_high: float, accumulator: float, scale: float = 1.0,
+                     blur_px: float = 1.0) -> np.ndarray:
+    """OpenCV ``HOUGH_GRADIENT`` circles with radii in [r_min, r_max] px.
+
+    ``scale`` < 1 runs the transform on a resized image (radii >= ~12 px there keep the
+    accumulator sharp) and maps the result back. Returns (K, 3) x, y, r in px of the
+    full image, plus a 4th column with the accumulator rank (0 = strongest). Several
+    radius ranges on one image: :func:`hough_image` once, then :func:`hough_circles`.
+    """
+    return hough_circles(hough_image(img8, scale, blur_px), r_min_px, r_max_px, min_dist_px,
+                         canny_high, accumulator, scale)
 
 
 def _ray_geometry(n_rays: int, n_samples: int, inner: float, outer: float):

@@ -157,9 +157,10 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "7"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "8"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
+    # 8: warm start on by default
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -211,10 +212,11 @@ class PhotoelasticSolver(_ForceSolver):
         reconcile_balance: float = option(1.0, "weight of disk balance in the third-law "
                                           "reconciliation", "")
         fringe_constant_n_per_m: float | None = option(None, "override f_sigma", "N/m")
-        warm_start: bool = option(False, "start each disk from its previous solved frame's "
-                                  "solution (same tracked neighbours); the pipeline then "
-                                  "solves each chunk's frames in order (the first cold) "
-                                  "and keeps run.chunk_size chunks whatever the workers", "")
+        warm_start: bool = option(True, "start each disk from its previous solved frame's "
+                                  "solution (same tracked neighbours, converged there); the "
+                                  "pipeline then solves each chunk's frames in order (the "
+                                  "first cold) and keeps run.chunk_size chunks whatever "
+                                  "the workers", "")
         neighbour_pass: bool = option(True, "re-solve failed disks from their converged "
                                       "neighbours' sides of the shared contacts (third "
                                       "law), the other contacts completed to balance; a "
@@ -244,6 +246,24 @@ class PhotoelasticSolver(_ForceSolver):
 
     def prepare(self, ctx: StageContext) -> None:
         fringe_constant(ctx.experiment, self.options.fringe_constant_n_per_m)
+
+    def jit_kernels(self) -> list:
+        """The numba kernels the solve calls from Python (:mod:`granlab.core.jit`)."""
+        from granlab.core.kernels.photoelastic import grid_model
+
+        from .solver import _solve_batch
+
+        return [_solve_batch, grid_model]
+
+    def precompile(self, frame: FrameData, ctx: StageContext) -> None:
+        """Solve the first six disks of ``frame``: compiles (or loads) every kernel of the
+        solve, once in the parent before the workers start (:mod:`granlab.core.jit`)."""
+        disks = frame.tables.get("trajectories")
+        if disks is None or frame.image is None or disks.empty:
+            return
+        small = FrameData(frame.frame, frame.image, {"trajectories": disks.head(6)},
+                          frame.label)
+        self.process_frame(small, StageContext(ctx.experiment, None, ctx.log, ctx.extra))
 
     def settings(self, experiment) -> SolverSettings:
         o = self.options

@@ -1,0 +1,99 @@
+"""Warm start along the tracks on DEM twin frame sequences: CPU per disk and accuracy.
+
+For each wall of a twin demo set and each frame of ``--frames`` (a sequence, e.g. the
+demo's force frames 0 4 8): the truth positions and ids as the trajectories, the
+``photoelastic`` stage's ``process_frame`` cold (``warm_start`` off) and warm (the previous
+frame of the sequence solved warm passed as ``contacts_previous``, as the pipeline does
+within a chunk), run back to back on the same frame so both see the same machine load.
+The first frame of a sequence has no previous frame and is solved cold only: it gives the
+cost per disk of a realistic frame (blur, walls, unloaded disks) without warm start.
+Scores against ``truth/contacts.parquet`` as ``bench_forces_neighbours.py``.
+
+    python benchmarks/bench_forces_warm.py DEMO_DIR [--walls SI smooth] [--frames 0 4 8]
+Writes benchmarks/results/bench_forces_warm.json (``--json`` for another path).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+from _demo_frames import demo_args, demo_frames, timed_solve
+from bench_forces_neighbours import score
+
+from granlab.core.stages import FrameData
+
+ROOT = Path(__file__).resolve().parents[1]
+COLUMNS = ["wall", "frame", "start", "disks", "converged", "median rel. force error",
+           "median |dalpha| rad", "converged but wrong", "CPU ms/disk"]
+
+
+def _row(wall, fr, label, s, cpu):
+    return [wall, fr, label, s["disks"], round(s["converged"], 3),
+            round(s["median_rel_force_error"], 4), round(s["median_abs_dalpha_rad"], 4),
+            round(s["converged_but_wrong"], 3), round(1e3 * cpu / max(s["disks"], 1), 1)]
+
+
+def main() -> None:
+    a = demo_args(__doc__, [0, 4, 8])
+    rows, prev, first = [], {}, {}
+    for cls, wall, fr, exp, frame, truth in demo_frames(a):
+        cold = cls({"figure_frame": -1, "warm_start": False})
+        warm = cls({"figure_frame": -1, "warm_start": True})
+        c_cold, t_cold = timed_solve(cold, exp, frame)
+        rows.append(_row(wall, fr, "cold", score(c_cold, truth), t_cold))
+        print(rows[-1], flush=True)
+        if wall not in prev:  # first frame of the sequence: cold is what warm starts from
+            prev[wall], first[wall] = c_cold, rows[-1]
+            continue
+        tables = dict(frame.tables, contacts_previous=prev[wall])
+        c_warm, t_warm = timed_solve(warm, exp, FrameData(fr, frame.image, tables))
+        rows.append(_row(wall, fr, "warm", score(c_warm, truth), t_warm))
+        print(rows[-1], flush=True)
+        prev[wall] = c_warm
+
+    def mean(label, col):
+        v = [r[col] for r in rows if r[2] == label and r not in first.values()]
+        return round(statistics.mean(v), 4) if v else float("nan")
+
+    summary = [[label, mean(label, 8), mean(label, 4), mean(label, 5), mean(label, 6),
+                mean(label, 7)] for label in ("cold", "warm")]
+    realistic = [r[8] for r in rows if r[2] == "cold"]
+    step = a.frames[1] - a.frames[0] if len(a.frames) > 1 else 0
+    out = {
+        "benchmark": "bench_forces_warm",
+        "title": "Warm start along the tracks (DEM twin frame sequences)",
+        "command": "python benchmarks/bench_forces_warm.py DEMO_DIR --walls "
+                   + " ".join(a.walls) + " --frames " + " ".join(map(str, a.frames)),
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "machine": f"{os.cpu_count()}-core {platform.machine()} shared build VM, "
+                   f"{platform.system()}, Python {platform.python_version()}",
+        "data": f"twin (granlab-generated): demo set {a.demo_dir.name}, truth positions",
+        "tables": [
+            {"title": "Per frame, cold and warm start back to back", "columns": COLUMNS,
+             "rows": rows, "notes": "CPU = process time of process_frame; the first frame "
+             "of each wall has no previous frame (cold only). Shared 2-core machine: CPU "
+             "times are noisy, cold and warm of a frame run back to back."},
+            {"title": f"Mean over the frames after the first (frame step {step})",
+             "columns": ["start", "CPU ms/disk", "converged", "median rel. force error",
+                         "median |dalpha| rad", "converged but wrong"],
+             "rows": summary, "notes": "the same frames for both rows"},
+            {"title": "Realistic-frame cost per disk (cold, every frame)",
+             "columns": ["frames", "mean CPU ms/disk", "min", "max"],
+             "rows": [[len(realistic), round(statistics.mean(realistic), 1),
+                       min(realistic), max(realistic)]],
+             "notes": "DEM twin frames with optics blur, walls and unloaded disks; every "
+                      "disk of the frame counts"}],
+    }
+    path = a.json or ROOT / "benchmarks" / "results" / "bench_forces_warm.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
+    print(json.dumps(out["tables"][1:], indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,140 @@
+"""Compiling a stage's numba kernels once, in the parent, and saying so."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granlab.core.jit import precompile, uncached
+
+KERNEL = '''
+import numba
+
+@numba.njit(cache=True)
+def twice(x):
+    return 2.0 * x
+'''
+
+
+def _load(path, name):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture
+def kernel_file(tmp_path):
+    p = tmp_path / "gl_jit_kernel.py"
+    p.write_text(KERNEL)
+    yield p
+    for name in ("gl_jit_a", "gl_jit_b", "gl_jit_c"):
+        sys.modules.pop(name, None)
+
+
+def test_uncached_sees_the_disk_cache(kernel_file):
+    a = _load(kernel_file, "gl_jit_a")
+    assert uncached([a.twice]) == ["gl_jit_a.twice"]  # nothing on disk yet
+    assert a.twice(2.0) == 4.0
+    assert uncached([a.twice]) == []  # compiled in this process
+    b = _load(kernel_file, "gl_jit_b")  # a fresh dispatcher: finds the cache file
+    assert not b.twice.signatures
+    assert uncached([b.twice]) == []
+
+
+class _Stage:
+    name = "toy"
+
+    def __init__(self, mod):
+        self.mod, self.frames = mod, []
+
+    def jit_kernels(self):
+        return [self.mod.twice]
+
+    def precompile(self, frame, ctx):
+        self.frames.append(frame)
+        self.mod.twice(1.0)
+
+
+def test_precompile_runs_the_warm_up_only_when_cold_and_says_so(kernel_file):
+    stage = _Stage(_load(kernel_file, "gl_jit_c"))
+    lines: list[str] = []
+    rep = precompile(stage, None, lambda: "frame 0", lines.append, "forces SI")
+    assert rep is not None and rep.uncached == ["gl_jit_c.twice"] and not rep.error
+    assert stage.frames == ["frame 0"]
+    assert len(lines) == 2 and lines[0].startswith("forces SI: compiling numba kernels")
+    assert "cached on disk" in lines[0] and "compiled in" in lines[1]
+    assert precompile(stage, None, lambda: "frame 0", lines.append) is None  # warm now
+    assert stage.frames == ["frame 0"] and len(lines) == 2
+
+
+def test_precompile_reports_a_failing_warm_up_without_raising(kernel_file):
+    stage = _Stage(_load(kernel_file, "gl_jit_a"))
+
+    def boom(frame, ctx):
+        raise ValueError("bad frame")
+
+    stage.precompile = boom
+    rep = precompile(stage, None, lambda: None)
+    assert rep is not None and "bad frame" in rep.error
+
+
+def test_a_stage_without_kernels_is_left_alone():
+    assert precompile(object(), None, lambda: pytest.fail("no frame needed")) is None
+
+
+def test_run_per_frame_compiles_before_the_executor_and_notes_it(kernel_file, tmp_path,
+                                                                    capsys):
+    from granlab.core.executors import SerialExecutor
+    from granlab.core.runstore import RunStore
+    from granlab.core.stagerun import run_per_frame
+    from granlab.core.stages import StageContext
+
+    mod = _load(kernel_file, "gl_jit_b")
+    order: list[str] = []
+
+    class Stage(_Stage):
+        needs_image = False
+        family = "detector"
+
+        def prepare(self, ctx):
+            pass
+
+        def precompile(self, frame, ctx):
+            order.append(f"precompile {frame.frame}")
+            self.mod.twice(1.0)
+
+        def process_frame(self, frame, ctx):
+            order.append(f"frame {frame.frame}")
+            return pd.DataFrame({"frame": [frame.frame], "v": [self.mod.twice(1.0)]})
+
+        def merge(self, parts):
+            return pd.concat(parts, ignore_index=True)
+
+        def conclude(self, table, ctx):
+            return table
+
+    store = RunStore(tmp_path / "run")
+    tables = {"t": pd.DataFrame({"frame": np.arange(3)})}
+    out = run_per_frame(Stage(mod), StageContext(None), step="toy", table="toy", frames=[0, 1, 2],
+                        tables=tables, key="k", store=store, executor=SerialExecutor(),
+                        registry=None, progress=True, label="toy")
+    assert order == ["precompile 0", "frame 0", "frame 1", "frame 2"]
+    assert list(out.table["v"]) == [2.0, 2.0, 2.0]
+    err = capsys.readouterr().err
+    assert "toy: compiling numba kernels" in err and "toy: kernels compiled in" in err
+
+
+def test_chunks_run_with_the_executors_opencv_threads():
+    cv2 = pytest.importorskip("cv2")
+    from granlab.core.executors import opencv_threads
+
+    before = cv2.getNumThreads()
+    with opencv_threads(1):
+        assert cv2.getNumThreads() == 1
+    assert cv2.getNumThreads() == before
