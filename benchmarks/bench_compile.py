@@ -53,7 +53,7 @@ def _forces(demo_dir: Path) -> None:
 def _twin(tmp: Path) -> None:
     from granlab.plugins.twin import synth
 
-    synth(tmp / "tiny", cell="mini", frames=2, seed=1, interval_s=0.05)
+    synth(tmp / "tiny", cell="mini", frames=2, seed=1, mode="dem", px_per_d=20.0)
 
 
 def _fluctuations() -> None:
@@ -125,8 +125,12 @@ def main() -> None:
     rows, sigs = [], {}
     for g in a.groups:
         with tempfile.TemporaryDirectory() as cache:
-            cold = run_child(g, Path(cache), demo)
-            warm = run_child(g, Path(cache), demo)
+            try:
+                cold = run_child(g, Path(cache), demo)
+                warm = run_child(g, Path(cache), demo)
+            except subprocess.CalledProcessError as exc:
+                print(f"{g}: child failed\n{exc.stderr[-2000:]}", flush=True)
+                continue
         rows.append([g, round(cold["work_cpu_s"], 2), round(warm["work_cpu_s"], 2),
                      round(cold["work_cpu_s"] - warm["work_cpu_s"], 2),
                      len(cold["signatures"]), sum(cold["signatures"].values())])
@@ -147,6 +151,7 @@ def main() -> None:
                     "notes": "compile = cold minus cached run of the same work in a child "
                              "process (imports excluded); kernels with more than one "
                              f"signature: {multi or 'none'}"}],
+        "signatures": sigs,
         "targets": [{"what": "cold compilation of the quick demo's kernels",
                      "target": "<= 30 s CPU", "measured": f"{total:.1f} s",
                      "met": bool(total <= 30)}],

@@ -138,14 +138,33 @@ def linking_bench(n_frames, tmp):
             "kinematics_cpu_s_per_frame": CPU[-1] / n_frames}
 
 
+READ_FORMATS = {"PNG": (".png", []),
+                "TIFF (LZW)": (".tif", [cv2.IMWRITE_TIFF_COMPRESSION, 5]),
+                "TIFF (uncompressed)": (".tif", [cv2.IMWRITE_TIFF_COMPRESSION, 1]),
+                "JPEG (q 95)": (".jpg", [cv2.IMWRITE_JPEG_QUALITY, 95])}
+
+
 def read_bench(img, tmp):
-    p = Path(tmp) / "f.png"
-    cv2.imwrite(str(p), (img * 255).astype(np.uint8))
+    """CPU s of reading one 2900^2 RGB frame (the image-directory reader) and of preparing
+    it (float32, leak unmixing), per file format."""
+    from granlab.plugins.readers.images import DirectorySource
+
+    rgb8 = (np.clip(img, 0, 1) * 255).astype(np.uint8)
     exp = annulus_experiment(Path(tmp) / "rd", 2900, (1450.0, 1450.0), 750, 1400, 2e-4,
                              [45, 55])
-    timed(lambda: prepare_image(cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB),
-                                exp), 3)
-    return CPU[-1]
+    out = {}
+    for name, (suffix, params) in READ_FORMATS.items():
+        d = Path(tmp) / f"read_{len(out)}"
+        d.mkdir()
+        cv2.imwrite(str(d / f"f{suffix}"), cv2.cvtColor(rgb8, cv2.COLOR_RGB2BGR), params)
+        src = DirectorySource(d)
+        timed(lambda src=src: src.read(0), 3)
+        read = CPU[-1]
+        raw = src.read(0)
+        timed(lambda raw=raw: prepare_image(raw, exp), 3)
+        out[name] = {"read_cpu_s": read, "prepare_cpu_s": CPU[-1],
+                     "file_mb": (d / f"f{suffix}").stat().st_size / 1e6}
+    return out
 
 
 def executor_bench(exp, n_frames):
@@ -189,7 +208,9 @@ def main() -> None:
             if not a.no_executors:
                 res["executors"] = executor_bench(texp, len(tw))
         res["linking"] = linking_bench(6 if a.quick else 12, tmp)
-        res["read_prepare_cpu_s"] = read_bench(syn[0][1], tmp)
+        res["read"] = read_bench(syn[0][1], tmp)
+        res["read_prepare_cpu_s"] = sum(res["read"]["PNG"].values()) - \
+            res["read"]["PNG"]["file_mb"]
     det = statistics.mean(r["hough_cpu_s"] for r in res["synthetic"])
     lk = res["linking"]
     per = det + lk["link_cpu_s_per_frame"] + lk["kinematics_cpu_s_per_frame"]
@@ -199,6 +220,53 @@ def main() -> None:
     res["estimate_1e4_frames_two_workers_s"] = (per - lk["link_cpu_s_per_frame"]) * 1e4 / 2 + \
         lk["link_cpu_s_per_frame"] * 1e4  # linking is sequential in frames
     print(json.dumps(res, indent=1))
+    write_result(res, a)
+
+
+def write_result(res: dict, a: argparse.Namespace) -> None:
+    """benchmarks/results/bench_detection.json (the results-page format)."""
+    import os
+    import platform
+
+    det = [[f"synthetic {i}", r["disks"], round(r["hough_cpu_s"], 3),
+            round(r["hough"]["recall"], 4), r["hough"]["false"],
+            round(r["hough"]["centre_rms_px"], 3),
+            round(r["trackpy_locate_cpu_s"], 3)] for i, r in enumerate(res["synthetic"])]
+    det += [[f"twin {i}", r["disks"], round(r["hough_cpu_s"], 3),
+             round(r["hough"]["recall"], 4), r["hough"]["false"],
+             round(r["hough"]["centre_rms_px"], 3), round(r["trackpy_locate_cpu_s"], 3)]
+            for i, r in enumerate(res.get("twin", []))]
+    reads = [[k, round(v["file_mb"], 1), round(v["read_cpu_s"], 3),
+              round(v["prepare_cpu_s"], 3), round(v["read_cpu_s"] + v["prepare_cpu_s"], 3)]
+             for k, v in res["read"].items()]
+    hough = statistics.mean(r["hough_cpu_s"] for r in res["synthetic"])
+    png = res["read"]["PNG"]["read_cpu_s"]
+    out = {"benchmark": "bench_detection", "title": "Detection and frame reading",
+           "command": "python benchmarks/bench_detection.py " + " ".join(
+               f"--{k.replace('_', '-')}" for k, v in vars(a).items() if v),
+           "date": time.strftime("%Y-%m-%d", time.gmtime()),
+           "machine": f"{os.cpu_count()}-core {platform.machine()} shared build VM, "
+                      f"{platform.system()}, Python {platform.python_version()}",
+           "data": "synthetic renders and twin frames (granlab-generated)",
+           "tables": [
+               {"title": "hough detection per 2900^2 frame, one OpenCV thread",
+                "columns": ["frame", "disks", "hough CPU s", "recall", "false",
+                            "centre rms px", "trackpy-locate CPU s"], "rows": det,
+                "notes": "median CPU seconds of 2-3 repeats; shared machine"},
+               {"title": "Reading one 2900^2 RGB frame (image-directory reader)",
+                "columns": ["format", "file MB", "read CPU s", "prepare CPU s",
+                            "total CPU s"], "rows": reads,
+                "notes": "read = decode to RGB uint8; prepare = float32 + leak unmixing. "
+                         "PNG and TIFF decode every channel whatever is kept: inflating the "
+                         "data is the cost"}],
+           "targets": [{"what": "hough detection per 1650-disk 2900^2 frame, one thread",
+                        "target": "<= 0.20 s CPU", "measured": f"{hough:.3f} s",
+                        "met": bool(hough <= 0.20)},
+                       {"what": "reading a 2900^2 PNG frame", "target": "<= 0.1 s",
+                        "measured": f"{png:.3f} s", "met": bool(png <= 0.1)}]}
+    path = ROOT / "benchmarks" / "results" / "bench_detection.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

@@ -279,7 +279,8 @@ def main(argv=None):
     if args.pepe_only:
         res["pepe"] = compare_pepe(args)
         print(json.dumps(res, indent=2))
-        return res  # the full run writes benchmarks/results/bench_forces.json
+        write_result(res, argv, "bench_forces_pepe")
+        return res
     seeds = [int(v) for v in args.seeds.split(",")]
     for label, kw, blur in (("noise_free", {}, 0.0), ("noisy", NOISY, 0.8)):
         disks = synthetic_disks(args.n, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS, **kw)
@@ -315,19 +316,20 @@ def main(argv=None):
     return res
 
 
-def write_result(res: dict, argv) -> None:
-    """benchmarks/results/bench_forces.json (the results-page format)."""
+def write_result(res: dict, argv, name: str = "bench_forces") -> None:
+    """benchmarks/results/<name>.json (the results-page format)."""
     import platform
 
     rows = [[label, res[label]["n_disks"], round(res[label]["ms_per_disk"], 2),
              round(res[label]["force_err_median"], 4), round(res[label]["alpha_err_median"], 4),
              round(res[label]["converged_fraction"], 3),
              round(res[label]["converged_but_wrong_fraction"], 3)]
-            for label in ("noise_free", "noisy")]
+            for label in ("noise_free", "noisy") if label in res]
     rows += [[f"{lab} z = 4 (pooled seeds)", res[f"{lab}_n_disks"],
               round(res[f"{lab}_ms_per_disk"], 2), "", "",
-              round(res[f"{lab}_converged_fraction"], 3), ""] for lab in ("z4", "z4_noisy")]
-    tables = [{"title": "Isolated kernel-rendered disks (granlab photoelastic)",
+              round(res[f"{lab}_converged_fraction"], 3), ""] for lab in ("z4", "z4_noisy")
+             if f"{lab}_n_disks" in res]
+    tables = [] if not rows else [{"title": "Isolated kernel-rendered disks (granlab photoelastic)",
                "columns": ["disks", "n", "CPU ms/disk", "median force error",
                            "median |dalpha| rad", "converged", "converged but wrong"],
                "rows": rows, "notes": "50 px/d, 2-6 contacts, |alpha| <= 0.4 rad; noisy: "
@@ -355,14 +357,15 @@ def write_result(res: dict, argv) -> None:
         targets.append({"what": f"speed vs pepe at its most accurate settings, {label}",
                         "target": ">= 50x", "measured": f"{p['speed_ratio']:.0f}x",
                         "met": bool(p["speed_ratio"] >= 50)})
-    out = {"benchmark": "bench_forces", "title": "Photoelastic force solver on isolated disks",
+    out = {"benchmark": name, "title": "Photoelastic force solver on isolated disks"
+           if name == "bench_forces" else "pepe-granular vs granlab on isolated disks",
            "command": "python benchmarks/bench_forces.py " + " ".join(argv or sys.argv[1:]),
            "date": time.strftime("%Y-%m-%d", time.gmtime()),
            "machine": f"{os.cpu_count()}-core {platform.machine()} shared build VM, "
                       f"{platform.system()}, Python {platform.python_version()}",
            "data": "twin kernel renders (granlab-generated); the peer is pepe-granular",
            "tables": tables, "targets": targets}
-    path = Path(__file__).resolve().parent / "results" / "bench_forces.json"
+    path = Path(__file__).resolve().parent / "results" / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
 

@@ -30,14 +30,17 @@ class CompileReport:
 
 def uncached(kernels: Iterable[Any]) -> list[str]:
     """Names of the numba dispatchers in ``kernels`` with no cached machine code for
-    their current source (an empty or stale on-disk index). A dispatcher without a cache
-    counts as uncached; one already compiled in this process counts as cached."""
+    their current source (an empty or stale on-disk index). A dispatcher without a disk
+    cache counts as uncached, one already compiled in this process as cached, and a plain
+    function (numba's JIT disabled) is left out."""
     out = []
     for k in kernels:
         name = f"{getattr(k, '__module__', '?')}.{getattr(k, '__name__', '?')}"
         if getattr(k, "signatures", None):
             continue
         cache = getattr(k, "_cache", None)
+        if cache is None:  # not a numba dispatcher (e.g. NUMBA_DISABLE_JIT): none compiles
+            continue
         try:
             index = cache._cache_file._load_index()  # {} when absent or stale
         except Exception:  # noqa: BLE001 - no cache / another numba layout: compile

@@ -138,3 +138,10 @@ def test_chunks_run_with_the_executors_opencv_threads():
     with opencv_threads(1):
         assert cv2.getNumThreads() == 1
     assert cv2.getNumThreads() == before
+
+
+def test_plain_functions_are_not_kernels():
+    def plain(x):
+        return x
+
+    assert uncached([plain]) == []

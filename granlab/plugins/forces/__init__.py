@@ -251,9 +251,10 @@ class PhotoelasticSolver(_ForceSolver):
         """The numba kernels the solve calls from Python (:mod:`granlab.core.jit`)."""
         from granlab.core.kernels.photoelastic import grid_model
 
+        from .linear_lm import gauss_taps
         from .solver import _solve_batch
 
-        return [_solve_batch, grid_model]
+        return [_solve_batch, grid_model, gauss_taps]
 
     def precompile(self, frame: FrameData, ctx: StageContext) -> None:
         """Solve the first six disks of ``frame``: compiles (or loads) every kernel of the
