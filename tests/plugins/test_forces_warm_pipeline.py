@@ -128,8 +128,9 @@ def test_chunk_boundaries_do_not_follow_the_worker_count(box, tmp_path):
     cfg = parse_config(config(box, chunk_size=4), reg)
     eng = Engine(cfg, reg, RunStore(tmp_path / "r"), type("X", (), {"workers": 2})(), False,
                  "forces")
-    warm = reg.create("force_solver", "photoelastic", {"warm_start": True})
-    cold = reg.create("force_solver", "photoelastic", {})  # the default: off
+    warm = reg.create("force_solver", "photoelastic", {})  # the default: on
+    cold = reg.create("force_solver", "photoelastic", {"warm_start": False})
+    assert warm.wants_previous == "contacts" and cold.wants_previous == ""
     assert eng.chunk_size(6, warm) == 4  # run.chunk_size, whatever the workers
     assert eng.chunk_size(6, cold) == 3  # independent frames: cut for 2 workers
 
