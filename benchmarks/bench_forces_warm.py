@@ -10,7 +10,8 @@ cost per disk of a realistic frame (blur, walls, unloaded disks) without warm st
 Scores against ``truth/contacts.parquet`` as ``bench_forces_neighbours.py``.
 
     python benchmarks/bench_forces_warm.py DEMO_DIR [--walls SI smooth] [--frames 0 4 8]
-Writes benchmarks/results/bench_forces_warm.json (``--json`` for another path).
+Writes benchmarks/results/bench_forces_warm.json (``--json``: another path under
+benchmarks/results/, whose stem names the benchmark, e.g. bench_forces_warm_step1.json).
 """
 
 from __future__ import annotations
@@ -64,8 +65,9 @@ def main() -> None:
                 mean(label, 7)] for label in ("cold", "warm")]
     realistic = [r[8] for r in rows if r[2] == "cold"]
     step = a.frames[1] - a.frames[0] if len(a.frames) > 1 else 0
+    path = a.json or ROOT / "benchmarks" / "results" / "bench_forces_warm.json"
     out = {
-        "benchmark": "bench_forces_warm",
+        "benchmark": path.stem,
         "title": "Warm start along the tracks (DEM twin frame sequences)",
         "command": "python benchmarks/bench_forces_warm.py DEMO_DIR --walls "
                    + " ".join(a.walls) + " --frames " + " ".join(map(str, a.frames)),
@@ -89,7 +91,6 @@ def main() -> None:
              "notes": "DEM twin frames with optics blur, walls and unloaded disks; every "
                       "disk of the frame counts"}],
     }
-    path = a.json or ROOT / "benchmarks" / "results" / "bench_forces_warm.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
     print(json.dumps(out["tables"][1:], indent=1))
