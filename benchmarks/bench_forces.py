@@ -271,6 +271,8 @@ def main(argv=None):
     ap.add_argument("--seeds", default="1,11,3,5,7")
     ap.add_argument("--json", default=None)
     ap.add_argument("--pepe-only", action="store_true", help="only the pepe comparison")
+    ap.add_argument("--no-pepe", action="store_true", help="without the pepe comparison "
+                    "(--pepe-only writes it to results/bench_forces_pepe.json)")
     ap.add_argument("--settings", default="{}", help="SolverSettings overrides, JSON")
     args = ap.parse_args(argv)
     EXTRA.update(json.loads(args.settings))
@@ -306,7 +308,8 @@ def main(argv=None):
     res["frame_1700_s_estimate"] = res["z4_ms_per_disk"] * 1.7
     # the process-pool speed-up: benchmarks/bench_forces_parallel.py (enough work to
     # amortise the pool's start-up)
-    res["pepe"] = compare_pepe(args)
+    if not args.no_pepe:
+        res["pepe"] = compare_pepe(args)
     res["restarts"] = EXTRA.get("n_restarts", RESTARTS)
     res["settings_overrides"] = EXTRA
     print(json.dumps(res, indent=2))
@@ -335,6 +338,15 @@ def write_result(res: dict, argv, name: str = "bench_forces") -> None:
                "rows": rows, "notes": "50 px/d, 2-6 contacts, |alpha| <= 0.4 rad; noisy: "
                "blur 0.8 px (modelled) + noise 0.015. CPU time of one single-threaded "
                "process. The cost per disk on realistic frames is in bench_forces_warm."}]
+    warm = Path(__file__).resolve().parent / "results" / "bench_forces_warm.json"
+    if tables and warm.is_file():  # the realistic-frame cost beside the headline
+        w = json.loads(warm.read_text())
+        real = w["tables"][2]["rows"][0]
+        tables[0]["rows"].append([f"realistic DEM twin frames ({w['date']}, "
+                                  "bench_forces_warm, cold)", f"{real[0]} frames", real[1],
+                                  "", "", "", ""])
+        tables[0]["notes"] += (" Realistic frames: CPU ms per disk over every disk of "
+                               f"{real[0]} frames of 404 disks (min {real[2]}, max {real[3]}).")
     targets = []
     pepe = res.get("pepe", {})
     for label in ("noise_free", "noisy"):
