@@ -8,7 +8,10 @@ estimate, and pepe-granular 1.2.9 on the same disks in the same run (``PEPE_PYTH
 interpreter, default this one). One clock for both: CPU time of a single-threaded process.
 pepe runs at its defaults and with its angle/force box opened and its budget raised, and
 is compared at its most accurate settings, on disks of an exact integer radius (pepe takes
-the radius as an integer).
+the radius as an integer). The convention mapping (pepe's beta = granlab's beta + pi/2,
+alpha = -alpha) was checked with pepe's own renderer (``genSyntheticResponse``) on the true
+forces of three test disks: correlation with granlab's render >= 0.999, mean ratio 1.00;
+pepe's larger errors are its optimiser's, not the model's.
 Convergence is checked against the truth on several seeds: the fraction of converged
 disks with a force off by more than 10 %, and of right disks flagged unconverged.
 
