@@ -19,6 +19,12 @@ import click
 #: command name -> its one-line summary, for the commands the built-in plugins add
 BUILTIN_PLUGIN_COMMANDS: dict[str, str] = {
     "calibrate": "Fit f_sigma and the G2-to-force constant per disk size from known loads.",
+    "calibrate-camera": ("Calibrate the camera lens from checkerboard (or ChArUco) images "
+                         "in FOLDER."),
+    "flat-from-disks": ("Fit a flat field to the brightness of the disks (no flat image "
+                        "needed)."),
+    "register-channels": ("Measure the fringe channel's shift and scale against the "
+                          "particle channel."),
     "synth": "Generate a synthetic annular-shear experiment with complete ground truth.",
 }
 
