@@ -4,8 +4,8 @@
     python benchmarks/make_results.py --check    # exit 1 if it is stale or too large
 
 Every ``benchmarks/results/*.json`` (format: ``benchmarks/_results.py``) becomes one
-section of the summary page: its command, date, machine and data, its targets (or, where
-it states none, its first table), with a link to ``docs/results/<name>.md``, the
+section of the summary page: its command, date, machine and data, its summary and
+targets (with the measured numbers), and a link to ``docs/results/<name>.md``, the
 benchmark's page with every table. The pages hold the current numbers only; earlier
 ones live in git and CHANGELOG.md.
 """
@@ -111,9 +111,9 @@ def render_section(doc: Mapping[str, Any], headline_only: bool = False,
         lines += ["Targets: " + "; ".join(
             f"{cell(t['what'])} {cell(t['target'])}: {cell(t['measured'])} "
             f"({'met' if t['met'] else '**not met**'})" for t in doc["targets"]) + ".", ""]
-    # the summary page: the targets with their measured numbers, or else the first table
-    tables = doc["tables"] if not headline_only else [] if doc.get("targets") \
-        else doc["tables"][:1]
+    # the summary page: the targets with their measured numbers; the tables are on the
+    # benchmark's own page
+    tables = [] if headline_only else doc["tables"]
     for tab in tables:
         own = {k: tab[k] for k in ("command", "date", "machine", "data") if tab.get(k)}
         base = {k: doc[k] for k in ("command", "date", "machine")}
@@ -122,8 +122,8 @@ def render_section(doc: Mapping[str, Any], headline_only: bool = False,
                               max_rows=HEADLINE_ROWS if headline_only else None)
     if headline_only:
         more = len(doc["tables"]) - len(tables)
-        what = f"notes, {more} more table(s), figures" if more else "notes, figures"
-        lines += [f"All of it ({what}): [docs/results/{doc['benchmark']}.md]"
+        what = f"{more} table(s)" + (", figures" if doc.get("figures") else "")
+        lines += [f"Numbers ({what}): [docs/results/{doc['benchmark']}.md]"
                   f"(../docs/results/{doc['benchmark']}.md).", ""]
         return lines
     for fig in doc.get("figures") or []:

@@ -139,7 +139,8 @@ def test_results_detail_pages_are_checked(tmp_path):
         data="twin (granlab-generated)", date="2026-12-20", machine_text="test machine",
         path=folder / "demo.json")
     summary = mr.render(folder)
-    assert "**head**" in summary and "**more**" not in summary and "first notes" not in summary
+    assert "**head**" not in summary and "docs/results/demo.md" in summary
+    assert "2 table(s)" in summary
     pages = mr.render_details(folder)
     assert set(pages) == {"demo.md"} and "**more**" in pages["demo.md"]
     out = tmp_path / "pages"
@@ -216,9 +217,10 @@ def test_results_check_finds_a_stale_and_an_oversized_page(tmp_path):
         data="twin (granlab-generated)", date="2026-12-20", machine_text="test machine",
         path=folder / "demo.json")
     text = mr.render(folder)
-    assert "| x | 1.235 |" in text and "`python benchmarks/bench_demo.py`" in text
+    assert "| x | 1.235 |" in mr.render_details(folder)["demo.md"]
+    assert "`python benchmarks/bench_demo.py`" in text
     assert mr.problems(text, text) == []
-    assert any("stale" in p for p in mr.problems(text, text.replace("1.235", "1.3")))
+    assert any("stale" in p for p in mr.problems(text, text.replace("2026-12-20", "2026-1")))
     assert any("stale" in p for p in mr.problems(text, None))
     big = "x" * (mr.MAX_BYTES + 1)
     assert any("over" in p for p in mr.problems(big, big))
