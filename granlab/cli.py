@@ -116,10 +116,12 @@ def make_cli() -> click.Group:
                        "(default ./demo-run), from the truth tables into OUT/truth-run, and "
                        "compare the two in the report; prints the wall time.")
     @click.option("--quick", is_flag=True, help="With --demo: the reduced (CI) demo.")
+    @click.option("--verify", is_flag=True,
+                  help="Hash every input file again (ignore the run's hash cache).")
     @click.pass_context
     def analyze_cmd(ctx: click.Context, config: str | None, out: str | None, until: str,
                     executor: str | None, workers: int | None, scheduler: str | None, as_json: bool,
-                    demo: bool, quick: bool) -> None:
+                    demo: bool, quick: bool, verify: bool) -> None:
         """Run the pipeline of CONFIG into a run directory."""
         from granlab.core.api import analyze
         from granlab.core.api import demo as run_demo
@@ -132,7 +134,7 @@ def make_cli() -> click.Group:
         if executor is None:
             executor = "processes" if demo and not scheduler else "serial"
         kw = {"executor": executor, "workers": workers, "scheduler": scheduler,
-              "progress": True}
+              "progress": True, "verify": verify}
         if demo:
             run, truth, wall = run_demo(registry, quick=quick, out=out, until=until, **kw)
         else:

@@ -4,13 +4,20 @@ Per-frame work travels in chunks of frames (:class:`ChunkTask`). A task carries 
 stage object, its context, the frame indices and this chunk's rows of the upstream
 tables — never images: the worker opens the frame source itself
 (:func:`granlab.core.frames.open_frames`) with a reader-only copy of the registry.
-Each chunk is computed by :func:`run_chunk` the same way on every executor, and the
-parent merges chunks in frame order, so every executor gives identical tables. A stage
+Each chunk is computed by :func:`run_chunk` the same way on every executor, with BLAS
+on one thread (:mod:`.threads`), and the parent merges chunks in frame order, so every
+executor gives bit-identical tables. A stage
 that declares ``wants_previous`` gets, within a chunk, its own output for the previous
 processed frame (frames of a chunk run in order; the first frame of a chunk gets none).
 
 On a failure an executor stops handing out new chunks, lets the chunks under way
-finish (their results are kept) and then raises the first error.
+finish (their results are kept) and then raises the first error. A worker process that
+dies (``os._exit``, a segfault, the OOM killer) takes the chunks it and its siblings
+were running with it: the process pool runs those chunks again, each alone in a fresh
+one-worker pool, keeps every one that finishes and raises a :class:`StageError` naming
+the stage, plugin, experiment and frames of the chunk that kills its worker again
+(under dask, ``KilledWorker`` is reported the same way). Pool workers exit when the
+parent dies (``PR_SET_PDEATHSIG`` on Linux, and a watchdog on the parent's pid).
 """
 
 from __future__ import annotations
@@ -19,7 +26,10 @@ import abc
 import concurrent.futures as cf
 import multiprocessing
 import os
+import shutil
+import tempfile
 from collections.abc import Callable, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,6 +37,7 @@ import pandas as pd
 
 from .errors import ConfigError, DataError, GranlabError, StageError
 from .stages import FAMILIES, FrameData, PerFrameStage, StageContext
+from .workers import exit_status, run_marked, worker_died, worker_init
 
 EXECUTORS = ("serial", "processes", "dask")
 
@@ -81,11 +92,19 @@ def _frame_error(exc: DataError, frame: int, label: str) -> DataError:
 
 
 def run_chunk(task: ChunkTask) -> ChunkResult:
-    """Process the frames of one chunk (runs in a worker, or in the parent for serial)."""
+    """Process the frames of one chunk (runs in a worker, or in the parent for serial),
+    with BLAS on one thread."""
+    from .threads import one_blas_thread
+
+    with one_blas_thread():
+        return _run_chunk(task)
+
+
+def _run_chunk(task: ChunkTask) -> ChunkResult:
     stage, ctx = task.stage, task.ctx
     source = None
     if stage.needs_image:
-        from .frames import open_frames, prepare_image
+        from .frames import check_frame, open_frames, prepare_image
 
         source = open_frames(ctx.experiment, task.registry)
     parts: list[pd.DataFrame] = []
@@ -96,7 +115,10 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         for i in task.frames:
             label = source.label(i) if source is not None else f"frame {i}"
             try:
-                image = prepare_image(source.read(i), ctx.experiment) if source else None
+                image = None
+                if source is not None:
+                    raw = check_frame(source.read(i), source.reference(), i, label)
+                    image = prepare_image(raw, ctx.experiment)
                 tables = {name: df[df["frame"] == i].reset_index(drop=True)
                           for name, df in task.tables.items()}
                 if wants and previous is not None:
@@ -171,36 +193,80 @@ class ProcessExecutor(Executor):
         self.workers = workers or os.cpu_count() or 1
         self._pool: cf.ProcessPoolExecutor | None = None
 
+    def _new_pool(self, workers: int) -> cf.ProcessPoolExecutor:
+        ctx = multiprocessing.get_context("spawn")
+        return cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=worker_init,
+                                      initargs=(os.getpid(),))
+
     def _get_pool(self) -> cf.ProcessPoolExecutor:
         if self._pool is None:
-            ctx = multiprocessing.get_context("spawn")
-            self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=ctx)
+            self._pool = self._new_pool(self.workers)
         return self._pool
 
     def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
-        if not tasks:
-            return
-        pool = self._get_pool()
-        futures = {pool.submit(run_chunk, t): t for t in tasks}
-        error: BaseException | None = None
-        for fut in cf.as_completed(futures):
-            if fut.cancelled():
-                continue
-            exc = fut.exception()
-            if exc is not None:
-                if error is None:
-                    error = exc
-                    for other in futures:
-                        other.cancel()
-                continue
-            on_result(futures[fut], fut.result())
-        if error is not None:
-            raise error
+        pending = list(tasks)
+        while pending:
+            in_flight, rest = self._run_batch(pending, on_result)
+            if not in_flight and not rest:
+                return
+            if not in_flight:  # the pool broke before any chunk started
+                raise worker_died(rest[0], "worker processes die before they start a chunk")
+            self._drop_pool()  # broken: every chunk it ran or held is to be run again
+            for task in in_flight:  # alone: a chunk that kills its worker again is named
+                on_result(task, self._run_alone(task))
+            pending = rest
 
-    def close(self) -> None:
+    def _run_batch(self, tasks: list[ChunkTask], on_result: OnResult
+                   ) -> tuple[list[ChunkTask], list[ChunkTask]]:
+        """Run ``tasks``; after a dead worker: (chunks under way, chunks not started)."""
+        pool = self._get_pool()
+        markers = tempfile.mkdtemp(prefix="granlab-chunks-")
+        try:
+            futures = {pool.submit(run_marked, t, os.path.join(markers, str(k))): (k, t)
+                       for k, t in enumerate(tasks)}
+            error: BaseException | None = None
+            broken: list[tuple[int, ChunkTask]] = []
+            for fut in cf.as_completed(futures):
+                if fut.cancelled():
+                    continue
+                exc = fut.exception()
+                if isinstance(exc, BrokenProcessPool):
+                    broken.append(futures[fut])
+                elif exc is not None:
+                    if error is None:
+                        error = exc
+                        for other in futures:
+                            other.cancel()
+                else:
+                    on_result(futures[fut][1], fut.result())
+            if error is not None:
+                raise error
+            running = set(os.listdir(markers))
+            in_flight = [t for k, t in sorted(broken, key=lambda b: b[0]) if str(k) in running]
+            rest = [t for k, t in sorted(broken, key=lambda b: b[0]) if str(k) not in running]
+            return in_flight, rest
+        finally:
+            shutil.rmtree(markers, ignore_errors=True)
+
+    def _run_alone(self, task: ChunkTask) -> ChunkResult:
+        pool = self._new_pool(1)
+        try:
+            fut = pool.submit(run_chunk, task)
+            procs = list(getattr(pool, "_processes", {}).values())
+            try:
+                return fut.result()
+            except BrokenProcessPool:
+                raise worker_died(task, exit_status(procs)) from None
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def _drop_pool(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+
+    def close(self) -> None:
+        self._drop_pool()
 
 
 class DaskExecutor(Executor):
@@ -241,6 +307,8 @@ class DaskExecutor(Executor):
             if fut.status == "error":
                 if error is None:
                     error = fut.exception()
+                    if type(error).__name__ == "KilledWorker":
+                        error = worker_died(by_key[fut.key], f"dask: {error}")
                     self.client.cancel([f for f in futures if not f.done()])
                 continue
             on_result(by_key[fut.key], fut.result())

@@ -18,7 +18,7 @@ Everything is SI (m, s, kg). ``experiment.yaml`` example::
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import yaml
@@ -29,7 +29,13 @@ from .geometry import px_to_cell, to_polar
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # NaN and infinity are refused in every number of experiment.yaml: an infinite
+    # frame interval or a NaN diameter would run silently to meaningless results
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+_Diameter = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+_Fraction = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
 class BoxWalls(_Strict):
@@ -63,8 +69,9 @@ class Geometry(_Strict):
 
 
 class Particles(_Strict):
-    diameters_m: list[float] = Field(min_length=1, description="disk diameters, m")
-    fractions: list[float] | None = Field(None, description="number fraction of each size")
+    diameters_m: list[_Diameter] = Field(min_length=1, description="disk diameters, m")
+    fractions: list[_Fraction] | None = Field(None,
+                                              description="number fraction of each size")
     density_kg_m3: float = Field(1060.0, gt=0, description="bulk density (PSM-4: 1060)")
     thickness_m: float = Field(0.00635, gt=0, description="disk thickness, m")
     count: int | None = Field(None, ge=0, description="number of disks in the cell")
@@ -75,6 +82,8 @@ class Particles(_Strict):
             self.fractions = [1.0 / len(self.diameters_m)] * len(self.diameters_m)
         if len(self.fractions) != len(self.diameters_m):
             raise ValueError("fractions must have one entry per diameter")
+        if sum(self.fractions) <= 0:
+            raise ValueError("fractions must not all be zero")
         return self
 
     @property
@@ -166,14 +175,22 @@ class Experiment(_Strict):
             return self.source_file
         return self.directory / "experiment.yaml" if self.directory else None
 
-    def resolve(self, relative: str) -> Path:
-        """A path of the experiment, relative to its directory; must stay inside it."""
+    def resolve(self, relative: str, field: str | None = None) -> Path:
+        """A path of the experiment, relative to its directory; must stay inside it.
+
+        ``field`` (e.g. ``frames.path``) is named in the error; a symbolic link that
+        points outside the directory is refused like any other path leaving it."""
         base = (self.directory or Path(".")).resolve()
         p = (base / relative).resolve()
         if base != p and base not in p.parents:
+            link = next((q for q in [base / relative, *(base / relative).parents]
+                         if q.is_symlink()), None)
+            how = f" ({link.name} is a symbolic link to {p})" if link is not None else ""
             raise ConfigError(
-                f"path {relative!r} leaves the experiment directory", path=str(self.yaml_path)
-            )
+                f"{field + ': ' if field else ''}path {relative!r} leaves the experiment "
+                f"directory{how}", path=str(self.yaml_path), field=field,
+                hint="keep frames and tables inside the experiment directory (copy them "
+                     "there, or place experiment.yaml next to them)")
         return p
 
     def cell_coordinates(

@@ -23,7 +23,7 @@ from .errors import ConfigError, DataError
 from .experiment import Experiment
 from .stages import FrameSource
 
-__all__ = ["open_frames", "prepare_image", "unmix_leak"]
+__all__ = ["check_frame", "open_frames", "prepare_image", "unmix_leak"]
 
 
 def open_frames(experiment: Experiment, registry: Any) -> FrameSource:
@@ -45,7 +45,7 @@ def open_frames(experiment: Experiment, registry: Any) -> FrameSource:
     if experiment.frames is None:
         raise ConfigError("this experiment has no frames", field="frames",
                           path=str(experiment.yaml_path))
-    path = experiment.resolve(experiment.frames.path)
+    path = experiment.resolve(experiment.frames.path, "frames.path")
     if not path.exists():
         raise ConfigError(f"frames path {path} does not exist", field="frames.path",
                           path=str(experiment.yaml_path))
@@ -62,6 +62,31 @@ def open_frames(experiment: Experiment, registry: Any) -> FrameSource:
     known = ", ".join(c.name for c in registry.readers("images")) or "none"
     raise ConfigError(f"no image reader accepts {path} (image readers: {known})",
                       field="frames.reader", path=str(experiment.yaml_path))
+
+
+def check_frame(raw: np.ndarray, reference: tuple[tuple[int, ...], str], index: int,
+                label: str) -> np.ndarray:
+    """``raw`` if it has the shape and dtype of frame 0 (``reference``), else DataError.
+
+    A frame of another size, bit depth or channel count among the frames of one
+    experiment is bad data (a stray file, a camera setting changed mid-run): the
+    detector would find some disks on it and the run would go on without a word.
+    """
+    arr = np.asarray(raw)
+    shape, dtype = reference
+    if tuple(arr.shape) != tuple(shape) or str(arr.dtype) != dtype:
+        raise DataError(f"frame {index} is {_describe(arr.shape, str(arr.dtype))} but frame 0 "
+                        f"is {_describe(shape, dtype)}: every frame of an experiment must "
+                        "have the size, channels and bit depth of the first", path=label,
+                        frame=index)
+    return arr
+
+
+def _describe(shape: tuple[int, ...], dtype: str) -> str:
+    if len(shape) < 2:
+        return f"an array of shape {tuple(shape)} ({dtype})"
+    ch = shape[2] if len(shape) > 2 else 1
+    return f"{shape[1]}x{shape[0]} px, {ch} channel(s), {dtype}"
 
 
 def unmix_leak(red: np.ndarray, green: np.ndarray, leak_green_into_red: float,

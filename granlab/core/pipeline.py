@@ -33,6 +33,7 @@ from .runstore import (
     RunStore,
     atomic_write_json,
     atomic_write_text,
+    check_out_dir,
     hash_experiment,
     hash_obj,
     read_table_meta,
@@ -83,7 +84,7 @@ class Engine:
     """One ``analyze`` run over a locked run directory."""
 
     def __init__(self, cfg: PipelineConfig, registry: Any, store: RunStore, executor: Executor,
-                 progress: bool, until: str) -> None:
+                 progress: bool, until: str, verify: bool = False) -> None:
         self.cfg, self.registry, self.store = cfg, registry, store
         self.executor, self.progress, self.until = executor, progress, until
         self.exps: dict[str, ExpState] = {}
@@ -93,6 +94,22 @@ class Engine:
         self.fitted: tuple[dict, dict] = ({}, {})  # models fitted in this run, their results
         self.reference: Path | None = None  # run directory the report compares with
         self.manifest_extra: dict[str, Any] = {}
+        self.verify = verify  # re-hash every input file (ignore cache/hashes.json)
+        self.current: dict[str, str] = {}  # outputs written or confirmed by this run -> key
+
+    def mark(self, output: str, key: str) -> None:
+        """Record that ``output`` (run-relative, see :mod:`.stale`) holds this run's
+        result under ``key``; unmarked outputs are set aside by :meth:`prune`."""
+        self.current[output] = key
+
+    def prune(self, steps: tuple[str, ...], figures: bool = False) -> None:
+        from .stale import figures_of, prune
+
+        slip_key = self.previous.get("steps", {}).get("slip", {}).get("key") or "unknown"
+        moved = prune(self.store, self.current, steps,
+                      figures_of(self.manifest) if figures else None, str(slip_key))
+        if moved:
+            self.manifest.setdefault("stale", []).extend(moved)
 
     # -- bookkeeping -----------------------------------------------------------
     def write_manifest(self) -> None:
@@ -111,6 +128,8 @@ class Engine:
             "models": [m.name for m in self.cfg.models],
             "inputs": {}, "steps": {}, "bad_frames": {}, **self.manifest_extra,
         }
+        if self.previous.get("status") == "running":  # its process died holding the lock
+            self.manifest["previous_run"] = "interrupted"
         if self.reference is not None:
             self.manifest["reference"] = str(self.reference)
         for k, c in self.cfg.stages.items():
@@ -135,6 +154,7 @@ class Engine:
         meta = {"stage": step, **(token or {}),
                 "geometry": st.experiment.geometry.model_dump(mode="json")}
         self.store.save_table(exp, name, df, key, meta)
+        self.mark(f"experiments/{exp}/{name}.parquet", key)
         st.keys[name] = key
         self._tables[(exp, name)] = df
         self.absorb_geometry(st, df, None)
@@ -159,6 +179,7 @@ class Engine:
             return False
         st = self.exps[exp]
         self.absorb_geometry(st, df, read_table_meta(self.store.table_path(exp, name)) or {})
+        self.mark(f"experiments/{exp}/{name}.parquet", key)
         st.keys[name] = key
         self._tables[(exp, name)] = df
         return True
@@ -178,7 +199,7 @@ class Engine:
 
     # -- setup -----------------------------------------------------------------
     def setup(self) -> None:
-        hashes = HashCache(self.store)
+        hashes = HashCache(self.store, verify=self.verify)
         for ref in self.cfg.experiments:
             exp = load_experiment(ref.path)
             files = hash_experiment(exp, hashes, exp.yaml_path)
@@ -202,15 +223,20 @@ class Engine:
         try:
             self.setup()
             for step in STEPS[: STEPS.index(self.until) + 1]:
+                if step in ("slip", "report"):  # they read the run: only current results
+                    self.prune(STEPS[: STEPS.index(step)])
                 self.run_step(step)
             for step in STEPS[STEPS.index(self.until) + 1:]:
                 self.manifest["steps"][step] = {"status": "not run (until)"}
             self.manifest["status"] = "done"
+            if self.until == STEPS[-1]:  # every stage merged its chunks: the rest is stale
+                self.store.drop_all_chunks()
         except BaseException as exc:
             self.manifest["status"] = "failed"
             self.manifest["error"] = str(exc) if isinstance(exc, GranlabError) else repr(exc)
             raise
         finally:
+            self.prune(STEPS, figures=True)
             for st in self.exps.values():
                 self.save_experiment(st)
             self.write_manifest()
@@ -328,7 +354,7 @@ def analyze(
     scheduler: str | None = None, registry: Any = None, plugin_manager: Any = None,
     progress: bool | None = None, skip_bad_frames: bool | None = None,
     chunk_size: int | None = None, reference: str | Path | None = None,
-    manifest_extra: dict[str, Any] | None = None,
+    manifest_extra: dict[str, Any] | None = None, verify: bool = False,
 ) -> Any:
     """Run the pipeline of ``config`` into the run directory ``out``; returns a
     :class:`granlab.core.results.Run`.
@@ -337,7 +363,9 @@ def analyze(
     ``dask`` (or an :class:`~granlab.core.executors.Executor`); ``scheduler`` joins an
     existing dask cluster. ``reference``: a finished run directory (with a report)
     the report compares this run with (the demo's truth-table run). ``manifest_extra``:
-    entries added to the manifest. A run directory in use raises :class:`RunLockedError`.
+    entries added to the manifest. ``verify``: hash every input file again instead of
+    trusting the hash cache. A run directory in use raises :class:`RunLockedError`; one
+    that holds files granlab did not make (or holds an input) raises ConfigError.
     """
     from .plugins import Registry
     from .results import Run
@@ -358,6 +386,8 @@ def analyze(
         stem = cfg.source.stem if cfg.source else "run"
         out = Path.cwd() / "runs" / stem
     store = RunStore(out)
+    check_out_dir(store.dir, [(f"experiments.{k}.path", e.path)
+                              for k, e in enumerate(cfg.experiments)])
     if progress is None:
         progress = bool(getattr(sys.stderr, "isatty", lambda: False)())
     with store.lock():
@@ -365,7 +395,7 @@ def analyze(
         own = not isinstance(executor, Executor)
         ex = make_executor(executor, workers, scheduler) if own else executor
         try:
-            eng = Engine(cfg, registry, store, ex, progress, until)
+            eng = Engine(cfg, registry, store, ex, progress, until, verify)
             eng.reference = Path(reference).resolve() if reference is not None else None
             eng.manifest_extra = dict(manifest_extra or {})
             eng.run()

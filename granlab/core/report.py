@@ -126,7 +126,8 @@ def render_markdown(doc: dict[str, Any], registry: Any, figures: dict[str, dict[
         parts.append(("Comparison with the reference run",
                       _comparison_markdown(doc["comparison"])))
     if doc["errors"]:
-        errs = "\n".join(f"- `{k}`: {v}" for k, v in sorted(doc["errors"].items()))
+        errs = "\n".join(f"- `{k}`: {' '.join(str(v).split())}"
+                         for k, v in sorted(doc["errors"].items()))
         parts.append(("Errors", errs + "\n"))
     body = "\n".join(head + [f"## {t}\n\n{m}" for t, m in parts])
     return body.rstrip() + "\n", parts

@@ -2,7 +2,10 @@
 
 It handles what report sections write: ``#`` headings, paragraphs, ``-`` lists, pipe
 tables, images (``![alt](src)``), inline ``code``, ``**bold**`` and ``*italic*``.
-Everything else is escaped text. The page carries its own CSS; images are data URIs.
+Everything else is escaped text: every piece of text, attribute and image source is
+HTML-escaped, and an image source must be a PNG or JPEG data URI or a relative
+path (no ``javascript:``, no other scheme). The page carries its own CSS; images are
+data URIs.
 """
 
 from __future__ import annotations
@@ -34,8 +37,23 @@ def _inline(text: str) -> str:
     return _ITAL.sub(lambda m: f"<em>{m.group(1)}</em>", out)
 
 
+_SAFE_SRC = re.compile(r"^(data:image/(png|jpeg);base64,[A-Za-z0-9+/=]+|[A-Za-z0-9_./-]+)$")
+
+
 def _cells(line: str) -> list[str]:
-    return [c.strip() for c in line.strip().strip("|").split("|")]
+    """Cells of a pipe-table row; ``\\|`` is a literal ``|`` inside a cell."""
+    inner = line.strip()
+    inner = inner[1:] if inner.startswith("|") else inner
+    inner = inner[:-1] if inner.endswith("|") and not inner.endswith("\\|") else inner
+    return [c.replace("\x00", "|").strip()
+            for c in inner.replace("\\|", "\x00").split("|")]
+
+
+def _img(alt: str, src: str) -> str:
+    """An ``<img>`` with escaped attributes; an unsafe source becomes escaped text."""
+    if not _SAFE_SRC.match(src) or ".." in src.split("/"):
+        return f"<p>{_inline(f'![{alt}]({src})')}</p>"
+    return f'<img alt="{html.escape(alt, quote=True)}" src="{html.escape(src, quote=True)}">'
 
 
 def _table(lines: list[str]) -> str:
@@ -74,7 +92,7 @@ def markdown_to_html(md: str) -> str:
             blocks.append("<ul>\n" + "\n".join(items) + "\n</ul>")
         elif _IMG.match(ln.strip()):
             m = _IMG.match(ln.strip())
-            blocks.append(f'<img alt="{html.escape(m.group(1))}" src="{m.group(2)}">')
+            blocks.append(_img(m.group(1), m.group(2)))
             i += 1
         else:
             para = []

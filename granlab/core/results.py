@@ -15,7 +15,7 @@ import yaml
 
 from .errors import ConfigError
 from .experiment import Experiment, load_experiment
-from .runstore import RunStore, read_table, read_table_meta
+from .runstore import RunStore, lock_held, read_table, read_table_meta
 
 
 class Run:
@@ -44,8 +44,16 @@ class Run:
 
     @property
     def manifest(self) -> dict[str, Any]:
+        """``manifest.json``; a ``running`` status whose run no longer holds the lock
+        (it was killed, e.g. by SIGKILL or a power cut) reads as ``interrupted``."""
         p = self.dir / "manifest.json"
-        return json.loads(p.read_text()) if p.is_file() else {}
+        man = json.loads(p.read_text()) if p.is_file() else {}
+        if man.get("status") == "running" and not lock_held(self.dir):
+            man["status"] = "interrupted"
+            for rec in (man.get("steps") or {}).values():
+                if isinstance(rec, dict) and rec.get("status") == "running":
+                    rec["status"] = "interrupted"
+        return man
 
     @property
     def experiments(self) -> list[str]:

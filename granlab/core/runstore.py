@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import socket
 import tempfile
 from collections.abc import Iterable, Mapping
@@ -56,7 +57,8 @@ def hash_obj(obj: Any) -> str:
 
 
 def hash_file(path: str | Path, block: int = 1 << 20) -> str:
-    h = hashlib.sha256()
+    """BLAKE2b (256-bit) of the bytes of a file, hex."""
+    h = hashlib.blake2b(digest_size=32)
     with open(path, "rb") as fh:
         while chunk := fh.read(block):
             h.update(chunk)
@@ -177,6 +179,11 @@ def read_table(path: str | Path) -> pd.DataFrame:
     return df
 
 
+def _mkparent(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 # -- the lock --------------------------------------------------------------------
 class RunLock:
     """An exclusive lock on a run directory (``flock`` on ``RUN_DIR/.granlab.lock``).
@@ -225,6 +232,22 @@ class RunLock:
         self.release()
 
 
+def lock_held(run_dir: Path) -> bool:
+    """True while some process (this one included) holds the lock of ``run_dir``."""
+    path = Path(run_dir) / LOCK_NAME
+    try:
+        fh = open(path)  # noqa: SIM115 - closed below
+    except OSError:
+        return False
+    try:
+        _lock_file(fh)
+    except (BlockingIOError, OSError):
+        return True
+    finally:
+        fh.close()  # closing drops a lock taken here
+    return False
+
+
 try:
     import fcntl
 
@@ -245,6 +268,40 @@ except ImportError:  # pragma: no cover - Windows
 
     def _unlock_file(fh) -> None:
         msvcrt.locking(fh.fileno(), msvcrt.LK_UNLCK, 1)
+
+
+# -- what --out may be ----------------------------------------------------------------
+def is_run_dir(path: Path) -> bool:
+    """True for a directory granlab made: it holds ``manifest.json`` or the run lock."""
+    return (path / "manifest.json").is_file() or (path / LOCK_NAME).is_file()
+
+
+def check_out_dir(run_dir: Path, inputs: Iterable[tuple[str, Path]]) -> None:
+    """Refuse a run directory that would write over files granlab did not make.
+
+    ``run_dir`` must be new, empty, a granlab run directory, or hold nothing but
+    granlab run directories (the demo keeps its truth run inside its own); and no
+    input (``(field, path)`` pairs, e.g. the experiments) may lie inside it.
+    """
+    run_dir = Path(run_dir).resolve()
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"--out {run_dir} is a file, not a directory", path=str(run_dir),
+                          field="out")
+    for fld, p in inputs:
+        p = Path(p).resolve()
+        if p == run_dir or run_dir in p.parents:
+            raise ConfigError(f"{fld}: the input {p} lies inside the run directory "
+                              f"{run_dir}, which analyze writes into", field=fld, path=str(p),
+                              hint="choose a run directory (--out) outside the data")
+    if not run_dir.is_dir() or is_run_dir(run_dir):
+        return
+    foreign = sorted(e.name for e in run_dir.iterdir() if not (e.is_dir() and is_run_dir(e)))
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
+        raise ConfigError(f"--out {run_dir} is neither empty nor a granlab run directory "
+                          f"(it holds {shown}); granlab never writes over files it did not "
+                          "make", field="out", path=str(run_dir),
+                          hint="give --out a new or empty directory")
 
 
 # -- the store -------------------------------------------------------------------
@@ -273,14 +330,47 @@ class RunStore:
         return self.path("experiments", exp, f"{table}.parquet")
 
     def cached_table(self, exp: str, table: str, key: str) -> pd.DataFrame | None:
-        """The stored table if its metadata key equals ``key``, else None."""
+        """The stored table if its metadata key equals ``key``, else None. A table of
+        that key set aside by :func:`granlab.core.stale.prune` is moved back first."""
         p = self.table_path(exp, table)
-        if not p.is_file():
-            return None
-        meta = read_table_meta(p)
+        meta = read_table_meta(p) if p.is_file() else None
         if not meta or meta.get("key") != key:
-            return None
+            old = self.stale_table_path(exp, table, key)
+            if not old.is_file():
+                return None
+            if p.is_file():
+                other = str((meta or {}).get("key") or "unknown")
+                os.replace(p, _mkparent(self.stale_table_path(exp, table, other)))
+            os.replace(old, _mkparent(p))
+            meta = read_table_meta(p)
+            if not meta or meta.get("key") != key:
+                return None
         return read_table(p)
+
+    def stale_table_path(self, exp: str, table: str, key: str) -> Path:
+        return self.path("cache", "stale", "experiments", exp, table, f"{key}.parquet")
+
+    def stale_model_dir(self, model: str, key: str) -> Path:
+        return self.path("cache", "stale", "models", model, key)
+
+    def restore_model(self, model: str, key: str) -> bool:
+        """Move ``models/<model>/`` fitted under ``key`` back from the stale store;
+        True when it is (or already was) in place."""
+        d = self.model_dir(model)
+        meta = read_table_meta(d / "predictions.parquet") if d.is_dir() else None
+        if meta and meta.get("key") == key:
+            return True
+        old = self.stale_model_dir(model, key)
+        if not old.is_dir():
+            return False
+        if d.exists():
+            other = str((meta or {}).get("key") or "unknown")
+            target = self.stale_model_dir(model, other)
+            if target.exists():
+                shutil.rmtree(target)
+            os.replace(d, _mkparent(target))
+        os.replace(old, _mkparent(d))
+        return True
 
     def save_table(self, exp: str, table: str, df: pd.DataFrame, key: str,
                    meta: Mapping[str, Any]) -> Path:
@@ -322,9 +412,16 @@ class RunStore:
     def drop_chunks(self, key: str) -> None:
         d = self.chunk_dir(key)
         if d.is_dir():
-            for f in d.iterdir():
-                f.unlink()
-            d.rmdir()
+            shutil.rmtree(d)
+
+    def drop_all_chunks(self) -> list[str]:
+        """Remove every chunk folder (after a complete run none is still needed: the
+        chunks of its own stages were merged; any other belongs to an abandoned key)."""
+        root = self.path("cache", "chunks")
+        keys = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+        for k in keys:
+            shutil.rmtree(root / k)
+        return keys
 
     # models
     def model_dir(self, model: str) -> Path:
@@ -332,21 +429,31 @@ class RunStore:
 
 
 class HashCache:
-    """File hashes remembered by (path, size, mtime) in ``cache/hashes.json``."""
+    """Content hashes of input files (:func:`hash_file`), remembered in
+    ``cache/hashes.json`` by (size, mtime, inode, ctime) only to skip re-reading
+    unchanged files. The ctime changes on every write and cannot be set back, so a
+    file rewritten in place with its size and mtime restored is hashed again;
+    ``verify=True`` (``analyze --verify``) re-reads every file regardless."""
 
-    def __init__(self, store: RunStore) -> None:
+    VERSION = "blake2b-256/1"
+
+    def __init__(self, store: RunStore, verify: bool = False) -> None:
         self.file = store.path("cache", "hashes.json")
+        self.verify = verify
         try:
-            self.data: dict[str, Any] = json.loads(self.file.read_text())
+            data = json.loads(self.file.read_text())
         except (OSError, ValueError):
-            self.data = {}
+            data = {}
+        if not isinstance(data, dict) or data.get("_version") != self.VERSION:
+            data = {"_version": self.VERSION}
+        self.data: dict[str, Any] = data
         self.dirty = False
 
     def hash(self, path: Path) -> str:
         st = path.stat()
-        stamp = [st.st_size, st.st_mtime_ns]
+        stamp = [st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns]
         entry = self.data.get(str(path))
-        if entry and entry[0] == stamp:
+        if not self.verify and isinstance(entry, list) and entry[0] == stamp:
             return entry[1]
         h = hash_file(path)
         self.data[str(path)] = [stamp, h]
@@ -361,8 +468,8 @@ class HashCache:
 
 def hash_experiment(experiment: Any, hashes: HashCache,
                     yaml_file: Path | None = None) -> dict[str, str]:
-    """sha256 of every input file of an experiment: its YAML (``yaml_file``, default
-    ``experiment.yaml``), frames, tables."""
+    """Content hash (:func:`hash_file`) of every input file of an experiment: its YAML
+    (``yaml_file``, default ``experiment.yaml``), frames, tables."""
     base = experiment.directory
     out: dict[str, str] = {}
     files: list[Path] = []
@@ -370,13 +477,13 @@ def hash_experiment(experiment: Any, hashes: HashCache,
     if meta is not None and Path(meta).is_file():
         files.append(Path(meta))
     if experiment.frames is not None:
-        fp = experiment.resolve(experiment.frames.path)
+        fp = experiment.resolve(experiment.frames.path, "frames.path")
         if fp.is_dir():
             files.extend(sorted(q for q in fp.rglob("*") if q.is_file()))
         elif fp.is_file():
             files.append(fp)
-    for tin in experiment.tables.values():
-        tp = experiment.resolve(tin.path)
+    for tname, tin in experiment.tables.items():
+        tp = experiment.resolve(tin.path, f"tables.{tname}.path")
         if tp.is_file():
             files.append(tp)
         elif tp.is_dir():

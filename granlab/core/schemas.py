@@ -30,6 +30,10 @@ class TableSchema:
     name: str
     columns: tuple[Column, ...]
     description: str = ""
+    #: columns whose values identify a row: no two rows may share them (rows with a
+    #: negative value in ``key_valid`` are not identified yet and exempt)
+    key: tuple[str, ...] = ()
+    key_valid: str = ""
 
     @property
     def names(self) -> list[str]:
@@ -60,9 +64,11 @@ PARTICLES = TableSchema(
         _c("score", "float", "", "detector confidence", finite=False),
     ),
     "one row per detected disk per frame",
+    key=("frame", "particle"), key_valid="particle",
 )
 
-TRAJECTORIES = TableSchema("trajectories", PARTICLES.columns, "particles with particle >= 0")
+TRAJECTORIES = TableSchema("trajectories", PARTICLES.columns, "particles with particle >= 0",
+                           key=("frame", "particle"))
 
 CONTACTS = TableSchema(
     "contacts",
@@ -219,4 +225,25 @@ def validate_table(
                     f"({int(bad.sum())} rows, first at row {row})",
                     stage=stage, plugin=plugin, table=schema.name, column=col.name,
                 )
+    _check_key(df, schema, stage, plugin)
     return coerce(schema, df)
+
+
+def _check_key(df: pd.DataFrame, schema: TableSchema, stage: str | None,
+               plugin: str | None) -> None:
+    """DataError naming the first duplicated key (e.g. a particle twice in one frame)."""
+    if not schema.key or not len(df):
+        return
+    rows = df[list(schema.key)]
+    if schema.key_valid:
+        rows = rows[df[schema.key_valid].to_numpy() >= 0]
+    dup = rows.duplicated(keep=False).to_numpy()
+    if dup.any():
+        first = int(np.flatnonzero(dup)[0])
+        where = ", ".join(f"{c}={rows[c].iloc[first]}" for c in schema.key)
+        n = int(rows.duplicated().sum())
+        raise DataError(
+            f"table {schema.name!r} holds {n} duplicated ({', '.join(schema.key)}) rows, "
+            f"first {where} at row {int(rows.index[first])}: each must appear once",
+            stage=stage, plugin=plugin, table=schema.name, column=",".join(schema.key),
+        )

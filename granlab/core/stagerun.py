@@ -93,6 +93,14 @@ def _slice_tables(tables: dict[str, pd.DataFrame], frames: list[int]) -> dict[st
     return out
 
 
+def _can_read(cls: Any, path: Path) -> bool:
+    """``cls.can_read(path)``; a reader whose probe fails on this file does not read it."""
+    try:
+        return bool(cls.can_read(path))
+    except Exception:  # noqa: BLE001 - a probe that chokes on a file means "not mine"
+        return False
+
+
 def frames_of(tables: dict[str, pd.DataFrame]) -> list[int]:
     """Sorted union of the frame indices of ``tables``."""
     frames: set[int] = set()
@@ -116,7 +124,7 @@ def has_frames(experiment: Any) -> bool:
     if experiment.frames is None:
         return False
     try:
-        p = experiment.resolve(experiment.frames.path)
+        p = experiment.resolve(experiment.frames.path, "frames.path")
     except ConfigError:
         return False
     return p.exists()
@@ -126,10 +134,22 @@ def read_provided_table(registry: Any, experiment: Any, table: str) -> tuple[pd.
     """Read an input table listed under ``tables:`` of experiment.yaml with a table reader.
 
     Returns the validated table and the name of the reader used. Native Parquet
-    files in granlab's schema are read directly when no reader claims them.
+    files in granlab's schema are read directly when no reader claims them. Every
+    error names the file and the ``tables.<name>`` field.
     """
     spec = experiment.tables[table]
-    path = experiment.resolve(spec.path)
+    try:
+        return _read_provided(registry, experiment, table, spec)
+    except GranlabError as exc:
+        fields = dict(exc.fields)
+        fields.setdefault("path", str(experiment.resolve(spec.path, f"tables.{table}.path")))
+        fields.setdefault("field", f"tables.{table}")
+        raise type(exc)(exc.message, **fields) from exc
+
+
+def _read_provided(registry: Any, experiment: Any, table: str,
+                   spec: Any) -> tuple[pd.DataFrame, str]:
+    path = experiment.resolve(spec.path, f"tables.{table}.path")
     where = f"tables.{table}"
     if not path.exists():
         raise ConfigError(f"{where}.path: no such file {path}", path=str(experiment.yaml_path),
@@ -147,7 +167,7 @@ def read_provided_table(registry: Any, experiment: Any, table: str) -> tuple[pd.
                               field=f"{where}.format")
         cls = match[0]
     else:
-        match = [c for c in readers if c.can_read(path)]
+        match = [c for c in readers if _can_read(c, path)]
         if not match and path.suffix.lower() == ".parquet":
             df = read_table(path)
             return validate_table(df, table, stage="inputs", plugin="parquet"), "parquet"

@@ -281,6 +281,16 @@ class FrameSource(abc.ABC):
         """File (and page) of frame ``index``, for error messages."""
         return f"{self.path}[{index}]"
 
+    def reference(self) -> tuple[tuple[int, ...], str]:
+        """(shape, dtype) of frame 0 as :meth:`read` returns it: every frame of the
+        source must match (checked by the core for each frame it reads). Computed once
+        per source object; a reader may override it with a header-only answer."""
+        ref = self.__dict__.get("_reference")
+        if ref is None:
+            first = np.asarray(self.read(0))
+            ref = self.__dict__["_reference"] = (tuple(first.shape), str(first.dtype))
+        return ref
+
     def close(self) -> None:  # noqa: B027 - optional hook, nothing to release by default
         pass
 

@@ -72,7 +72,10 @@ def _done(r: dict, key: str, df: pd.DataFrame | None, cached: bool) -> None:
 # -- results.json with keys ---------------------------------------------------------
 def _result_cached(eng: Engine, exp: str, section: str, key: str) -> bool:
     res = eng.store.results(exp)
-    return section in res and res.get("_keys", {}).get(section) == key
+    hit = section in res and res.get("_keys", {}).get(section) == key
+    if hit:
+        eng.mark(f"experiments/{exp}/results.json#{section}", key)
+    return hit
 
 
 def _save_result(eng: Engine, exp: str, section: str, value: Any, key: str) -> None:
@@ -80,6 +83,7 @@ def _save_result(eng: Engine, exp: str, section: str, value: Any, key: str) -> N
     res[section] = value
     res.setdefault("_keys", {})[section] = key
     atomic_write_json(eng.store.results_path(exp), res)
+    eng.mark(f"experiments/{exp}/results.json#{section}", key)
 
 
 # -- steps -----------------------------------------------------------------------------
@@ -323,9 +327,11 @@ def _fit_models(eng: Engine, data: list, keys: list[str]) -> tuple[dict, dict]:
         mkeys[choice.name] = stage_key("fit", token, keys)
         pred = eng.store.path("models", choice.name, "predictions.parquet")
         fit = eng.store.path("models", choice.name, "fit.json")
+        eng.store.restore_model(choice.name, mkeys[choice.name])  # set aside earlier
         meta = read_table_meta(pred) if pred.is_file() else None
         if fit.is_file() and meta and meta.get("key") == mkeys[choice.name]:
             status[choice.name] = "cached"
+            eng.mark(f"models/{choice.name}", mkeys[choice.name])
         else:
             todo.append(model)
     if todo:
@@ -339,6 +345,7 @@ def _fit_models(eng: Engine, data: list, keys: list[str]) -> tuple[dict, dict]:
             write_table(d / "predictions.parquet", res.predictions,
                         {"stage": "rheology", **model.cache_token(), "key": mkeys[model.name]})
             status[model.name] = "done"
+            eng.mark(f"models/{model.name}", mkeys[model.name])
     return status, mkeys
 
 
@@ -365,6 +372,7 @@ def step_slip(eng: Engine, rec: dict) -> None:
     out = eng.store.path("slip", "slip.json")
     if prev.get("key") == key and out.is_file():
         rec.update(status="cached", key=key)
+        eng.mark("slip", key)
         return
     run_slip = need("granlab.core.slip", "run_slip", "slip")
     result = _call("slip", choice.plugin or "slip", run_slip, Run(eng.store.dir),
@@ -372,6 +380,7 @@ def step_slip(eng: Engine, rec: dict) -> None:
     if result is not None:
         atomic_write_json(out, result)
     rec.update(status="done", key=key)
+    eng.mark("slip", key)
 
 
 def step_report(eng: Engine, rec: dict) -> None:
@@ -383,5 +392,6 @@ def step_report(eng: Engine, rec: dict) -> None:
         args += (eng.reference,)
     path = _call("report", "build_report", build, *args)
     rec["status"] = "done"
+    eng.mark("report", "built")
     if path is not None:
         rec["path"] = str(path)

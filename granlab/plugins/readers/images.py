@@ -1,8 +1,11 @@
 """Image readers: a directory of frames, a multi-page TIFF stack, a video file.
 
 All read lazily, one frame per :meth:`FrameSource.read` call, and return (H, W, 3)
-RGB uint8/uint16. A file that cannot be decoded raises :class:`DataError` naming the
-file and the frame. Sources are picklable (handles are reopened in the worker).
+RGB uint8/uint16. A file that cannot be decoded completely raises :class:`DataError`
+naming the file and the frame: OpenCV fills a truncated JPEG with grey and only warns on
+stderr, so a JPEG must end with its end-of-image marker and a PNG with its IEND chunk;
+a frame whose raw channel count (grey, RGB, RGBA) differs from frame 0's is refused
+too. Sources are picklable (handles are reopened in the worker).
 """
 
 from __future__ import annotations
@@ -22,6 +25,31 @@ VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".mpg", ".mpeg", ".m4v", ".wmv
 
 def _natural_key(p: Path) -> list:
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", p.name)]
+
+
+_TRAILERS = {".jpg": b"\xff\xd9", ".jpeg": b"\xff\xd9", ".png": b"IEND\xaeB`\x82"}
+
+
+def _check_complete(path: Path, index: int) -> None:
+    """DataError unless a JPEG/PNG file ends with its end marker (not truncated)."""
+    end = _TRAILERS.get(path.suffix.lower())
+    if end is None:
+        return
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, 2)
+            size = fh.tell()
+            fh.seek(max(0, size - 4096))
+            tail = fh.read()
+    except OSError as exc:
+        raise DataError(f"cannot read frame {index}: {exc}", path=str(path), frame=index) from None
+    if not tail.rstrip(b"\x00").endswith(end):
+        raise DataError(f"frame {index} is truncated or corrupt (no end-of-image marker): "
+                        f"{path}", path=str(path), frame=index)
+
+
+def _channels(img: np.ndarray) -> int:
+    return 1 if img.ndim == 2 else int(img.shape[2])
 
 
 def _to_rgb(img: np.ndarray) -> np.ndarray:
@@ -55,10 +83,27 @@ class DirectorySource(FrameSource):
             raise DataError(f"frame {index} out of range (0..{len(self.files) - 1})",
                             path=str(self.path), frame=index)
         f = self.files[index]
+        img = self._decode(index)
+        if index != 0:
+            first = self._first_channels()
+            if _channels(img) != first:
+                raise DataError(f"frame {index} has {_channels(img)} channel(s) but frame 0 "
+                                f"has {first}: {f}", path=str(f), frame=index)
+        return _to_rgb(img)
+
+    def _decode(self, index: int) -> np.ndarray:
+        f = self.files[index]
+        _check_complete(f, index)
         img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
         if img is None or img.size == 0:
             raise DataError(f"cannot decode frame {index}: {f}", path=str(f), frame=index)
-        return _to_rgb(img)
+        return img
+
+    def _first_channels(self) -> int:
+        n = self.__dict__.get("_first")
+        if n is None:
+            n = self.__dict__["_first"] = _channels(self._decode(0))
+        return n
 
 
 class TiffStackSource(FrameSource):
@@ -133,6 +178,12 @@ class VideoSource(FrameSource):
 
     def label(self, index: int) -> str:
         return f"{self.path}[frame {index}]"
+
+    def reference(self) -> tuple[tuple[int, ...], str]:
+        """Every frame of a video stream has the stream's size (decoded as 8-bit BGR)."""
+        cap = self._open()
+        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        return ((h, w, 3), "uint8")
 
     def read(self, index: int) -> np.ndarray:
         if not 0 <= index < self._n:

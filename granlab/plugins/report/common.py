@@ -72,11 +72,18 @@ def fmt(x: Any, digits: int = 4) -> str:
     return str(x)
 
 
+def md_cell(text: Any) -> str:
+    """One table cell: line breaks become spaces and ``|`` is escaped, so a value (a
+    file name, an option) can never end its row or start a Markdown line of its own."""
+    return " ".join(str(text).splitlines()).replace("|", "\\|")
+
+
 def md_table(headers: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    """A Markdown pipe table."""
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    """A Markdown pipe table (cells through :func:`md_cell`)."""
+    lines = ["| " + " | ".join(md_cell(h) for h in headers) + " |",
+             "|" + "---|" * len(headers)]
     for row in rows:
-        lines.append("| " + " | ".join(fmt(v) for v in row) + " |")
+        lines.append("| " + " | ".join(md_cell(fmt(v)) for v in row) + " |")
     return "\n".join(lines)
 
 
