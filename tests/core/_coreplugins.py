@@ -18,7 +18,14 @@ from granlab.core.errors import DataError
 from granlab.core.hookspecs import hookimpl
 from granlab.core.options import option
 from granlab.core.plugins import Registry, make_plugin_manager
-from granlab.core.stages import CoarseGrainer, ForceSolver, Reader, StageOptions, Tracker
+from granlab.core.stages import (
+    CoarseGrainer,
+    Detector,
+    ForceSolver,
+    Reader,
+    StageOptions,
+    Tracker,
+)
 
 
 class PairSolver(ForceSolver):
@@ -38,11 +45,20 @@ class PairSolver(ForceSolver):
         log: str = option("", "file that receives one line per processed frame")
         bad_frames: list[int] = option([], "frames that raise a DataError")
         scale: float = option(1.0, "force scale", unit="N")
+        crash_frame: int = option(-1, "frame on which the worker process dies")
+        crash: str = option("exit", "how it dies: exit (os._exit) or segv (a segfault)")
+        blas_n: int = option(0, "size of a matrix product (BLAS) folded into f", ge=0)
 
     def process_frame(self, frame, ctx):
         o = self.options
         if o.delay_s:
             time.sleep(o.delay_s)
+        if frame.frame == o.crash_frame:
+            if o.crash == "segv":
+                import ctypes
+
+                ctypes.string_at(0)  # reads address 0: SIGSEGV
+            os._exit(3)
         if frame.frame in o.bad_frames:
             raise DataError(f"frame {frame.frame} is corrupt")
         if o.log:
@@ -60,6 +76,9 @@ class PairSolver(ForceSolver):
         j = np.roll(i, -1)
         dx, dy = np.roll(x, -1) - x, np.roll(y, -1) - y
         f = o.scale * np.hypot(dx, dy) * (1 + frame.frame)
+        if o.blas_n:  # a product whose last bits depend on how BLAS splits it
+            a = np.random.default_rng(frame.frame).standard_normal((o.blas_n, o.blas_n))
+            f = f * (1.0 + 1e-3 * np.tanh((a @ a.T @ a).sum() / o.blas_n ** 3))
         beta = np.arctan2(dy, dx)
         alpha = 0.1 * np.sin(beta)
         return pd.DataFrame({
@@ -67,6 +86,23 @@ class PairSolver(ForceSolver):
             "f_n": f * np.cos(alpha), "f_t": f * np.sin(alpha), "x_c": x + dx / 2,
             "y_c": y + dy / 2, "residual": 0.01, "converged": True,
         })
+
+
+class MeanDetector(Detector):
+    """One 'disk' per frame at the image centre, scored by the mean of the red channel."""
+
+    name = "mean-test"
+    version = "1"
+    description = "test detector"
+
+    def process_frame(self, frame, ctx):
+        img = frame.image
+        h, w = img.shape[:2]
+        x, y, r, th = ctx.experiment.cell_coordinates(np.array([w / 2]), np.array([h / 2]))
+        return pd.DataFrame({"frame": [frame.frame], "particle": [-1], "x_px": [w / 2],
+                             "y_px": [h / 2], "radius_px": [10.0], "x": x, "y": y, "r": r,
+                             "theta": th, "radius": [10.0 * ctx.experiment.optics.pixel_size_m],
+                             "size_class": [0], "score": [float(img[:, :, 0].mean())]})
 
 
 class RingGrainer(CoarseGrainer):
@@ -134,6 +170,10 @@ class CorePlugins:
     @hookimpl
     def register_force_solvers(self, register):
         register(PairSolver)
+
+    @hookimpl
+    def register_detectors(self, register):
+        register(MeanDetector)
 
     @hookimpl
     def register_coarse_grainers(self, register):

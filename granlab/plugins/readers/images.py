@@ -100,10 +100,18 @@ class DirectorySource(FrameSource):
         return img
 
     def _first_channels(self) -> int:
-        n = self.__dict__.get("_first")
-        if n is None:
-            n = self.__dict__["_first"] = _channels(self._decode(0))
-        return n
+        self.reference()
+        return self.__dict__["_first"]
+
+    def reference(self) -> tuple[tuple[int, ...], str]:
+        """Shape and dtype of frame 0 (decoded once per source; also its channel count)."""
+        ref = self.__dict__.get("_reference")
+        if ref is None:
+            img = self._decode(0)
+            self.__dict__["_first"] = _channels(img)
+            rgb = _to_rgb(img)
+            ref = self.__dict__["_reference"] = (tuple(rgb.shape), str(rgb.dtype))
+        return ref
 
 
 class TiffStackSource(FrameSource):
