@@ -95,12 +95,12 @@ def render_figures(doc: dict[str, Any], registry: Any) -> dict[str, dict[str, by
             sec = by_name.get(name)
             if sec is None:
                 continue
-            try:
+            try:  # drawing happens in _png: a figure that cannot be drawn is an error too
                 figs = sec.figures(doc["sections"][name]["data"]) or {}
+                out[name] = {k: _png(figs[k]) for k in sorted(figs)}
             except Exception as exc:  # noqa: BLE001
                 doc["errors"][f"{name}.figures"] = f"{type(exc).__name__}: {exc}"
                 continue
-            out[name] = {k: _png(figs[k]) for k in sorted(figs)}
     return out
 
 

@@ -330,17 +330,18 @@ class RunStore:
         return self.path("experiments", exp, f"{table}.parquet")
 
     def cached_table(self, exp: str, table: str, key: str) -> pd.DataFrame | None:
-        """The stored table if its metadata key equals ``key``, else None. A table of
-        that key set aside by :func:`granlab.core.stale.prune` is moved back first."""
+        """The stored table if its metadata key equals ``key``, else None. A stored
+        table of another key is set aside in the stale store (it is about to be
+        replaced), and one of ``key`` set aside earlier is moved back."""
         p = self.table_path(exp, table)
         meta = read_table_meta(p) if p.is_file() else None
         if not meta or meta.get("key") != key:
-            old = self.stale_table_path(exp, table, key)
-            if not old.is_file():
-                return None
             if p.is_file():
                 other = str((meta or {}).get("key") or "unknown")
                 os.replace(p, _mkparent(self.stale_table_path(exp, table, other)))
+            old = self.stale_table_path(exp, table, key)
+            if not old.is_file():
+                return None
             os.replace(old, _mkparent(p))
             meta = read_table_meta(p)
             if not meta or meta.get("key") != key:
@@ -354,21 +355,20 @@ class RunStore:
         return self.path("cache", "stale", "models", model, key)
 
     def restore_model(self, model: str, key: str) -> bool:
-        """Move ``models/<model>/`` fitted under ``key`` back from the stale store;
-        True when it is (or already was) in place."""
+        """``models/<model>/`` fitted under ``key``: True when it is in place (moved
+        back from the stale store if need be); a fit of another key is set aside."""
         d = self.model_dir(model)
         meta = read_table_meta(d / "predictions.parquet") if d.is_dir() else None
         if meta and meta.get("key") == key:
             return True
-        old = self.stale_model_dir(model, key)
-        if not old.is_dir():
-            return False
         if d.exists():
-            other = str((meta or {}).get("key") or "unknown")
-            target = self.stale_model_dir(model, other)
+            target = self.stale_model_dir(model, str((meta or {}).get("key") or "unknown"))
             if target.exists():
                 shutil.rmtree(target)
             os.replace(d, _mkparent(target))
+        old = self.stale_model_dir(model, key)
+        if not old.is_dir():
+            return False
         os.replace(old, _mkparent(d))
         return True
 
