@@ -40,6 +40,7 @@ from .runstore import (
 )
 from .stagerun import count_frames, has_frames, read_provided_table, run_per_frame
 from .stages import StageContext
+from .stale import prune_run
 
 STEPS = ("detection", "tracking", "kinematics", "forces", "stress", "rheology", "slip", "report")
 DEPENDENCIES = ("numpy", "scipy", "pandas", "pyarrow", "pydantic", "pluggy",
@@ -95,21 +96,11 @@ class Engine:
         self.reference: Path | None = None  # run directory the report compares with
         self.manifest_extra: dict[str, Any] = {}
         self.verify = verify  # re-hash every input file (ignore cache/hashes.json)
-        self.current: dict[str, str] = {}  # outputs written or confirmed by this run -> key
+        self.current: dict[str, str] = {}  # outputs this run wrote or confirmed -> key
 
     def mark(self, output: str, key: str) -> None:
-        """Record that ``output`` (run-relative, see :mod:`.stale`) holds this run's
-        result under ``key``; unmarked outputs are set aside by :meth:`prune`."""
+        """``output`` (see :mod:`.stale`) holds this run's result under ``key``."""
         self.current[output] = key
-
-    def prune(self, steps: tuple[str, ...], figures: bool = False) -> None:
-        from .stale import figures_of, prune
-
-        slip_key = self.previous.get("steps", {}).get("slip", {}).get("key") or "unknown"
-        moved = prune(self.store, self.current, steps,
-                      figures_of(self.manifest) if figures else None, str(slip_key))
-        if moved:
-            self.manifest.setdefault("stale", []).extend(moved)
 
     # -- bookkeeping -----------------------------------------------------------
     def write_manifest(self) -> None:
@@ -224,7 +215,7 @@ class Engine:
             self.setup()
             for step in STEPS[: STEPS.index(self.until) + 1]:
                 if step in ("slip", "report"):  # they read the run: only current results
-                    self.prune(STEPS[: STEPS.index(step)])
+                    prune_run(self, STEPS[: STEPS.index(step)])
                 self.run_step(step)
             for step in STEPS[STEPS.index(self.until) + 1:]:
                 self.manifest["steps"][step] = {"status": "not run (until)"}
@@ -236,7 +227,7 @@ class Engine:
             self.manifest["error"] = str(exc) if isinstance(exc, GranlabError) else repr(exc)
             raise
         finally:
-            self.prune(STEPS, figures=True)
+            prune_run(self, STEPS, figures=True)
             for st in self.exps.values():
                 self.save_experiment(st)
             self.write_manifest()

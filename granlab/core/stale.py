@@ -90,6 +90,16 @@ def prune(store: RunStore, current: Mapping[str, str], steps: Iterable[str],
     return moved
 
 
+def prune_run(eng: Any, steps: Iterable[str], figures: bool = False) -> None:
+    """:func:`prune` for an :class:`~granlab.core.pipeline.Engine`; what moved is listed
+    in its manifest under ``stale``."""
+    slip_key = eng.previous.get("steps", {}).get("slip", {}).get("key") or "unknown"
+    moved = prune(eng.store, eng.current, steps,
+                  figures_of(eng.manifest) if figures else None, str(slip_key))
+    if moved:
+        eng.manifest.setdefault("stale", []).extend(moved)
+
+
 def _prune_results(store: RunStore, exp: str, current: Mapping[str, str],
                    steps: set[str]) -> None:
     path = store.dir / "experiments" / exp / "results.json"
