@@ -63,7 +63,13 @@ def report(run_dir: str | Path, registry: Registry | None = None) -> Path:
     """Re-render ``RUN_DIR/report/`` from the stored results (locks the run directory)."""
     from .pipeline import need
 
+    from .results import Run
+
     p = _run_dir(run_dir)
+    if Run(p).manifest.get("status") == "interrupted":  # killed before it set aside
+        raise ConfigError(f"the last analyze of {p} was interrupted, so its results may "
+                          "mix two configurations", path=str(p),
+                          hint="run granlab analyze on it again (finished work is reused)")
     build = need("granlab.core.report", "build_report", "report")
     reg = registry or default_registry()
     reference = _manifest_reference(p)
