@@ -15,7 +15,7 @@ from granlab.core.report_html import markdown_to_html
 from granlab.core.stages import ReportSection
 
 XSS = '<script>alert(1)</script>"\'><img src=x onerror=alert(2)>'
-IMG_LINE = '![x](x"onerror="alert(3))'
+IMG_LINE = '![x](x"onerror="alert(3)'  # the source breaks out of its attribute
 FILE = f"notes\n{IMG_LINE}\n.txt"  # a file name that breaks a table row into lines
 HOSTILE_EXP = "<img src=x onerror=alert(4)>"  # a legal directory name
 ALLOWED = {"html", "head", "meta", "title", "style", "body", "h1", "h2", "h3", "h4", "h5",
