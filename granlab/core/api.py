@@ -62,7 +62,6 @@ def _run_dir(run_dir: str | Path) -> Path:
 def report(run_dir: str | Path, registry: Registry | None = None) -> Path:
     """Re-render ``RUN_DIR/report/`` from the stored results (locks the run directory)."""
     from .pipeline import need
-
     from .results import Run
 
     p = _run_dir(run_dir)

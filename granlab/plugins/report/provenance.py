@@ -39,7 +39,7 @@ class ProvenanceSection(ReportSection):
         inputs = man.get("inputs") or man.get("input_hashes") or {}
         return {"manifest": man, "config": {"stages": cfg.get("stages", {}),
                                             "models": cfg.get("models", [])},
-                "input_hashes": [{"file": f, "sha256": h} for f, h in _flat_hashes(inputs)]}
+                "input_hashes": [{"file": f, "blake2b": h} for f, h in _flat_hashes(inputs)]}
 
     def markdown(self, data: Mapping[str, Any]) -> str:
         man = data["manifest"]
@@ -71,7 +71,7 @@ class ProvenanceSection(ReportSection):
             parts += ["### Plugins", md_table(["key", "value"],
                                               [(k, str(v)) for k, v in sorted(plugins.items())])]
         if data["input_hashes"]:
-            parts += ["### Input files (sha256, first 16 hex digits; full hashes in "
-                      "report.json)", md_table(["file", "sha256"], [
-                          (h["file"], h["sha256"][:16]) for h in data["input_hashes"]])]
+            parts += ["### Input files (BLAKE2b-256 of the bytes, first 16 hex digits; "
+                      "full hashes in report.json)", md_table(["file", "blake2b"], [
+                          (h["file"], h["blake2b"][:16]) for h in data["input_hashes"]])]
         return "\n\n".join(parts)
