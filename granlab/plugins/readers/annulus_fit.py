@@ -17,6 +17,8 @@ import numpy as np
 
 from granlab.core.errors import DataError
 
+MAX_PX = 1e7  # no image is ten million pixels wide
+
 
 def concentric_fit(x: np.ndarray, y: np.ndarray, group: np.ndarray,
                    offset: np.ndarray | None = None, iterations: int = 8
@@ -91,6 +93,11 @@ def fit_annulus(x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
     x = np.asarray(x_px, float)
     y = np.asarray(y_px, float)
     rad = np.asarray(radius_px, float)
+    for name, v in (("x", x), ("y", y), ("radius", rad)):
+        # a least-squares fit on inf/NaN or on squares that overflow can hang in LAPACK
+        if not np.all(np.isfinite(v)) or (v.size and np.max(np.abs(v)) > MAX_PX):
+            raise DataError(f"cannot fit the annulus: disk {name} values must be finite "
+                            f"pixel positions (|value| <= {MAX_PX:g})", field="geometry.centre_px")
     if len(x) < 6:
         raise DataError("too few disks to fit the annulus centre", field="geometry.centre_px")
     if edge is not None:

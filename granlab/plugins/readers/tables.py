@@ -53,7 +53,11 @@ def build_table(frame, particle, x_px, y_px, radius_px, experiment: Experiment,
     geo = experiment.geometry
     if geo.kind == "annulus" and geo.centre_px == "fit":
         edge = (extra or {}).get("edge")
-        fit = fit_annulus(x_px, y_px, radius_px, edge)
+        try:
+            fit = fit_annulus(x_px, y_px, radius_px, edge)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+            raise DataError(f"cannot fit the annulus centre and walls to these disks ({exc})",
+                            path=source or None, field="geometry.centre_px") from None
         s = experiment.optics.pixel_size_m
         fit.update(inner_radius_m=fit["inner_radius_px"] * s,
                    outer_radius_m=fit["outer_radius_px"] * s, source=source)
@@ -98,9 +102,10 @@ def _read_numeric(path: Path, ncols: int, names: list[str]) -> pd.DataFrame:
     except (ValueError, pd.errors.ParserError) as exc:
         raise DataError(f"{path}: not a table of {ncols} numeric columns ({exc})",
                         path=str(path)) from None
-    if df.isna().any().any():
-        row = int(np.flatnonzero(df.isna().any(axis=1).to_numpy())[0])
-        raise DataError(f"{path}: missing value in data row {row}", path=str(path))
+    bad = ~np.isfinite(df.to_numpy(float)).all(axis=1)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise DataError(f"{path}: missing or infinite value in data row {row}", path=str(path))
     return df
 
 
@@ -214,6 +219,8 @@ class TrackpyTableReader(Reader):
             if col not in df.columns:
                 raise DataError(f"{path}: trackpy table lacks column {col!r}",
                                 path=str(path), column=col)
+        df = _numeric_columns(df, path, ("x", "y", "frame", "particle", "radius_px", "r",
+                                         "size", "mass"))
         if self.produces == "trajectories" and "particle" not in df.columns:
             raise DataError(f"{path}: no 'particle' column (not linked); use the "
                             "'trackpy-features' reader", path=str(path), column="particle")
@@ -232,6 +239,23 @@ class TrackpyTableReader(Reader):
             return df["size"].to_numpy(float) * np.sqrt(2.0)
         d_m = experiment.mean_diameter_m
         return np.full(len(df), 0.5 * d_m / experiment.optics.pixel_size_m)
+
+
+def _numeric_columns(df: pd.DataFrame, path: Path, names: tuple[str, ...]) -> pd.DataFrame:
+    """``df`` with ``names`` (those present) as float; DataError naming the column and the
+    first data row that is not a number, or not finite where a position must be."""
+    out = df.copy()
+    for col in (c for c in names if c in df.columns):
+        values = pd.to_numeric(df[col], errors="coerce").astype(float)
+        bad = values.isna().to_numpy() & df[col].notna().to_numpy()
+        if col in ("x", "y", "frame", "particle", "radius_px", "r", "size"):
+            bad |= ~np.isfinite(values.to_numpy())
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise DataError(f"{path}: column {col!r} holds {df[col].iloc[row]!r} in data row "
+                            f"{row}, not a finite number", path=str(path), column=col)
+        out[col] = values
+    return out
 
 
 class TrackpyFeaturesReader(TrackpyTableReader):
