@@ -45,15 +45,12 @@ class PairSolver(ForceSolver):
         log: str = option("", "file that receives one line per processed frame")
         bad_frames: list[int] = option([], "frames that raise a DataError")
         scale: float = option(1.0, "force scale", unit="N")
-        crash_frame: int = option(-1, "frame on which the worker process dies")
-        crash: str = option("exit", "how it dies: exit (os._exit) or segv (a segfault)")
-        blas_n: int = option(0, "size of a matrix product (BLAS) folded into f", ge=0)
 
     def process_frame(self, frame, ctx):
         o = self.options
         if o.delay_s:
             time.sleep(o.delay_s)
-        if frame.frame == o.crash_frame:
+        if frame.frame == getattr(o, "crash_frame", -1):
             if o.crash == "segv":
                 import ctypes
 
@@ -76,7 +73,7 @@ class PairSolver(ForceSolver):
         j = np.roll(i, -1)
         dx, dy = np.roll(x, -1) - x, np.roll(y, -1) - y
         f = o.scale * np.hypot(dx, dy) * (1 + frame.frame)
-        if o.blas_n:  # a product whose last bits depend on how BLAS splits it
+        if getattr(o, "blas_n", 0):  # a product whose last bits depend on how BLAS splits it
             a = np.random.default_rng(frame.frame).standard_normal((o.blas_n, o.blas_n))
             f = f * (1.0 + 1e-3 * np.tanh((a @ a.T @ a).sum() / o.blas_n ** 3))
         beta = np.arctan2(dy, dx)
@@ -86,6 +83,17 @@ class PairSolver(ForceSolver):
             "f_n": f * np.cos(alpha), "f_t": f * np.sin(alpha), "x_c": x + dx / 2,
             "y_c": y + dy / 2, "residual": 0.01, "converged": True,
         })
+
+
+class CrashPairSolver(PairSolver):
+    """PairSolver whose worker process can die on a frame, or that multiplies matrices."""
+
+    name = "pair-crash-test"
+
+    class Options(PairSolver.Options):
+        crash_frame: int = option(-1, "frame on which the worker process dies")
+        crash: str = option("exit", "how it dies: exit (os._exit) or segv (a segfault)")
+        blas_n: int = option(0, "size of a matrix product (BLAS) folded into f", ge=0)
 
 
 class MeanDetector(Detector):
@@ -171,9 +179,6 @@ class CorePlugins:
     def register_force_solvers(self, register):
         register(PairSolver)
 
-    @hookimpl
-    def register_detectors(self, register):
-        register(MeanDetector)
 
     @hookimpl
     def register_coarse_grainers(self, register):
@@ -182,6 +187,18 @@ class CorePlugins:
     @hookimpl
     def register_trackers(self, register):
         register(CopyTracker)
+
+
+class ReliabilityPlugins:
+    """The crashing/BLAS solver and the image detector of the reliability tests."""
+
+    @hookimpl
+    def register_force_solvers(self, register):
+        register(CrashPairSolver)
+
+    @hookimpl
+    def register_detectors(self, register):
+        register(MeanDetector)
 
 
 def test_registry(*extra) -> Registry:
@@ -232,10 +249,11 @@ def write_experiment(root: Path, name: str = "e1", n_frames: int = 12, n_disks: 
     return d
 
 
-def write_config(root: Path, exps: list[Path], **solver_options) -> Path:
+def write_config(root: Path, exps: list[Path], *, solver: str = "pair-test",
+                 **solver_options) -> Path:
     cfg = {
         "experiments": [{"name": p.name, "path": str(p)} for p in exps],
-        "stages": {"force_solver": {"plugin": "pair-test", "options": solver_options},
+        "stages": {"force_solver": {"plugin": solver, "options": solver_options},
                    "coarse_grainer": {"plugin": "ring-test"}},
         "models": [],
         "run": {"chunk_size": 3},

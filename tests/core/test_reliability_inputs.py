@@ -11,7 +11,13 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from _coreplugins import CorePlugins, test_registry, write_config, write_experiment
+from _coreplugins import (
+    CorePlugins,
+    ReliabilityPlugins,
+    test_registry,
+    write_config,
+    write_experiment,
+)
 
 import granlab
 from granlab.core.errors import ConfigError, DataError
@@ -22,7 +28,7 @@ from granlab.core.plugins import Registry, make_plugin_manager
 def image_registry() -> Registry:
     """The test plugins plus granlab's readers (images, trackpy, PeGS2)."""
     pm = make_plugin_manager(load_entry_points=False, default_plugins=["granlab.plugins.readers"],
-                             extra_plugins=[CorePlugins()])
+                             extra_plugins=[CorePlugins(), ReliabilityPlugins()])
     return Registry(pm)
 
 

@@ -18,13 +18,19 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from _coreplugins import test_registry, write_config, write_experiment
+from _coreplugins import ReliabilityPlugins, test_registry, write_config, write_experiment
 from _stalefixture import config, experiments, full_registry
 
 import granlab
 from granlab.core.errors import StageError
 from granlab.core.results import Run
 from granlab.core.threads import blas_threads, one_blas_thread
+
+
+def crash_registry():
+    """The test plugins and the crashing/BLAS solver."""
+    return test_registry(ReliabilityPlugins())
+
 
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
     [str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
@@ -85,12 +91,13 @@ def test_dropped_experiment_leaves_no_slip_result(tmp_path):
 @pytest.mark.parametrize("how, says", [("exit", "exit code 3"), ("segv", "SIGSEGV")])
 def test_dead_worker_names_stage_plugin_experiment_frames(tmp_path, how, says):
     exp = write_experiment(tmp_path / "data", n_frames=12, n_disks=6)
-    cfg = write_config(tmp_path, [exp], crash_frame=7, crash=how)
+    cfg = write_config(tmp_path, [exp], solver="pair-crash-test", crash_frame=7, crash=how)
     with pytest.raises(StageError) as err:
         granlab.analyze(cfg, tmp_path / "run", until="forces", executor="processes",
-                        workers=2, registry=test_registry())
+                        workers=2, registry=crash_registry())
     e = err.value
-    assert (e.stage, e.plugin, e.experiment, e.frames) == ("forces", "pair-test", "e1", "6-8")
+    assert (e.stage, e.plugin, e.experiment, e.frames) == ("forces", "pair-crash-test", "e1",
+                                                          "6-8")
     assert says in str(e)
     chunks = {p.name for p in (tmp_path / "run" / "cache" / "chunks").glob("*/*")}
     # the chunks before it finished (or were under way beside it and ran again): kept
@@ -105,15 +112,15 @@ def test_killed_dask_worker_names_the_chunk(tmp_path):
     from granlab.core.executors import make_executor
 
     exp = write_experiment(tmp_path / "data", n_frames=6, n_disks=6)
-    cfg = write_config(tmp_path, [exp], crash_frame=4)
+    cfg = write_config(tmp_path, [exp], solver="pair-crash-test", crash_frame=4)
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
         with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cl:
             with make_executor("serial", scheduler=cl.scheduler_address) as ex:
                 with pytest.raises(StageError) as err:
                     granlab.analyze(cfg, tmp_path / "run", until="forces", executor=ex,
-                                    registry=test_registry())
-    assert (err.value.plugin, err.value.experiment, err.value.frames) == ("pair-test", "e1",
-                                                                         "3-5")
+                                    registry=crash_registry())
+    assert (err.value.plugin, err.value.experiment, err.value.frames) == (
+        "pair-crash-test", "e1", "3-5")
     assert "KilledWorker" in str(err.value) or "died" in str(err.value)
 
 
@@ -131,12 +138,12 @@ def test_serial_and_dask_bit_identical_with_blas(tmp_path):
     from granlab.core.executors import make_executor
 
     exp = write_experiment(tmp_path / "data", n_frames=4, n_disks=6)
-    cfg = write_config(tmp_path, [exp], blas_n=300)
-    serial = granlab.analyze(cfg, tmp_path / "serial", until="stress", registry=test_registry())
+    cfg = write_config(tmp_path, [exp], solver="pair-crash-test", blas_n=300)
+    serial = granlab.analyze(cfg, tmp_path / "serial", until="stress", registry=crash_registry())
     with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cl:
         with make_executor("serial", scheduler=cl.scheduler_address) as ex:
             dask = granlab.analyze(cfg, tmp_path / "dask", until="stress", executor=ex,
-                                   registry=test_registry())
+                                   registry=crash_registry())
     for table in ("contacts", "stress_profile"):
         a, b = serial.table("e1", table), dask.table("e1", table)
         pd.testing.assert_frame_equal(a, b, check_exact=True)
@@ -193,7 +200,7 @@ def test_sigkill_leaves_manifest_interrupted(tmp_path):
     run = Run(tmp_path / "run")
     assert run.manifest["status"] == "interrupted"
     assert run.manifest["steps"]["forces"]["status"] == "interrupted"
-    again = granlab.analyze(cfg, run.dir, until="forces", registry=test_registry())
+    again = granlab.analyze(cfg, run.dir, until="forces", registry=crash_registry())
     assert again.manifest["previous_run"] == "interrupted"
     assert again.manifest["status"] == "done"
 

@@ -24,7 +24,8 @@ def _engine(tmp_path, version, previous_key=None):
     previous = {"steps": {"slip": {"key": previous_key}}} if previous_key else {}
     return types.SimpleNamespace(exps=["a", "b"], store=store, cfg=cfg, registry=None,
                                  create=lambda family: _Predictor(version),
-                                 manifest={"steps": {}}, previous=previous)
+                                 manifest={"steps": {}}, previous=previous,
+                                 mark=lambda output, key: None)
 
 
 def test_a_new_predictor_version_reruns_the_slip_step(tmp_path, monkeypatch):
