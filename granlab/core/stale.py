@@ -86,7 +86,8 @@ def prune(store: RunStore, current: Mapping[str, str], steps: Iterable[str],
         shutil.rmtree(store.dir / "report")
         moved.append({"output": "report", "key": "deleted"})
     if figures is not None:
-        _prune_figures(store, figures)
+        models = [k.split("/", 1)[1] for k in current if k.startswith("models/")]
+        _prune_figures(store, figures, models)
     return moved
 
 
@@ -137,15 +138,19 @@ def _prune_models(store: RunStore, current: Mapping[str, str]) -> list[dict[str,
     return moved
 
 
-def _prune_figures(store: RunStore, figures: Mapping[str, set[str]]) -> None:
+def _prune_figures(store: RunStore, figures: Mapping[str, set[str]],
+                   models: list[str]) -> None:
+    """Delete step figures the manifest does not list; a current model's own figures
+    (``models/figures/<model>-*.png``, drawn only when it is fitted) are kept."""
     dirs = [p / "figures" for p in (store.dir / "experiments").glob("*")] + [
         store.dir / "models" / "figures"]
     for d in dirs:
         if not d.is_dir():
             continue
         keep = figures.get(str(d.relative_to(store.dir)), set())
+        own = tuple(f"{m}-" for m in models) if d.parent.name == "models" else ()
         for png in d.glob("*.png"):
-            if png.name not in keep:
+            if png.name not in keep and not (own and png.name.startswith(own)):
                 png.unlink()
 
 
