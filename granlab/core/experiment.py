@@ -17,6 +17,7 @@ Everything is SI (m, s, kg). ``experiment.yaml`` example::
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -178,19 +179,18 @@ class Experiment(_Strict):
     def resolve(self, relative: str, field: str | None = None) -> Path:
         """A path of the experiment, relative to its directory; must stay inside it.
 
-        ``field`` (e.g. ``frames.path``) is named in the error; a symbolic link that
-        points outside the directory is refused like any other path leaving it."""
+        The check is on the path as written (no ``..`` out of the directory, no absolute
+        path elsewhere); the file itself may be a symbolic link to data stored
+        elsewhere, e.g. a lab's read-only originals linked into the experiment.
+        ``field`` (e.g. ``frames.path``) is named in the error."""
         base = (self.directory or Path(".")).resolve()
-        p = (base / relative).resolve()
+        p = Path(os.path.normpath(base / relative))
         if base != p and base not in p.parents:
-            link = next((q for q in [base / relative, *(base / relative).parents]
-                         if q.is_symlink()), None)
-            how = f" ({link.name} is a symbolic link to {p})" if link is not None else ""
             raise ConfigError(
                 f"{field + ': ' if field else ''}path {relative!r} leaves the experiment "
-                f"directory{how}", path=str(self.yaml_path), field=field,
-                hint="keep frames and tables inside the experiment directory (copy them "
-                     "there, or place experiment.yaml next to them)")
+                f"directory {base}", path=str(self.yaml_path), field=field,
+                hint="keep frames and tables inside the experiment directory (a symbolic "
+                     "link there to data stored elsewhere is fine)")
         return p
 
     def cell_coordinates(

@@ -198,14 +198,21 @@ def test_verify_bypasses_the_hash_cache(tmp_path):
     assert verified.manifest["inputs"]["e1"]["files"]["trajectories.parquet"] == true
 
 
-# -- case 10 (last part): a symlinked frames/ names frames.path ----------------------------
-def test_symlinked_frames_names_the_field(tmp_path):
+# -- case 10 (last part): frames.path is named; a symlinked frames/ is accepted ----------
+def test_frames_path_leaving_the_directory_names_the_field(tmp_path):
     exp = image_experiment(tmp_path)
     outside = tmp_path / "elsewhere"
     (exp / "frames").rename(outside)
-    (exp / "frames").symlink_to(outside)
+    meta = yaml.safe_load((exp / "experiment.yaml").read_text())
+    meta["frames"]["path"] = "../elsewhere"
+    (exp / "experiment.yaml").write_text(yaml.safe_dump(meta))
     with pytest.raises(ConfigError) as err:
         granlab.analyze(detect_config(tmp_path, exp), tmp_path / "run", until="detection",
                         registry=image_registry())
-    assert err.value.field == "frames.path"
-    assert "symbolic link" in str(err.value) and str(outside) in str(err.value)
+    assert err.value.field == "frames.path" and "'../elsewhere'" in str(err.value)
+    meta["frames"]["path"] = "frames"
+    (exp / "experiment.yaml").write_text(yaml.safe_dump(meta))
+    (exp / "frames").symlink_to(outside)  # the lab's originals, linked in
+    run = granlab.analyze(detect_config(tmp_path, exp), tmp_path / "run", until="detection",
+                          registry=image_registry())
+    assert len(run.table("img", "particles")) == 6
