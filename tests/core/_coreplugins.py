@@ -73,9 +73,9 @@ class PairSolver(ForceSolver):
         j = np.roll(i, -1)
         dx, dy = np.roll(x, -1) - x, np.roll(y, -1) - y
         f = o.scale * np.hypot(dx, dy) * (1 + frame.frame)
-        if getattr(o, "blas_n", 0):  # a product whose last bits depend on how BLAS splits it
-            a = np.random.default_rng(frame.frame).standard_normal((o.blas_n, o.blas_n))
-            f = f * (1.0 + 1e-3 * np.tanh((a @ a.T @ a).sum() / o.blas_n ** 3))
+        if getattr(o, "blas_n", 0):  # a dot product whose last bits depend on BLAS threads
+            v = np.random.default_rng(frame.frame).standard_normal(1000 * o.blas_n)
+            f = f * float(v @ v) / v.size
         beta = np.arctan2(dy, dx)
         alpha = 0.1 * np.sin(beta)
         return pd.DataFrame({

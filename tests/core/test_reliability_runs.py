@@ -126,10 +126,39 @@ def test_killed_dask_worker_names_the_chunk(tmp_path):
 
 # -- case 9: executors bit-identical -------------------------------------------------------
 def test_one_blas_thread_pins_and_restores():
+    import scipy.linalg  # noqa: F401 - one_blas_thread loads SciPy's BLAS too
+
     before = blas_threads()
     with one_blas_thread():
         assert blas_threads() and set(blas_threads().values()) == {1}
     assert blas_threads() == before
+
+
+def _set_blas_threads(counts: dict[str, int] | int) -> None:
+    from granlab.core import threads
+
+    for p in threads._openblas_paths():
+        fns = threads._functions(p)
+        n = counts if isinstance(counts, int) else counts.get(os.path.basename(p))
+        if fns is not None and n:
+            fns[1](n)
+
+
+def test_tables_do_not_depend_on_the_blas_thread_count(tmp_path):
+    counts = blas_threads()
+    if max(counts.values(), default=1) < 2:
+        pytest.skip("BLAS runs on one thread here anyway")
+    exp = write_experiment(tmp_path / "data", n_frames=4, n_disks=6)
+    cfg = write_config(tmp_path, [exp], solver="pair-crash-test", blas_n=300)
+    many = granlab.analyze(cfg, tmp_path / "many", until="stress", registry=crash_registry())
+    _set_blas_threads(1)  # as in a dask worker, or a process started with one thread
+    try:
+        one = granlab.analyze(cfg, tmp_path / "one", until="stress", registry=crash_registry())
+    finally:
+        _set_blas_threads(counts)
+    for table in ("contacts", "stress_profile"):
+        assert ((many.dir / "experiments" / "e1" / f"{table}.parquet").read_bytes()
+                == (one.dir / "experiments" / "e1" / f"{table}.parquet").read_bytes())
 
 
 def test_serial_and_dask_bit_identical_with_blas(tmp_path):
