@@ -34,12 +34,14 @@ from .runstore import (
     RunStore,
     atomic_write_json,
     atomic_write_text,
+    check_out_dir,
     hash_experiment,
     hash_obj,
     read_table_meta,
 )
 from .stagerun import count_frames, has_frames, read_provided_table, run_per_frame
 from .stages import StageContext
+from .stale import prune_run
 from .stepneeds import notes as step_notes
 
 STEPS = ("detection", "tracking", "kinematics", "forces", "stress", "rheology", "slip", "report")
@@ -85,7 +87,7 @@ class Engine:
     """One ``analyze`` run over a locked run directory."""
 
     def __init__(self, cfg: PipelineConfig, registry: Any, store: RunStore, executor: Executor,
-                 progress: bool, until: str) -> None:
+                 progress: bool, until: str, verify: bool = False) -> None:
         self.cfg, self.registry, self.store = cfg, registry, store
         self.executor, self.progress, self.until = executor, progress, until
         self.exps: dict[str, ExpState] = {}
@@ -95,6 +97,12 @@ class Engine:
         self.fitted: tuple[dict, dict] = ({}, {})  # models fitted in this run, their results
         self.reference: Path | None = None  # run directory the report compares with
         self.manifest_extra: dict[str, Any] = {}
+        self.verify = verify  # re-hash every input file (ignore cache/hashes.json)
+        self.current: dict[str, str] = {}  # outputs this run wrote or confirmed -> key
+
+    def mark(self, output: str, key: str) -> None:
+        """``output`` (see :mod:`.stale`) holds this run's result under ``key``."""
+        self.current[output] = key
 
     # -- bookkeeping -----------------------------------------------------------
     def write_manifest(self) -> None:
@@ -119,6 +127,8 @@ class Engine:
         if self.reference is None and self.manifest.get("reference"):
             ref = Path(self.manifest["reference"])
             self.reference = ref if (ref / "report" / "report.json").is_file() else None
+        if self.previous.get("status") == "running":  # its process died holding the lock
+            self.manifest["previous_run"] = "interrupted"
         if self.reference is not None:
             self.manifest["reference"] = str(self.reference)
         for k, c in self.cfg.stages.items():
@@ -143,6 +153,7 @@ class Engine:
         meta = {"stage": step, **(token or {}),
                 "geometry": st.experiment.geometry.model_dump(mode="json")}
         self.store.save_table(exp, name, df, key, meta)
+        self.mark(f"experiments/{exp}/{name}.parquet", key)
         st.keys[name] = key
         self._tables[(exp, name)] = df
         self.absorb_geometry(st, df, None)
@@ -167,6 +178,7 @@ class Engine:
             return False
         st = self.exps[exp]
         self.absorb_geometry(st, df, read_table_meta(self.store.table_path(exp, name)) or {})
+        self.mark(f"experiments/{exp}/{name}.parquet", key)
         st.keys[name] = key
         self._tables[(exp, name)] = df
         return True
@@ -186,7 +198,7 @@ class Engine:
 
     # -- setup -----------------------------------------------------------------
     def setup(self) -> None:
-        hashes = HashCache(self.store)
+        hashes = HashCache(self.store, verify=self.verify)
         for ref in self.cfg.experiments:
             exp = load_experiment(ref.path)
             files = hash_experiment(exp, hashes, exp.yaml_path)
@@ -210,15 +222,21 @@ class Engine:
         try:
             self.setup()
             for step in STEPS[: STEPS.index(self.until) + 1]:
+                if step in ("slip", "report"):  # they read the run: only current results
+                    prune_run(self, STEPS[: STEPS.index(step)])
                 self.run_step(step)
             for step in STEPS[STEPS.index(self.until) + 1:]:
                 self.manifest["steps"][step] = self.later_step(step)
             self.manifest["status"] = "done"
+            if self.until == STEPS[-1]:  # every stage merged its chunks: the rest is stale
+                self.store.drop_all_chunks()
         except BaseException as exc:
             self.manifest["status"] = "failed"
             self.manifest["error"] = str(exc) if isinstance(exc, GranlabError) else repr(exc)
             raise
-        finally:
+        finally:  # a later step kept from the previous run (later_step) is not stale
+            kept = {s for s, r in self.manifest["steps"].items() if r.get("kept")}
+            prune_run(self, [s for s in STEPS if s not in kept], figures=True)
             for st in self.exps.values():
                 self.save_experiment(st)
             self.write_manifest()
@@ -350,7 +368,7 @@ def analyze(
     scheduler: str | None = None, registry: Any = None, plugin_manager: Any = None,
     progress: bool | None = None, skip_bad_frames: bool | None = None,
     chunk_size: int | None = None, reference: str | Path | None = None,
-    manifest_extra: dict[str, Any] | None = None,
+    manifest_extra: dict[str, Any] | None = None, verify: bool = False,
 ) -> Any:
     """Run the pipeline of ``config`` into the run directory ``out``; returns a
     :class:`granlab.core.results.Run`.
@@ -359,7 +377,9 @@ def analyze(
     ``dask`` (or an :class:`~granlab.core.executors.Executor`); ``scheduler`` joins an
     existing dask cluster. ``reference``: a finished run directory (with a report)
     the report compares this run with (the demo's truth-table run). ``manifest_extra``:
-    entries added to the manifest. A run directory in use raises :class:`RunLockedError`.
+    entries added to the manifest. ``verify``: hash every input file again instead of
+    trusting the hash cache. A run directory in use raises :class:`RunLockedError`; one
+    that holds files granlab did not make (or holds an input) raises ConfigError.
     """
     from .plugins import Registry
     from .results import Run
@@ -380,6 +400,8 @@ def analyze(
         stem = cfg.source.stem if cfg.source else "run"
         out = Path.cwd() / "runs" / stem
     store = RunStore(out)
+    check_out_dir(store.dir, [(f"experiments.{k}.path", e.path)
+                              for k, e in enumerate(cfg.experiments)])
     if progress is None:
         progress = bool(getattr(sys.stderr, "isatty", lambda: False)())
     with store.lock():
@@ -387,7 +409,7 @@ def analyze(
         own = not isinstance(executor, Executor)
         ex = make_executor(executor, workers, scheduler) if own else executor
         try:
-            eng = Engine(cfg, registry, store, ex, progress, until)
+            eng = Engine(cfg, registry, store, ex, progress, until, verify)
             eng.reference = Path(reference).resolve() if reference is not None else None
             eng.manifest_extra = dict(manifest_extra or {})
             eng.run()

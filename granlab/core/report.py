@@ -134,14 +134,14 @@ def render_figures(doc: dict[str, Any], registry: Any,
             sec = by_name.get(name)
             if sec is None:
                 continue
-            try:
+            try:  # drawing happens in _png: a figure that cannot be drawn is an error too
                 figs = sec.figures(doc["sections"][name]["data"]) or {}
+                out[name] = {k: _png(figs[k]) for k in sorted(figs)}
+                if svg is not None:
+                    svg[name] = {k: _svg(figs[k]) for k in sorted(figs)}
             except Exception as exc:  # noqa: BLE001
                 doc["errors"][f"{name}.figures"] = f"{type(exc).__name__}: {exc}"
                 continue
-            out[name] = {k: _png(figs[k]) for k in sorted(figs)}
-            if svg is not None:
-                svg[name] = {k: _svg(figs[k]) for k in sorted(figs)}
     return out
 
 
@@ -172,7 +172,8 @@ def render_markdown(doc: dict[str, Any], registry: Any, figures: dict[str, dict[
         parts.append(("Comparison with the reference run",
                       _comparison_markdown(doc["comparison"])))
     if doc["errors"]:
-        errs = "\n".join(f"- `{k}`: {v}" for k, v in sorted(doc["errors"].items()))
+        errs = "\n".join(f"- `{k}`: {' '.join(str(v).split())}"
+                         for k, v in sorted(doc["errors"].items()))
         parts.append(("Errors", errs + "\n"))
     body = "\n".join(head + [f"## {t}\n\n{m}" for t, m in parts])
     return body.rstrip() + "\n", parts

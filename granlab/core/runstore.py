@@ -22,7 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import socket
+import shutil
 import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -32,11 +32,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .errors import ConfigError, DataError, RunLockedError
+from .errors import ConfigError, DataError
+from .runlock import LOCK_NAME, RunLock, check_out_dir, is_run_dir, lock_held
+
+__all__ = ["LOCK_NAME", "RunLock", "RunStore", "HashCache", "check_out_dir", "is_run_dir",
+           "lock_held", "write_table", "read_table", "read_table_meta", "hash_file"]
 
 META_KEY = b"granlab"
 ATTRS_KEY = b"granlab_attrs"  # DataFrame.attrs (JSON), e.g. a reader's geometry_fit
-LOCK_NAME = ".granlab.lock"
 
 
 def granlab_version() -> str:
@@ -56,7 +59,8 @@ def hash_obj(obj: Any) -> str:
 
 
 def hash_file(path: str | Path, block: int = 1 << 20) -> str:
-    h = hashlib.sha256()
+    """BLAKE2b (256-bit) of the bytes of a file, hex."""
+    h = hashlib.blake2b(digest_size=32)
     with open(path, "rb") as fh:
         while chunk := fh.read(block):
             h.update(chunk)
@@ -177,74 +181,9 @@ def read_table(path: str | Path) -> pd.DataFrame:
     return df
 
 
-# -- the lock --------------------------------------------------------------------
-class RunLock:
-    """An exclusive lock on a run directory (``flock`` on ``RUN_DIR/.granlab.lock``).
-
-    The operating system drops the lock when its process dies, so a run killed with
-    SIGKILL never leaves a stale lock behind.
-    """
-
-    def __init__(self, run_dir: Path) -> None:
-        self.path = Path(run_dir) / LOCK_NAME
-        self._fh = None
-
-    def acquire(self) -> RunLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(self.path, "a+")  # noqa: SIM115 - kept open while locked
-        try:
-            _lock_file(fh)
-        except BlockingIOError:
-            fh.seek(0)
-            holder = fh.read().strip() or "another process"
-            fh.close()
-            raise RunLockedError(
-                f"run directory {self.path.parent} is in use by {holder}",
-                path=str(self.path.parent),
-                hint="wait for that run to finish or choose another --out",
-            ) from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"granlab analyze pid {os.getpid()} on {socket.gethostname()}\n")
-        fh.flush()
-        self._fh = fh
-        return self
-
-    def release(self) -> None:
-        if self._fh is not None:
-            fh, self._fh = self._fh, None
-            fh.seek(0)
-            fh.truncate()
-            _unlock_file(fh)
-            fh.close()
-
-    def __enter__(self) -> RunLock:
-        return self.acquire()
-
-    def __exit__(self, *exc: Any) -> None:
-        self.release()
-
-
-try:
-    import fcntl
-
-    def _lock_file(fh) -> None:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-
-    def _unlock_file(fh) -> None:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
-
-except ImportError:  # pragma: no cover - Windows
-    import msvcrt
-
-    def _lock_file(fh) -> None:
-        try:
-            msvcrt.locking(fh.fileno(), msvcrt.LK_NBLCK, 1)
-        except OSError as exc:
-            raise BlockingIOError(str(exc)) from exc
-
-    def _unlock_file(fh) -> None:
-        msvcrt.locking(fh.fileno(), msvcrt.LK_UNLCK, 1)
+def _mkparent(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 # -- the store -------------------------------------------------------------------
@@ -273,14 +212,47 @@ class RunStore:
         return self.path("experiments", exp, f"{table}.parquet")
 
     def cached_table(self, exp: str, table: str, key: str) -> pd.DataFrame | None:
-        """The stored table if its metadata key equals ``key``, else None."""
+        """The stored table if its metadata key equals ``key``, else None. A stored
+        table of another key is set aside in the stale store (it is about to be
+        replaced), and one of ``key`` set aside earlier is moved back."""
         p = self.table_path(exp, table)
-        if not p.is_file():
-            return None
-        meta = read_table_meta(p)
+        meta = read_table_meta(p) if p.is_file() else None
         if not meta or meta.get("key") != key:
-            return None
+            if p.is_file():
+                other = str((meta or {}).get("key") or "unknown")
+                os.replace(p, _mkparent(self.stale_table_path(exp, table, other)))
+            old = self.stale_table_path(exp, table, key)
+            if not old.is_file():
+                return None
+            os.replace(old, _mkparent(p))
+            meta = read_table_meta(p)
+            if not meta or meta.get("key") != key:
+                return None
         return read_table(p)
+
+    def stale_table_path(self, exp: str, table: str, key: str) -> Path:
+        return self.path("cache", "stale", "experiments", exp, table, f"{key}.parquet")
+
+    def stale_model_dir(self, model: str, key: str) -> Path:
+        return self.path("cache", "stale", "models", model, key)
+
+    def restore_model(self, model: str, key: str) -> bool:
+        """``models/<model>/`` fitted under ``key``: True when it is in place (moved
+        back from the stale store if need be); a fit of another key is set aside."""
+        d = self.model_dir(model)
+        meta = read_table_meta(d / "predictions.parquet") if d.is_dir() else None
+        if meta and meta.get("key") == key:
+            return True
+        if d.exists():
+            target = self.stale_model_dir(model, str((meta or {}).get("key") or "unknown"))
+            if target.exists():
+                shutil.rmtree(target)
+            os.replace(d, _mkparent(target))
+        old = self.stale_model_dir(model, key)
+        if not old.is_dir():
+            return False
+        os.replace(old, _mkparent(d))
+        return True
 
     def save_table(self, exp: str, table: str, df: pd.DataFrame, key: str,
                    meta: Mapping[str, Any]) -> Path:
@@ -322,9 +294,16 @@ class RunStore:
     def drop_chunks(self, key: str) -> None:
         d = self.chunk_dir(key)
         if d.is_dir():
-            for f in d.iterdir():
-                f.unlink()
-            d.rmdir()
+            shutil.rmtree(d)
+
+    def drop_all_chunks(self) -> list[str]:
+        """Remove every chunk folder (after a complete run none is still needed: the
+        chunks of its own stages were merged; any other belongs to an abandoned key)."""
+        root = self.path("cache", "chunks")
+        keys = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+        for k in keys:
+            shutil.rmtree(root / k)
+        return keys
 
     # models
     def model_dir(self, model: str) -> Path:
@@ -332,21 +311,31 @@ class RunStore:
 
 
 class HashCache:
-    """File hashes remembered by (path, size, mtime) in ``cache/hashes.json``."""
+    """Content hashes of input files (:func:`hash_file`), remembered in
+    ``cache/hashes.json`` by (size, mtime, inode, ctime) only to skip re-reading
+    unchanged files. The ctime changes on every write and cannot be set back, so a
+    file rewritten in place with its size and mtime restored is hashed again;
+    ``verify=True`` (``analyze --verify``) re-reads every file regardless."""
 
-    def __init__(self, store: RunStore) -> None:
+    VERSION = "blake2b-256/1"
+
+    def __init__(self, store: RunStore, verify: bool = False) -> None:
         self.file = store.path("cache", "hashes.json")
+        self.verify = verify
         try:
-            self.data: dict[str, Any] = json.loads(self.file.read_text())
+            data = json.loads(self.file.read_text())
         except (OSError, ValueError):
-            self.data = {}
+            data = {}
+        if not isinstance(data, dict) or data.get("_version") != self.VERSION:
+            data = {"_version": self.VERSION}
+        self.data: dict[str, Any] = data
         self.dirty = False
 
     def hash(self, path: Path) -> str:
         st = path.stat()
-        stamp = [st.st_size, st.st_mtime_ns]
+        stamp = [st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns]
         entry = self.data.get(str(path))
-        if entry and entry[0] == stamp:
+        if not self.verify and isinstance(entry, list) and entry[0] == stamp:
             return entry[1]
         h = hash_file(path)
         self.data[str(path)] = [stamp, h]
@@ -361,8 +350,8 @@ class HashCache:
 
 def hash_experiment(experiment: Any, hashes: HashCache,
                     yaml_file: Path | None = None) -> dict[str, str]:
-    """sha256 of every input file of an experiment: its YAML (``yaml_file``, default
-    ``experiment.yaml``), frames, tables."""
+    """Content hash (:func:`hash_file`) of every input file of an experiment: its YAML
+    (``yaml_file``, default ``experiment.yaml``), frames, tables."""
     base = experiment.directory
     out: dict[str, str] = {}
     files: list[Path] = []
@@ -370,13 +359,13 @@ def hash_experiment(experiment: Any, hashes: HashCache,
     if meta is not None and Path(meta).is_file():
         files.append(Path(meta))
     if experiment.frames is not None:
-        fp = experiment.resolve(experiment.frames.path)
+        fp = experiment.resolve(experiment.frames.path, "frames.path")
         if fp.is_dir():
             files.extend(sorted(q for q in fp.rglob("*") if q.is_file()))
         elif fp.is_file():
             files.append(fp)
-    for tin in experiment.tables.values():
-        tp = experiment.resolve(tin.path)
+    for tname, tin in experiment.tables.items():
+        tp = experiment.resolve(tin.path, f"tables.{tname}.path")
         if tp.is_file():
             files.append(tp)
         elif tp.is_dir():

@@ -39,7 +39,7 @@ class ProvenanceSection(ReportSection):
         inputs = man.get("inputs") or man.get("input_hashes") or {}
         return {"manifest": man, "config": {"stages": cfg.get("stages", {}),
                                             "models": cfg.get("models", [])},
-                "input_hashes": [{"file": f, "sha256": h} for f, h in _flat_hashes(inputs)]}
+                "input_hashes": [{"file": f, "blake2b": h} for f, h in _flat_hashes(inputs)]}
 
     def markdown(self, data: Mapping[str, Any]) -> str:
         man = data["manifest"]
@@ -80,7 +80,7 @@ class ProvenanceSection(ReportSection):
             rows = _per_experiment(man.get("inputs") or {}, data["input_hashes"])
             total = sum(r[1] for r in rows) or len(data["input_hashes"])
             parts += ["### Input files",
-                      f"{total} input files are hashed (sha256); the "
+                      f"{total} input files are hashed (BLAKE2b-256 of the bytes); the "
                       "hashes are in report.json (`sections.provenance.data.input_hashes`) "
                       "and in the run's manifest.json (`inputs`). Per experiment:",
                       md_table(["experiment", "files", "key of its inputs"], rows)]
