@@ -65,15 +65,15 @@ def test_until_kinematics_then_report_shows_no_older_step(tmp_path):
     exps = experiments(tmp_path / "data", 3)
     full = config(tmp_path, exps, ["toy-decay"])
     run = granlab.analyze(full, tmp_path / "run", until="slip", registry=full_registry())
-    assert run.slip() is not None and run.table("SI", "contacts") is not None
+    assert run.slip and run.table("SI", "contacts") is not None
     changed = config(tmp_path, exps, ["toy-decay"], bins=6, name="changed.yaml")
     run = granlab.analyze(changed, run.dir, until="kinematics", registry=full_registry())
-    assert run.models() == {} and run.slip() is None
+    assert run.models == {} and not run.slip  # the slip of the older config is gone
     assert run.table("SI", "stress_profile") is None and run.table("SI", "contacts") is None
     assert "fluctuations" not in run.results("SI")
     assert "toy-decay" not in _report_results(run.dir)
     order = json.loads((run.dir / "report" / "report.json").read_text())["order"]
-    assert order == ["kinematics", "fluctuations", "provenance"]  # no fits, no slip
+    assert order == ["summary", "kinematics", "fluctuations", "provenance"]  # no fits, slip
 
 
 def test_dropped_experiment_leaves_no_slip_result(tmp_path):
@@ -83,7 +83,7 @@ def test_dropped_experiment_leaves_no_slip_result(tmp_path):
     assert "2 experiment(s) with MAE" in run.slip()["reason"]
     run = granlab.analyze(config(tmp_path, exps[:1], [], name="one.yaml"), run.dir,
                           until="slip", registry=full_registry())
-    assert run.slip() is None
+    assert not run.slip
     assert run.experiments == ["SI"] and run.tables("SO") == []
 
 
