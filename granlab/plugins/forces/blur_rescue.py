@@ -98,7 +98,8 @@ def _failed_fraction(budget, resid, restart_res):
 def rescue_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, wbal, dark, fit_int,
                  max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi,
                  stride, frow, fcol, eoffsets, exs, eys, erow, ecol, ngrid, taps, n_iter,
-                 g2_match, noise_factor, blur_hi, budget, n_keep, max_fraction, min_res, out):
+                 g2_match, noise_factor, blur_hi, budget, n_keep, max_fraction, min_res, out,
+                 a0s, b0s):
     """Second pass over a solved batch (arguments as
     :func:`granlab.plugins.forces.solver._solve_batch`; ``out`` its result arrays, updated
     in place; ``budget`` (n,) the design size of each disk, 0 for none): with the blur
@@ -123,7 +124,7 @@ def rescue_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, wbal, dark,
         if resid[i] < max(thr, min_res):
             continue
         b = beta[i, :k].copy()
-        a0, b0 = intensity_guess(d)
+        a0, b0 = intensity_guess(d) if a0s[i] <= 0.0 else (a0s[i], b0s[i])
         base, totals, _, _ = scale_scan(px, py, d, bz, radius[i], b, ft0[i, :k].copy(),
                                         np.zeros(k), dark, a0, b0, scan_n, scan_lo, scan_hi,
                                         stride, g2_match, blur_hi)

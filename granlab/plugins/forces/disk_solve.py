@@ -206,15 +206,19 @@ def restart_guess(s, k, beta, base, totals, order, best_ft, best_al):
 @nb.njit(cache=True)
 def solve_disk(xs, ys, data, bz, radius, beta, ft0, alpha0, wb, dark, fit_int, max_iter,
                amax, tol, restart_res, n_restarts, scan_n, scan_lo, scan_hi, stride, warm,
-               n_multi, multi_keep, multi_iter, g2_match, noise_factor, blur_hi):
+               n_multi, multi_keep, multi_iter, g2_match, noise_factor, blur_hi, a0_in,
+               b0_in):
     """Fit one disk: (warm start,) first start, deterministic restarts, then the cheap
     multi-start design (:func:`granlab.plugins.forces.multistart.cheap_starts`), until
     the relative residual is below ``restart_res`` (or the lower noise-aware threshold of
     :func:`restart_threshold`, ``noise_factor`` > 0). Returns (ft, alpha, scale, offset,
-    relative residual, LM converged, iterations, polished starts)."""
+    relative residual, LM converged, iterations, polished starts). ``a0_in``, ``b0_in``:
+    the intensity scale and offset of the disk (from the frame); ``a0_in`` <= 0 takes
+    them from the disk's own pixels (:func:`intensity_guess`, right only for a disk that
+    shows a full fringe)."""
     k = beta.size
     nyquist = 0.5
-    a0, b0 = intensity_guess(data)
+    a0, b0 = intensity_guess(data) if a0_in <= 0.0 else (a0_in, b0_in)
     plain_res = restart_res  # the plain threshold: past it, restarts are capped
     restart_res = restart_threshold(data, bz, restart_res, noise_factor)
     fin = (xs, ys, data, bz, radius, beta, wb, dark, fit_int, max_iter, amax, tol, a0, b0,

@@ -1,4 +1,5 @@
-"""One frame end to end: crops, contacts, G^2 guesses, batched solve, reconciliation."""
+"""One frame end to end: contacts, crops, G^2 guesses, the passes of :mod:`.passes`,
+per-contact uncertainties and the third-law reconciliation."""
 
 from __future__ import annotations
 
@@ -10,10 +11,10 @@ from granlab.core.kernels.photoelastic import disk_pixel_grid
 
 from .contacts import ContactList, detect_contacts
 from .gsq import g2_initial_guess
-from .neighbours import neighbour_pass as _neighbour_pass
+from .passes import PASSES, FrameSettings, FrameState, determined, frame_settings
 from .previous import previous_guess
 from .reconcile import reconcile, third_law_mismatch
-from .solver import SolverSettings, pack_batch, solve_batch
+from .solver import SolverSettings
 
 
 def crop_disk(image: np.ndarray, x_px: float, y_px: float, radius_px: float):
@@ -55,112 +56,136 @@ def background_noise(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
     return 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0)
 
 
-def _disk_std(crops: list, radius_px: np.ndarray, fracs: np.ndarray,
-              rim_frac: float) -> np.ndarray:
-    """Standard deviation of each crop inside the fitted region (NaN when too few pixels)."""
-    std = np.full(len(crops), np.nan)
-    for i, c in enumerate(crops):
-        _, _, inside = disk_pixel_grid(float(radius_px[i]) * (1.0 - rim_frac),
-                                       float(fracs[i, 0]), float(fracs[i, 1]))
-        h = (c.shape[0] - inside.shape[0]) // 2
-        c = c[h:h + inside.shape[0], h:h + inside.shape[1]] if h > 0 else c
-        m = inside & np.isfinite(c)
-        if m.sum() >= 8:
-            std[i] = float(np.std(c[m]))
-    return std
-
-
-def solve_frame(
-    fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
-    geometry: dict, force_unit_n: float, settings: SolverSettings | None = None,
-    tol_frac: float = 0.4, spot_frac: float = 0.25, g2_threshold: float = 0.0,
-    rim_frac: float = 0.1, max_residual: float = 0.55, g2_per_load: float | None = None,
-    reconcile_balance: float = 1.0, contacts: ContactList | None = None,
-    previous: pd.DataFrame | None = None, ids: np.ndarray | None = None,
-    neighbour_pass: bool = True, neighbour_rounds: int = 2,
-    neighbour_restarts: int | None = 0, unloaded_noise_factor: float = 3.0,
-) -> dict:
-    """Solve all disks of one frame.
-
-    ``force_unit_n`` = f_sigma * pixel_size (N per reduced force unit; a float or an (n,)
-    array, one per disk, e.g. per-size calibration), ``g2_per_load`` likewise. Returns a
-    dict of per-side arrays: ``disk``, ``other``, ``beta``, ``alpha``, ``f`` (reconciled, N),
-    ``alpha_side``, ``f_side`` (one-sided), ``residual``, ``converged`` (of the side's
-    disk), plus per-disk ``disk_residual``, ``disk_converged``, ``scale``, ``offset``
-    and ``third_law_mismatch`` (per pair, before reconciliation).
-
-    ``previous`` (a ``contacts`` table of the previous frame) with ``ids`` (the particle
-    ids of the disks, row order): disks whose contacts all appear in it start from
-    their previous solution (:func:`granlab.plugins.forces.previous.previous_guess`).
-
-    ``neighbour_pass``: re-solve the disks that failed (residual > ``max_residual``) from
-    their converged neighbours' sides of the shared contacts (third law), at most
-    ``neighbour_rounds`` rounds with ``neighbour_restarts`` restarts (None: those of
-    ``settings``); see :mod:`granlab.plugins.forces.neighbours`. The counts of that pass
-    are in ``neighbour_pass`` of the result.
-
-    A disk whose fringe-channel standard deviation is at most ``unloaded_noise_factor``
-    times the background pixel noise (:func:`background_noise`) shows no measurable stress:
-    it counts as converged (``disk_unloaded``), since its relative residual is ~1 by
-    construction. 0 switches this off.
-    """
-    settings = settings or SolverSettings()
-    n = len(x_px)
-    unit = np.broadcast_to(np.asarray(force_unit_n, float), (n,))
-    cl = contacts if contacts is not None else detect_contacts(
-        x_px, y_px, radius_px, fringe, geometry, tol_frac, spot_frac, g2_threshold)
+def prepare_disks(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
+                  radius_px: np.ndarray, cl: ContactList) -> tuple[list, np.ndarray, list]:
+    """The one place where the disks' crops, sub-pixel offsets (n, 2) and contact rim
+    angles are prepared for the fit (:func:`crop_disk` layout)."""
     crops, fracs, betas = [], [], []
-    for i in range(n):
+    for i in range(len(x_px)):
         c, fr = crop_disk(fringe, float(x_px[i]), float(y_px[i]), float(radius_px[i]))
         crops.append(c)
         fracs.append(fr)
         betas.append(cl.beta[cl.of(i)])
-    fracs = np.asarray(fracs, float).reshape(n, 2)
-    guesses, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], radius_px, fracs,
-                                     betas, "dark" if settings.dark else "bright", rim_frac,
-                                     g2_per_load)
-    g2_guess = guesses
-    alphas, warm = None, None
+    return crops, np.asarray(fracs, float).reshape(len(x_px), 2), betas
+
+
+
+
+def solve_frame(
+    fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, radius_px: np.ndarray,
+    geometry: dict, force_unit_n, settings: FrameSettings | SolverSettings | None = None,
+    *, contacts: ContactList | None = None, previous: pd.DataFrame | None = None,
+    ids: np.ndarray | None = None, **options,
+) -> dict:
+    """Solve all disks of one frame.
+
+    ``fringe`` (H, W): the fringe channel, intensity scaled so that the image's saturation
+    is ``settings.intensity.saturation`` (1 for [0, 1] images). ``force_unit_n`` =
+    f_sigma * pixel_size (N per reduced force unit; a float or an (n,) array, one per
+    disk). ``settings``: a :class:`FrameSettings` (or a bare :class:`SolverSettings`);
+    keyword ``options`` override its fields (``tol_frac``, ``max_residual``, ...,
+    ``unloaded_noise_factor``). ``contacts``: the contact list (default: detected);
+    ``previous`` (a ``contacts`` table of the previous frame) with ``ids`` (the disks'
+    particle ids): disks whose contacts all appear in it start from their previous
+    solution (:func:`granlab.plugins.forces.previous.previous_guess`).
+
+    Returns a dict of per-side arrays: ``disk``, ``other``, ``beta``, ``alpha``, ``f``
+    (reconciled, N), ``f_n_sem``, ``f_t_sem`` (N), ``method`` (``fringe``, ``g2`` or
+    ``unloaded``), ``alpha_side``, ``f_side`` (one-sided), ``residual``, ``converged`` (of
+    the side's disk), ``spot_g2``; per disk ``disk_residual``, ``disk_converged``,
+    ``disk_unloaded``, ``disk_method``, ``scale``, ``offset``; per pair
+    ``third_law_mismatch`` (before reconciliation); and ``intensity`` (the frame's scale
+    and offset), ``fringe_noise``, ``passes`` (counts per pass), ``summary``
+    (:func:`force_summary`).
+    """
+    s = frame_settings(settings, **options)
+    n = len(x_px)
+    radius_px = np.asarray(radius_px, float)
+    unit = np.broadcast_to(np.asarray(force_unit_n, float), (n,))
+    cl = contacts if contacts is not None else detect_contacts(
+        x_px, y_px, radius_px, fringe, geometry, s.tol_frac, s.spot_frac, s.g2_threshold)
+    crops, fracs, betas = prepare_disks(fringe, x_px, y_px, radius_px, cl)
+    g2_guess, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], radius_px, fracs,
+                                      betas, "dark" if s.solver.dark else "bright",
+                                      s.rim_frac, s.g2_per_load)
+    st = FrameState(fringe, radius_px, unit, cl, crops, fracs, betas, g2_guess,
+                    list(g2_guess))
     if previous is not None and ids is not None and len(previous):
         p_ft, p_al, warm = previous_guess(np.asarray(ids), cl, previous, unit)
-        alphas = [a if w else None for a, w in zip(p_al, warm)]
-        guesses = [p if w else g for p, g, w in zip(p_ft, guesses, warm)]
-    batch = pack_batch(crops, np.asarray(radius_px, float), fracs, betas, rim_frac, guesses,
-                       alphas, warm)
-    out = solve_batch(batch, settings)
-    stats = {"rounds": []}
-    if neighbour_pass and n > 1:
-        stats = _neighbour_pass(out, cl, crops, np.asarray(radius_px, float), fracs,
-                                rim_frac, g2_guess, unit, settings, max_residual,
-                                neighbour_rounds, neighbour_restarts)
-    m = cl.disk.size
-    alpha_side = np.zeros(m)
-    f_side = np.zeros(m)
-    for i in range(n):
+        st.alphas = [a if w else np.zeros(b.size) for a, w, b in zip(p_al, warm, betas)]
+        st.guesses = [p if w else g for p, g, w in zip(p_ft, g2_guess, warm)]
+        st.warm = np.asarray(warm, bool)
+    kmax = max([b.size for b in betas] + [1])
+    st.out = {"ft": np.zeros((n, kmax)), "alpha": np.zeros((n, kmax)),
+              "scale": np.zeros(n), "offset": np.zeros(n), "residual": np.full(n, np.nan)}
+    st.method = np.full(n, "none", dtype=object)
+    st.own = np.zeros(n, bool)
+    st.sem_n = np.full((n, kmax), np.nan)
+    st.sem_t = np.full((n, kmax), np.nan)
+    st.noise = background_noise(fringe, x_px, y_px, radius_px)
+    for step in PASSES:
+        step(st, s)
+    return _assemble(st, s)
+
+
+def _assemble(st: FrameState, s: FrameSettings) -> dict:
+    """Per-side result of a solved :class:`FrameState`, reconciled (third law)."""
+    cl, m = st.cl, st.cl.disk.size
+    alpha_side, f_side = np.zeros(m), np.zeros(m)
+    sem_n, sem_t = np.full(m, np.nan), np.full(m, np.nan)
+    for i in range(st.n):
         sides = cl.of(i)
-        alpha_side[sides] = out["alpha"][i, :sides.size]
-        f_side[sides] = out["ft"][i, :sides.size] * unit[i]
-    res = out["residual"]
-    conv = np.isfinite(res) & (res <= max_residual)
-    # a disk whose fringe channel is flat to within the pixel noise carries no measurable
-    # force: its relative residual is ~1 by construction (noise / noise), not a failure
-    noise = background_noise(fringe, x_px, y_px, radius_px) if unloaded_noise_factor > 0 \
-        else 0.0
-    std = _disk_std(crops, np.asarray(radius_px, float), fracs, rim_frac)
-    unloaded = (np.isfinite(std) & np.isfinite(res) & (noise > 0)
-                & (std <= unloaded_noise_factor * noise))
-    side_res = res[cl.disk] if m else np.zeros(0)
-    # reconciliation weights from the fits: an unloaded disk's fit of noise does not
-    # outweigh its loaded neighbour's side of a weak contact
-    w = np.where(conv[cl.disk], 1.0 / (np.nan_to_num(side_res, nan=1.0) + 0.02) ** 2, 1e-3) \
-        if m else np.zeros(0)
-    conv = conv | unloaded
+        k = sides.size
+        alpha_side[sides] = st.out["alpha"][i, :k]
+        f_side[sides] = st.out["ft"][i, :k] * st.unit[i]
+        sem_n[sides] = st.sem_n[i, :k] * st.unit[i]
+        sem_t[sides] = st.sem_t[i, :k] * st.unit[i]
+    ok = determined(st, s)
+    res = st.out["residual"]
+    conv = ok | st.unloaded
+    sem_n[st.unloaded[cl.disk]] = 0.0
+    sem_t[st.unloaded[cl.disk]] = 0.0
+    # reconciliation weights: determined sides by their standard error; an unloaded
+    # disk's sides (no fringe: no force) outweigh its neighbour's; the rest barely count
+    sem = np.maximum(np.nan_to_num(np.fmax(sem_n, sem_t), nan=np.inf), 1e-12)
+    w = np.where(ok[cl.disk], 1.0 / sem**2, 0.0)
+    top = float(w.max()) if m and w.max() > 0 else 1.0
+    w = np.where(ok[cl.disk], w, 1e-3 * top)
+    w = np.where(st.unloaded[cl.disk], 10.0 * top, w)
     mismatch = third_law_mismatch(cl.disk, cl.other, f_side, alpha_side, cl.beta)
     alpha_r, f_r = reconcile(cl.disk, cl.other, cl.beta, alpha_side, f_side, w,
-                             reconcile_balance)
-    return {"disk": cl.disk, "other": cl.other, "beta": cl.beta, "alpha": alpha_r, "f": f_r,
-            "alpha_side": alpha_side, "f_side": f_side, "residual": side_res,
-            "converged": conv[cl.disk] if m else np.zeros(0, bool), "disk_residual": res,
-            "disk_converged": conv, "scale": out["scale"], "offset": out["offset"],
-            "third_law_mismatch": mismatch, "spot_g2": cl.spot_g2, "neighbour_pass": stats,
-            "disk_unloaded": unloaded, "fringe_noise": noise}
+                             s.reconcile_balance)
+    zero = st.unloaded[cl.disk] | np.isin(cl.other, np.flatnonzero(st.unloaded))
+    f_r = np.where(zero, 0.0, f_r)
+    alpha_r = np.where(zero, 0.0, alpha_r)
+    method = st.method[cl.disk].astype(str) if m else np.zeros(0, str)
+    out = {"disk": cl.disk, "other": cl.other, "beta": cl.beta, "alpha": alpha_r, "f": f_r,
+           "f_n_sem": sem_n, "f_t_sem": sem_t, "method": method,
+           "alpha_side": alpha_side, "f_side": f_side,
+           "residual": res[cl.disk] if m else np.zeros(0),
+           "converged": conv[cl.disk] if m else np.zeros(0, bool), "disk_residual": res,
+           "disk_converged": conv, "disk_unloaded": st.unloaded,
+           "disk_method": st.method.astype(str), "scale": st.out["scale"],
+           "offset": st.out["offset"], "third_law_mismatch": mismatch, "spot_g2": cl.spot_g2,
+           "neighbour_pass": st.log.get("neighbour_pass", {"rounds": []}),
+           "fringe_noise": st.noise, "intensity": (st.scale, st.offset), "passes": st.log}
+    out["summary"] = force_summary(out, s.mu_p, s.solver.alpha_max)
+    return out
+
+
+def force_summary(res: dict, mu_p: float, alpha_max: float) -> dict:
+    """Fractions over the force-carrying contact sides (f > 0) of a :func:`solve_frame`
+    result: ``above_mu_p`` (|f_t| > mu_p f_n), ``at_alpha_bound`` (|alpha| within 1 % of
+    ``alpha_max``), ``median_ft_over_fn``; and ``converged`` (fraction of disks)."""
+    f, a = np.asarray(res["f"]), np.asarray(res["alpha"])
+    on = f > 0
+    fn, ft = f[on] * np.cos(a[on]), np.abs(f[on] * np.sin(a[on]))
+
+    def frac(v):
+        return float(np.mean(v)) if v.size else float("nan")
+
+    return {"sides_with_force": int(on.sum()), "above_mu_p": frac(ft > mu_p * fn),
+            "mu_p": float(mu_p), "at_alpha_bound": frac(np.abs(a[on]) >= 0.99 * alpha_max),
+            "median_ft_over_fn": float(np.median(ft / np.maximum(fn, 1e-300)))
+            if on.any() else float("nan"),
+            "converged": frac(np.asarray(res["disk_converged"]))}

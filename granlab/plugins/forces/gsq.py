@@ -97,3 +97,34 @@ def g2_initial_guess(
         means[i] = m
         spots_all.append(spots)
     return guesses, means, spots_all
+
+
+@lru_cache(maxsize=64)
+def spot_g2_curve(radius_px: int, field: str = "dark", rim_frac: float = 0.1,
+                  spot_frac: float = 0.3, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """(reduced force ft, spot G^2 at unit intensity scale) of one contact of a kernel-
+    rendered diametral pair on a disk of radius ``radius_px``: the forward-model
+    calibration of the contact-spot G^2 (:func:`disk_g2_stats`), monotone, cached per
+    integer radius. ``ft`` spans 1e-3 to 3 fringe orders at the centre."""
+    beta = np.array([0.0, np.pi])
+    d = 2.0 * radius_px
+    # centre fringe order N = 8 ft / (pi D)  (ft = f / (f_sigma * pixel))
+    fts = np.geomspace(1e-3, 3.0, n) * np.pi * d / 8.0
+    g2 = np.zeros(n)
+    for q, t in enumerate(fts):
+        img, _ = disk_model(float(radius_px), 1.0, beta, np.zeros(2), np.array([t, t]), 1.0,
+                            field)
+        g2[q] = disk_g2_stats(img, float(radius_px), (0.0, 0.0), beta, rim_frac,
+                              spot_frac)[1][0]
+    return fts, np.maximum.accumulate(g2)
+
+
+def spot_g2_forces(spots: np.ndarray, scale: float, radius_px: float, field: str = "dark",
+                   rim_frac: float = 0.1, spot_frac: float = 0.3) -> np.ndarray:
+    """Reduced contact forces (k,) from the measured spot G^2 of a disk's contacts and the
+    frame's intensity ``scale``, by inverting :func:`spot_g2_curve` (0 below its range)."""
+    fts, g2 = spot_g2_curve(int(round(radius_px)), field, round(rim_frac, 3),
+                            round(spot_frac, 3))
+    target = np.asarray(spots, float) / max(scale, 1e-9) ** 2
+    out = np.interp(target, g2, fts, left=0.0)
+    return np.where(target < g2[0], 0.0, out)

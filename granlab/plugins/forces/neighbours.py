@@ -112,14 +112,16 @@ def balanced_completion(beta: np.ndarray, known: np.ndarray, vec: np.ndarray,
 def neighbour_pass(out: dict, cl: ContactList, crops: list, radius_px: np.ndarray,
                    fracs: np.ndarray, rim_frac: float, g2_guess: list, unit: np.ndarray,
                    settings: SolverSettings, max_residual: float, rounds: int = 2,
-                   restarts: int | None = None) -> dict:
+                   restarts: int | None = None,
+                   intensity: np.ndarray | None = None) -> dict:
     """Re-solve the failed disks of a :func:`solve_batch` result from third-law guesses.
 
     ``out`` is updated in place (``ft``, ``alpha``, ``scale``, ``offset``, ``residual``
     of the disks whose new fit has a lower residual). ``g2_guess``: per-disk G^2 split
     (reduced forces); ``unit``: (n,) N per reduced force unit; ``restarts``: solver
-    restarts in this pass (None: ``settings.n_restarts``). Returns counts per round:
-    ``tried``, ``improved``, ``recovered`` (now at or below ``max_residual``).
+    restarts in this pass (None: ``settings.n_restarts``); ``intensity`` (n, 2): the
+    disks' intensity scale and offset (:attr:`~.solver.DiskBatch.intensity`). Returns
+    counts per round: ``tried``, ``improved``, ``recovered`` (now at or below ``max_residual``).
     """
     s = settings if restarts is None else replace(settings, n_restarts=int(restarts))
     ncon = np.array([cl.of(i).size for i in range(len(crops))], int)
@@ -147,7 +149,8 @@ def neighbour_pass(out: dict, cl: ContactList, crops: list, radius_px: np.ndarra
         idx = np.asarray(todo, int)
         batch = pack_batch([crops[i] for i in idx], radius_px[idx], fracs[idx],
                            [cl.beta[cl.of(i)] for i in idx], rim_frac, ft0, al0,
-                           np.ones(idx.size, bool))
+                           np.ones(idx.size, bool),
+                           None if intensity is None else intensity[idx])
         new = solve_batch(batch, s)
         r_old = np.where(np.isfinite(res[idx]), res[idx], np.inf)
         better = np.isfinite(new["residual"]) & (new["residual"] < r_old)

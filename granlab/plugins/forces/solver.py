@@ -64,6 +64,12 @@ class DiskBatch:
         the disk, px, cell axes, and their grid row/column): where the fringe is evaluated
         before the optics blur (``SolverSettings.blur_px > 0``).
     ngrid : (n,) int64, side of each disk's bounding-box grid.
+    intensity : (n, 2) float64 or None, intensity scale and offset of each disk's model
+        ``offset + scale * fringe`` (from the frame, see
+        :func:`granlab.plugins.forces.intensity.frame_intensity`); the fit keeps the scale
+        within x0.8-1.25 of it when ``SolverSettings.fit_intensity`` is on. None, or a
+        scale <= 0, estimates them from the disk's own pixels (98th - 2nd percentile),
+        which is right only for a disk that shows at least one full fringe.
     """
 
     offsets: np.ndarray
@@ -84,6 +90,7 @@ class DiskBatch:
     erow: np.ndarray | None = None
     ecol: np.ndarray | None = None
     ngrid: np.ndarray | None = None
+    intensity: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -148,7 +155,7 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
                  fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n, scan_lo,
                  scan_hi, stride, warm, frow, fcol, eoffsets, exs, eys, erow, ecol, ngrid,
                  taps, n_multi, multi_keep, multi_iter, g2_match, noise_factor, blur_hi,
-                 n_blur_multi, blur_multi_keep, blur_multi_frac, blur_multi_min):
+                 n_blur_multi, blur_multi_keep, blur_multi_frac, blur_multi_min, a0s, b0s):
     n = radius.size
     kmax = beta.shape[1]
     ft_out = np.zeros((n, kmax))
@@ -170,7 +177,7 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
                          alpha0[i, :k].copy(), wb,
                          dark, fit_int, max_iter, amax, tol, restart_res, n_restarts, scan_n,
                          scan_lo, scan_hi, stride, warm[i], multi[i], multi_keep, multi_iter,
-                         g2_match, noise_factor, blur_hi)
+                         g2_match, noise_factor, blur_hi, a0s[i], b0s[i])
         ft_out[i, :k] = res[0]
         al_out[i, :k] = res[1]
         scale[i] = res[2]
@@ -186,7 +193,7 @@ def _solve_batch(offsets, xs, ys, data, radius, ncontact, beta, ft0, alpha0, wba
                      scan_hi, stride, frow, fcol, eoffsets, exs, eys, erow, ecol, ngrid, taps,
                      multi_iter, g2_match, noise_factor, blur_hi,
                      _multistart_per_disk(offsets, data, ncontact, n_blur_multi),
-                     blur_multi_keep, blur_multi_frac, blur_multi_min, out)
+                     blur_multi_keep, blur_multi_frac, blur_multi_min, out, a0s, b0s)
     return out
 
 
@@ -204,6 +211,15 @@ def _blur_arrays(batch: DiskBatch, blur_px: float) -> tuple:
             batch.eoffsets.astype(np.int64), batch.exs.astype(np.float64),
             batch.eys.astype(np.float64), batch.erow.astype(np.int64),
             batch.ecol.astype(np.int64), batch.ngrid.astype(np.int64), taps)
+
+
+def _intensity_arrays(batch: DiskBatch) -> tuple[np.ndarray, np.ndarray]:
+    """Per-disk intensity scale and offset of ``batch`` (scale 0: from the disk's own
+    pixels)."""
+    if batch.intensity is None:
+        return np.zeros(batch.n), np.zeros(batch.n)
+    it = np.asarray(batch.intensity, np.float64).reshape(batch.n, 2)
+    return np.ascontiguousarray(it[:, 0]), np.ascontiguousarray(it[:, 1])
 
 
 def multistart_starts(settings: SolverSettings) -> int:
@@ -236,6 +252,7 @@ def solve_batch(batch: DiskBatch, settings: SolverSettings = SolverSettings()) -
         int(s.multistart_iter), bool(s.g2_match), float(s.restart_noise_factor),
         float(s.blur_scan_hi), int(s.blur_multistart), int(s.blur_multistart_keep),
         float(s.blur_multistart_max_fraction), float(s.blur_multistart_min_residual),
+        *_intensity_arrays(batch),
     )
     keys = ("ft", "alpha", "scale", "offset", "residual", "lm_converged", "iterations",
             "starts")
@@ -246,13 +263,14 @@ def pack_batch(
     crops: list[np.ndarray], radius_px: np.ndarray, frac_xy: np.ndarray,
     betas: list[np.ndarray], rim_frac: float = 0.1,
     ft0: list[np.ndarray] | None = None, alpha0: list[np.ndarray] | None = None,
-    warm: np.ndarray | None = None,
+    warm: np.ndarray | None = None, intensity: np.ndarray | None = None,
 ) -> DiskBatch:
     """Pack bounding-box crops (as :func:`disk_pixel_grid` lays them out, margin 1 px)
     into a :class:`DiskBatch`, keeping the pixels inside ``(1 - rim_frac) R``.
 
     ``frac_xy`` (n, 2): sub-pixel offset of each centre from its grid's middle pixel.
     ``warm`` (n,) bool: ``ft0``/``alpha0`` of these disks are previous solutions.
+    ``intensity`` (n, 2) or (2,): intensity scale and offset (:attr:`DiskBatch.intensity`).
     """
     from granlab.core.kernels.photoelastic import disk_pixel_grid
 
@@ -300,4 +318,6 @@ def pack_batch(
                      None if warm is None else np.asarray(warm, bool).reshape(n),
                      cat(frow, np.int64), cat(fcol, np.int64), np.asarray(eoffsets, np.int64),
                      cat(exs), cat(eys), cat(erow, np.int64), cat(ecol, np.int64),
-                     np.asarray(ngrid, np.int64))
+                     np.asarray(ngrid, np.int64),
+                     None if intensity is None else np.broadcast_to(
+                         np.asarray(intensity, float), (n, 2)).copy())
