@@ -78,7 +78,15 @@ CONTACTS = TableSchema(
         _c("x_c", "float", "m", "contact point x (cell frame)"),
         _c("y_c", "float", "m", "contact point y (cell frame)"),
         _c("residual", "float", "", "relative fit residual of disk i", finite=False),
-        _c("converged", "bool", "", "fit of disk i converged"),
+        _c("converged", "bool", "", "forces of disk i determined (photoelastic: every "
+           "contact's standard errors within the stated relative uncertainty)"),
+        _c("f_n_sem", "float", "N", "standard error of f_n (NaN: not estimated)",
+           finite=False, required=False),
+        _c("f_t_sem", "float", "N", "standard error of f_t (NaN: not estimated)",
+           finite=False, required=False),
+        _c("method", "str", "", "what produced the force: fringe (fit of the fringe "
+           "image), g2 (contact-spot G2), unloaded (no fringe: zero), g2_total (gsquared)",
+           required=False),
     ),
     "one row per disk side; a pair appears as (i, j) and (j, i)",
 )

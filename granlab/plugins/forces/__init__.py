@@ -23,6 +23,8 @@ from .calibrate import disk_constants
 from .contacts import annulus_walls, box_from_disks, detect_contacts
 from .frame import solve_frame
 from .gsq import g2_initial_guess
+from .intensity import IntensitySettings
+from .passes import FrameSettings
 from .solver import SolverSettings
 
 
@@ -150,6 +152,9 @@ def contacts_table(frame: int, disks: pd.DataFrame, res: dict, experiment) -> pd
         "residual": res["residual"], "converged": res["converged"],
         "f_side": res.get("f_side", f), "alpha_side": res.get("alpha_side", a),
     })
+    for key in ("f_n_sem", "f_t_sem"):
+        out[key] = res.get(key, np.full(d.size, np.nan))
+    out["method"] = res.get("method", np.full(d.size, "fringe", dtype=object))
     return validate_table(out, "contacts", stage="forces")
 
 
@@ -157,9 +162,10 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "7"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "8"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
+    # 8: the frame's intensity model, uncertainties, converged = determined, G2 weak loads
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -207,7 +213,27 @@ class PhotoelasticSolver(_ForceSolver):
         blur_px: float | None = option(None, "Gaussian blur of the optics modelled in the fit "
                                        "(standard deviation; None: optics.blur_px, else 0)",
                                        "px")
-        fit_intensity: bool = option(True, "fit a per-disk intensity scale and offset", "")
+        fit_intensity: bool = option(True, "a disk whose fit shows at least own_fringes "
+                                     "fringe orders gets its own intensity scale and "
+                                     "offset (off: every disk the frame's)", "")
+        intensity_scale: float | None = option(None, "fringe intensity scale of the frame "
+                                               "(a calibration; None: the saturation "
+                                               "level minus the black level, refined from "
+                                               "the disks with own intensity)", "")
+        intensity_offset: float | None = option(None, "black level of the fringe channel "
+                                                "(None: from the disks)", "")
+        saturation: float = option(1.0, "saturation level of the fringe channel (1 for "
+                                   "images scaled to [0, 1])", "")
+        own_fringes: float = option(1.0, "fringe orders a disk's fit must show for its own "
+                                    "intensity scale and offset", "")
+        uncertainty_rel: float = option(0.15, "a disk is converged when every contact's "
+                                        "f_n_sem and f_t_sem are at most this fraction of "
+                                        "its mean contact force", "")
+        weak_fringes: float = option(0.3, "a loaded disk that the fringe fit does not "
+                                     "determine and that shows fewer fringe orders takes "
+                                     "its forces from the contact-spot G2 (method g2)", "")
+        mu_p: float = option(0.5, "interparticle friction coefficient: the fraction of "
+                             "contacts with |f_t| > mu_p f_n is reported", "")
         reconcile_balance: float = option(1.0, "weight of disk balance in the third-law "
                                           "reconciliation", "")
         fringe_constant_n_per_m: float | None = option(None, "override f_sigma", "N/m")
@@ -224,8 +250,12 @@ class PhotoelasticSolver(_ForceSolver):
         neighbour_restarts: int = option(0, "solver restarts of a disk in the neighbour "
                                          "pass (its LM starts from the third-law guess)", "")
         unloaded_noise_factor: float = option(
-            3.0, "a disk whose fringe-channel std is at most this many times the background "
-            "pixel noise carries no measurable force and counts as converged (0: off)", "")
+            3.0, "a disk whose fringe signal (99th percentile above the black level) is at "
+            "most this many times the background pixel noise, or below unloaded_floor, "
+            "shows no fringe: zero force, converged (0: off)", "")
+        unloaded_floor: float = option(2.0 / 255.0, "fringe signal below which a disk is "
+                                       "unloaded even on a noise-free image (about two "
+                                       "grey levels of an 8-bit image)", "")
         wall_outline: bool = option(True, "contacts with an annulus wall from its real "
                                     "outline (catalogue walls named by the experiment: "
                                     "innies, outies, leaves; rotation estimated per frame); "
@@ -259,6 +289,19 @@ class PhotoelasticSolver(_ForceSolver):
                               blur_multistart_max_fraction=o.blur_multistart_max_fraction,
                               blur_multistart_min_residual=o.blur_multistart_min_residual)
 
+    def frame_settings(self, experiment, g2_per_load=None) -> FrameSettings:
+        """The :class:`~.passes.FrameSettings` of these options."""
+        o = self.options
+        inten = IntensitySettings(scale=o.intensity_scale, offset=o.intensity_offset,
+                                  saturation=o.saturation, own_fringes=o.own_fringes,
+                                  unloaded_floor=o.unloaded_floor,
+                                  unloaded_noise_factor=o.unloaded_noise_factor)
+        return FrameSettings(self.settings(experiment), inten, o.contact_tolerance,
+                             o.spot_fraction, o.g2_threshold, o.rim_fraction, o.max_residual,
+                             g2_per_load, o.reconcile_balance, o.neighbour_pass,
+                             o.neighbour_rounds, o.neighbour_restarts, o.uncertainty_rel,
+                             o.weak_fringes, o.mu_p)
+
     def blur_px(self, experiment) -> float:
         """The optics blur (px) modelled in the fit: the option, else ``optics.blur_px``."""
         if self.options.blur_px is not None:
@@ -278,14 +321,9 @@ class PhotoelasticSolver(_ForceSolver):
         geo = _geometry(exp, disks, o.wall_outline, o.wall_tolerance)
         res = solve_frame(fringe, disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
                           disks["radius_px"].to_numpy(), geo, unit,
-                          self.settings(exp), o.contact_tolerance, o.spot_fraction,
-                          o.g2_threshold, o.rim_fraction, o.max_residual,
-                          g2_per_load, o.reconcile_balance,
+                          self.frame_settings(exp, g2_per_load),
                           previous=frame.tables.get("contacts_previous"),
-                          ids=disks["particle"].to_numpy(), neighbour_pass=o.neighbour_pass,
-                          neighbour_rounds=o.neighbour_rounds,
-                          neighbour_restarts=o.neighbour_restarts,
-                          unloaded_noise_factor=o.unloaded_noise_factor)
+                          ids=disks["particle"].to_numpy())
         table = contacts_table(frame.frame, disks, res, exp)
         if ctx.run_dir is not None and frame.frame == o.figure_frame:
             from .figure import draw_force_network
@@ -343,7 +381,8 @@ class GSquaredSolver(_ForceSolver):
                              np.ones_like(f_side), 0.0)
         res = {"disk": cl.disk, "other": cl.other, "beta": cl.beta, "alpha": np.zeros_like(f_r),
                "f": f_r, "f_side": f_side, "alpha_side": np.zeros_like(f_r),
-               "residual": np.full(f_r.size, np.nan), "converged": np.ones(f_r.size, bool)}
+               "residual": np.full(f_r.size, np.nan), "converged": np.ones(f_r.size, bool),
+               "method": np.full(f_r.size, "g2_total", dtype=object)}
         return contacts_table(frame.frame, disks, res, exp)
 
 

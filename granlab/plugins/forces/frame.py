@@ -33,6 +33,26 @@ def crop_disk(image: np.ndarray, x_px: float, y_px: float, radius_px: float):
     return out, (fx, fy)
 
 
+def _background_mask(fringe: np.ndarray, x_px, y_px, radius_px, margin_px: float) -> np.ndarray:
+    near = np.zeros(fringe.shape, np.uint8)
+    for x, y, r in zip(x_px, y_px, radius_px):
+        cv2.circle(near, (int(round(x)), int(round(y))), int(np.ceil(r + margin_px)), 1, -1)
+    return (near == 0) & np.isfinite(fringe)
+
+
+def background_spread(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
+                      radius_px: np.ndarray, margin_px: float = 3.0,
+                      min_pixels: int = 200) -> float:
+    """99th minus 50th percentile of the background pixels (farther than ``margin_px``
+    from every disk): the bright tail that noise alone gives, clipping included, in the
+    image's intensity units; 0 when fewer than ``min_pixels`` background pixels exist."""
+    bg = fringe[_background_mask(fringe, x_px, y_px, radius_px, margin_px)]
+    if bg.size < min_pixels:
+        return 0.0
+    p50, p99 = np.percentile(bg, [50, 99])
+    return float(p99 - p50)
+
+
 def background_noise(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
                      radius_px: np.ndarray, margin_px: float = 3.0,
                      min_pairs: int = 200) -> float:
@@ -45,10 +65,7 @@ def background_noise(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
     ``fringe`` (H, W); ``x_px``, ``y_px``, ``radius_px`` (n,). Returns the noise in the
     image's intensity units.
     """
-    near = np.zeros(fringe.shape, np.uint8)
-    for x, y, r in zip(x_px, y_px, radius_px):
-        cv2.circle(near, (int(round(x)), int(round(y))), int(np.ceil(r + margin_px)), 1, -1)
-    bg = (near == 0) & np.isfinite(fringe)
+    bg = _background_mask(fringe, x_px, y_px, radius_px, margin_px)
     pair = bg[:, 1:] & bg[:, :-1]
     if pair.sum() < min_pairs:
         return 0.0
@@ -123,6 +140,7 @@ def solve_frame(
     st.sem_n = np.full((n, kmax), np.nan)
     st.sem_t = np.full((n, kmax), np.nan)
     st.noise = background_noise(fringe, x_px, y_px, radius_px)
+    st.spread = background_spread(fringe, x_px, y_px, radius_px)
     for step in PASSES:
         step(st, s)
     return _assemble(st, s)

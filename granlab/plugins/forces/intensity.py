@@ -72,21 +72,25 @@ def frame_offset(pixels: list[np.ndarray], dark: bool = True) -> float:
 
 
 def disk_signal(pixels: list[np.ndarray], offset: float, dark: bool = True) -> np.ndarray:
-    """(n,) fringe signal of each disk: its 99th-percentile intensity above ``offset``
-    (dark field; bright field: its median below the unloaded level is not used, the
-    98th - 2nd percentile spread). NaN for a disk with fewer than 8 pixels."""
+    """(n,) fringe signal of each disk: its 99th-percentile intensity above the larger of
+    ``offset`` and its median (dark field; bright field: the 98th - 2nd percentile
+    spread). NaN for a disk with fewer than 8 pixels."""
     out = np.full(len(pixels), np.nan)
     for i, p in enumerate(pixels):
         if p.size >= 8:
-            out[i] = (np.percentile(p, 99) - offset) if dark else \
+            p50, p99 = np.percentile(p, [50, 99])
+            out[i] = (p99 - max(offset, p50)) if dark else \
                 (np.percentile(p, 98) - np.percentile(p, 2))
     return out
 
 
-def unloaded_disks(signal: np.ndarray, noise: float, s: IntensitySettings) -> np.ndarray:
-    """(n,) bool: disks whose fringe signal is below ``max(unloaded_floor,
-    unloaded_noise_factor * noise)``: they show no fringe and carry no measurable force."""
-    thr = max(s.unloaded_floor, s.unloaded_noise_factor * float(noise))
+def unloaded_disks(signal: np.ndarray, noise: float, spread: float,
+                   s: IntensitySettings) -> np.ndarray:
+    """(n,) bool: disks whose fringe signal (:func:`disk_signal`) is at most
+    ``max(unloaded_floor, unloaded_noise_factor * noise, 1.5 * spread)``, with ``noise``
+    the background's pixel noise and ``spread`` its 99th - 50th percentile (what noise
+    alone gives, clipping included): they show no fringe and carry no measurable force."""
+    thr = max(s.unloaded_floor, s.unloaded_noise_factor * float(noise), 1.5 * float(spread))
     return np.isfinite(signal) & (signal <= thr)
 
 

@@ -89,6 +89,7 @@ class FrameState:
     alphas: list | None = None
     warm: np.ndarray | None = None
     noise: float = 0.0
+    spread: float = 0.0
     scale: float = 1.0
     offset: float = 0.0
     signal: np.ndarray | None = None
@@ -135,8 +136,9 @@ def _store(st: FrameState, idx: np.ndarray, new: dict, only_better: bool = False
         r_new, r_old = new["residual"][row], st.out["residual"][i]
         if only_better and np.isfinite(r_old) and not (r_new < r_old):
             continue
+        k = st.betas[i].size
         for key in ("ft", "alpha"):
-            st.out[key][i] = new[key][row]
+            st.out[key][i, :k] = new[key][row, :k]
         for key in ("scale", "offset", "residual"):
             st.out[key][i] = new[key][row]
 
@@ -176,7 +178,7 @@ def pass_unloaded(st: FrameState, s: FrameSettings) -> None:
         max(s.intensity.saturation - st.offset, 1e-6)
     st.signal = disk_signal(pix, st.offset, dark)
     if s.intensity.unloaded_noise_factor > 0:
-        st.unloaded = unloaded_disks(st.signal, st.noise, s.intensity) if dark else \
+        st.unloaded = unloaded_disks(st.signal, st.noise, st.spread, s.intensity) if dark else \
             np.zeros(st.n, bool)
     else:
         st.unloaded = np.zeros(st.n, bool)
