@@ -40,17 +40,23 @@ def _background_mask(fringe: np.ndarray, x_px, y_px, radius_px, margin_px: float
     return (near == 0) & np.isfinite(fringe)
 
 
-def background_spread(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
-                      radius_px: np.ndarray, margin_px: float = 3.0,
-                      min_pixels: int = 200) -> float:
-    """99th minus 50th percentile of the background pixels (farther than ``margin_px``
-    from every disk): the bright tail that noise alone gives, clipping included, in the
-    image's intensity units; 0 when fewer than ``min_pixels`` background pixels exist."""
-    bg = fringe[_background_mask(fringe, x_px, y_px, radius_px, margin_px)]
-    if bg.size < min_pixels:
-        return 0.0
-    p50, p99 = np.percentile(bg, [50, 99])
-    return float(p99 - p50)
+def background_tiles(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
+                     radius_px: np.ndarray, margin_px: float = 3.0,
+                     max_tiles: int = 400) -> list[np.ndarray]:
+    """Background pixel values of square tiles (side the median disk diameter) at least
+    half of whose pixels lie farther than ``margin_px`` from every disk: samples of what
+    noise alone gives a disk-sized region, clipping included (at most ``max_tiles``,
+    evenly spread)."""
+    bg = _background_mask(fringe, x_px, y_px, radius_px, margin_px)
+    side = max(int(2 * np.median(radius_px)) if len(radius_px) else 16, 8)
+    h, w = fringe.shape
+    tiles = []
+    for r0 in range(0, h - side + 1, side):
+        for c0 in range(0, w - side + 1, side):
+            m = bg[r0:r0 + side, c0:c0 + side]
+            if m.mean() >= 0.5:
+                tiles.append(fringe[r0:r0 + side, c0:c0 + side][m])
+    return tiles[::max(1, len(tiles) // max_tiles)]
 
 
 def background_noise(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
@@ -140,7 +146,7 @@ def solve_frame(
     st.sem_n = np.full((n, kmax), np.nan)
     st.sem_t = np.full((n, kmax), np.nan)
     st.noise = background_noise(fringe, x_px, y_px, radius_px)
-    st.spread = background_spread(fringe, x_px, y_px, radius_px)
+    st.background = background_tiles(fringe, x_px, y_px, radius_px)
     for step in PASSES:
         step(st, s)
     return _assemble(st, s)
@@ -166,7 +172,7 @@ def _assemble(st: FrameState, s: FrameSettings) -> dict:
     # reconciliation weights: determined sides by their standard error; an unloaded
     # disk's sides (no fringe: no force) outweigh its neighbour's; the rest barely count
     sem = np.maximum(np.nan_to_num(np.fmax(sem_n, sem_t), nan=np.inf), 1e-12)
-    w = np.where(ok[cl.disk], 1.0 / sem**2, 0.0)
+    w = np.where(ok[cl.disk], (1.0 / sem) ** 2, 0.0)
     top = float(w.max()) if m and w.max() > 0 else 1.0
     w = np.where(ok[cl.disk], w, 1e-3 * top)
     w = np.where(st.unloaded[cl.disk], 10.0 * top, w)

@@ -71,25 +71,43 @@ def frame_offset(pixels: list[np.ndarray], dark: bool = True) -> float:
     return float(np.percentile(np.concatenate(vals), 0.5))
 
 
+SIGNAL_PIXELS = 8
+"""A disk's fringe signal is the mean of its this many brightest pixels: a weak contact
+lights only a few pixels next to the rim."""
+
+
+def _top_mean(p: np.ndarray) -> float:
+    return float(np.partition(p, p.size - SIGNAL_PIXELS)[-SIGNAL_PIXELS:].mean())
+
+
 def disk_signal(pixels: list[np.ndarray], offset: float, dark: bool = True) -> np.ndarray:
-    """(n,) fringe signal of each disk: its 99th-percentile intensity above the larger of
-    ``offset`` and its median (dark field; bright field: the 98th - 2nd percentile
-    spread). NaN for a disk with fewer than 8 pixels."""
+    """(n,) fringe signal of each disk: the mean of its ``SIGNAL_PIXELS`` brightest
+    pixels above the larger of ``offset`` and its median (dark field; bright field: the
+    98th - 2nd percentile spread). NaN for a disk with fewer than 8 pixels."""
     out = np.full(len(pixels), np.nan)
     for i, p in enumerate(pixels):
-        if p.size >= 8:
-            p50, p99 = np.percentile(p, [50, 99])
-            out[i] = (p99 - max(offset, p50)) if dark else \
+        if p.size >= 2 * SIGNAL_PIXELS:
+            out[i] = (_top_mean(p) - max(offset, float(np.median(p)))) if dark else \
                 (np.percentile(p, 98) - np.percentile(p, 2))
     return out
+
+
+def background_signal(tiles: list | None) -> float:
+    """The signal (:func:`disk_signal`) that noise alone gives a disk-sized region: the
+    median over background tiles (:func:`~.frame.background_tiles`) of their top mean
+    above their median. 0 without tiles."""
+    vals = [_top_mean(t) - float(np.median(t)) for t in (tiles or [])
+            if t.size >= 2 * SIGNAL_PIXELS]
+    return float(np.median(vals)) if vals else 0.0
 
 
 def unloaded_disks(signal: np.ndarray, noise: float, spread: float,
                    s: IntensitySettings) -> np.ndarray:
     """(n,) bool: disks whose fringe signal (:func:`disk_signal`) is at most
     ``max(unloaded_floor, unloaded_noise_factor * noise, 1.5 * spread)``, with ``noise``
-    the background's pixel noise and ``spread`` its 99th - 50th percentile (what noise
-    alone gives, clipping included): they show no fringe and carry no measurable force."""
+    the background's pixel noise and ``spread`` the signal noise alone gives
+    (:func:`background_signal`, clipping included): they show no fringe and carry no
+    measurable force."""
     thr = max(s.unloaded_floor, s.unloaded_noise_factor * float(noise), 1.5 * float(spread))
     return np.isfinite(signal) & (signal <= thr)
 

@@ -26,6 +26,7 @@ from .contacts import ContactList
 from .gsq import disk_g2_stats, spot_g2_forces
 from .intensity import (
     IntensitySettings,
+    background_signal,
     disk_signal,
     frame_offset,
     max_fringe_order,
@@ -89,7 +90,7 @@ class FrameState:
     alphas: list | None = None
     warm: np.ndarray | None = None
     noise: float = 0.0
-    spread: float = 0.0
+    background: list | None = None
     scale: float = 1.0
     offset: float = 0.0
     signal: np.ndarray | None = None
@@ -177,8 +178,9 @@ def pass_unloaded(st: FrameState, s: FrameSettings) -> None:
     st.scale = s.intensity.scale if s.intensity.scale is not None else \
         max(s.intensity.saturation - st.offset, 1e-6)
     st.signal = disk_signal(pix, st.offset, dark)
+    spread = background_signal(st.background)
     if s.intensity.unloaded_noise_factor > 0:
-        st.unloaded = unloaded_disks(st.signal, st.noise, st.spread, s.intensity) if dark else \
+        st.unloaded = unloaded_disks(st.signal, st.noise, spread, s.intensity) if dark else \
             np.zeros(st.n, bool)
     else:
         st.unloaded = np.zeros(st.n, bool)
