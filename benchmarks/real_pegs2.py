@@ -78,12 +78,17 @@ def compare(n: int, disks: int | None = None) -> dict:
     forced[res["disk"][on]] = True
     forced[res["other"][on & (res["other"] >= 0)]] = True
     methods = {m: int((res["disk_method"] == m).sum()) for m in np.unique(res["disk_method"])}
+    fs = res["f_side"] * np.cos(res["alpha_side"])  # PeGS2's sides are not reconciled
+    fs_on = fs > 0
     pe_fn = adj[:, 4]
     return {
         "frame": n, "disks": int(len(x)), "cpu_s": cpu,
         "median_fn_mN": 1e3 * float(np.median(fn[on])) if on.any() else float("nan"),
         "pegs2_median_fn_mN": 1e3 * float(np.median(pe_fn[pe_fn > 0])),
         "total_fn_N": float(fn[on].sum()), "pegs2_total_fn_N": float(pe_fn.sum()),
+        "median_fn_side_mN": 1e3 * float(np.median(fs[fs_on])) if fs_on.any() else np.nan,
+        "total_fn_side_N": float(fs[fs_on].sum()), "sides_with_force_one_sided":
+        int(fs_on.sum()),
         "sides_with_force": int(on.sum()), "pegs2_sides": int((pe_fn > 0).sum()),
         "dark_disks": int(dark.sum()), "dark_disks_with_force": int((dark & forced).sum()),
         "converged": float(res["disk_converged"].mean()), "methods": methods,
@@ -104,8 +109,11 @@ def main() -> None:
         print(json.dumps(s, default=str))
         med = s["median_fn_mN"] / s["pegs2_median_fn_mN"]
         tot = s["total_fn_N"] / s["pegs2_total_fn_N"]
+        med1 = s["median_fn_side_mN"] / s["pegs2_median_fn_mN"]
+        tot1 = s["total_fn_side_N"] / s["pegs2_total_fn_N"]
         rows.append([n, s["disks"], round(s["median_fn_mN"], 4),
                      round(s["pegs2_median_fn_mN"], 4), round(med, 3), round(tot, 3),
+                     round(med1, 3), round(tot1, 3),
                      s["sides_with_force"], s["pegs2_sides"], s["dark_disks"],
                      s["dark_disks_with_force"], round(s["converged"], 3),
                      s["methods"].get("g2", 0), round(s["cpu_s"], 1)])
@@ -125,6 +133,7 @@ def main() -> None:
            "tables": [{"title": "granlab vs PeGS2, their centres, no walls",
                        "columns": ["frame", "disks", "median f_n (mN)",
                                    "PeGS2 median f_n (mN)", "median ratio", "total ratio",
+                                   "median ratio one-sided", "total ratio one-sided",
                                    "sides with force", "PeGS2 sides", "dark disks",
                                    "dark disks with force", "converged", "disks by G2",
                                    "CPU s"],
