@@ -198,22 +198,42 @@ def pass_fringe(st: FrameState, s: FrameSettings) -> None:
 
 
 def pass_own_intensity(st: FrameState, s: FrameSettings) -> None:
-    """Disks whose fit shows at least ``own_fringes`` orders get their own intensity
-    (re-solved, kept where better); the frame's scale is refined from them and the other
-    loaded disks re-solved (warm) if it moved by more than 3 %."""
+    """Disks that may show a full fringe order -- their fixed-intensity fit does, or their
+    fringe signal is at least a quarter of the frame's bright disks' (a wrong frame scale
+    hides fringes) -- are re-solved with their own intensity; kept where that fit shows at
+    least ``own_fringes`` orders and fits better. The frame's scale is then refined from
+    them and the other loaded disks re-solved (warm) if it moved by more than 3 %."""
     idx = _loaded(st)
     if not s.solver.fit_intensity or not s.solver.dark or idx.size == 0:
         return
-    strong = idx[_orders(st, idx, s) >= s.intensity.own_fringes]
-    st.own[strong] = True
-    if strong.size:
-        _store(st, strong, _solve_subset(st, strong, s, fit_intensity=True), only_better=True)
-    new = refined_scale(st.out["scale"], st.own, st.scale, s.intensity)
+    sig = st.signal[idx]
+    bright = sig >= 0.25 * np.nanpercentile(sig, 98)
+    cand = idx[(_orders(st, idx, s) >= s.intensity.own_fringes) | bright]
+    if cand.size:
+        st.own[cand] = True
+        new = _solve_subset(st, cand, s, fit_intensity=True)
+        old = {i: (st.out["ft"][i].copy(), st.out["alpha"][i].copy()) for i in cand}
+        keep = []
+        for row, i in enumerate(cand):
+            k = st.betas[i].size
+            xs, ys, _ = fit_pixels(st, i, s.rim_frac)
+            order = max_fringe_order(xs, ys, st.radius_px[i], st.betas[i],
+                                     new["ft"][row, :k], new["alpha"][row, :k])
+            r_old = st.out["residual"][i]
+            better = not np.isfinite(r_old) or new["residual"][row] < r_old
+            keep.append(order >= s.intensity.own_fringes and better)
+        keep = np.asarray(keep, bool)
+        _store(st, cand[keep], {key: v[keep] for key, v in new.items()})
+        st.own[cand[~keep]] = False
+        for i in cand[~keep]:
+            st.out["ft"][i], st.out["alpha"][i] = old[i]
+    strong = np.flatnonzero(st.own)
+    new_scale = refined_scale(st.out["scale"], st.own, st.scale, s.intensity)
     st.log["own_intensity"] = int(strong.size)
     weak = np.setdiff1d(idx, strong)
-    if abs(new / st.scale - 1.0) > 0.03 and weak.size:
-        ratio = np.sqrt(st.scale / new)  # weak fringes: intensity ~ scale * f^2
-        st.scale = new
+    if abs(new_scale / st.scale - 1.0) > 0.03 and weak.size:
+        ratio = np.sqrt(st.scale / new_scale)  # weak fringes: intensity ~ scale * f^2
+        st.scale = new_scale
         start = ([np.maximum(st.out["ft"][i, :st.betas[i].size] * ratio, 1e-3) for i in weak],
                  [st.out["alpha"][i, :st.betas[i].size] for i in weak])
         _store(st, weak, _solve_subset(st, weak, s, False, start))
@@ -276,6 +296,8 @@ def pass_g2(st: FrameState, s: FrameSettings) -> None:
     for i in weak:
         _, spots = disk_g2_stats(np.nan_to_num(st.crops[i]), float(st.radius_px[i]),
                                  tuple(st.fracs[i]), st.betas[i], s.rim_frac, s.spot_frac)
+        # Gaussian pixel noise adds 1.5 sigma^2 to the 4-direction G^2 stencil
+        spots = np.maximum(spots - 1.5 * st.noise**2, 0.0)
         ft = spot_g2_forces(spots, st.scale, st.radius_px[i], field, s.rim_frac,
                             s.spot_frac)
         k = ft.size
