@@ -48,8 +48,8 @@ def grid_frame(order, noise=0.0, seed=0, unloaded=()):
     return np.round(np.clip(img, 0, 1) * 255) / 255, x, y, np.full(9, R), f
 
 
-def _solve(img, x, y, r):
-    return solve_frame(img, x, y, r, box_from_disks(x, y, r), FS * S)
+def _solve(img, x, y, r, **kw):
+    return solve_frame(img, x, y, r, box_from_disks(x, y, r), FS * S, **kw)
 
 
 @pytest.mark.parametrize("order", [0.42, 0.084, 0.017])

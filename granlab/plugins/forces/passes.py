@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from granlab.core.kernels.photoelastic import disk_pixel_grid
+from granlab.core.kernels.photoelastic import disk_pixel_grid, flamant_geometry
 
 from .contacts import ContactList
 from .gsq import disk_g2_stats, spot_g2_forces
@@ -100,7 +100,7 @@ class FrameState:
     method: np.ndarray | None = None
     sem_n: np.ndarray | None = None
     sem_t: np.ndarray | None = None
-    order: np.ndarray | None = None
+    fit_ok: np.ndarray | None = None
     log: dict = field(default_factory=dict)
 
     @property
@@ -255,6 +255,7 @@ def pass_neighbours(st: FrameState, s: FrameSettings) -> None:
 def pass_uncertainty(st: FrameState, s: FrameSettings) -> None:
     """Per-contact standard errors from the Jacobian at each fitted disk's solution."""
     floor = max(st.noise, s.intensity.unloaded_floor / np.sqrt(12.0) / 2.0)
+    st.fit_ok = np.zeros(st.n, bool)
     for i in _loaded(st):
         k = st.betas[i].size
         xs, ys, d = fit_pixels(st, i, s.rim_frac)
@@ -267,28 +268,44 @@ def pass_uncertainty(st: FrameState, s: FrameSettings) -> None:
                               floor, s.solver.dark)
         st.sem_n[i, :k] = sn
         st.sem_t[i, :k] = stt
+        res = st.out["residual"][i]
+        model = st.out["offset"][i] + st.out["scale"][i] * _fringe(xs, ys, st, i, s)
+        rms = float(np.sqrt(np.mean((model - d) ** 2)))
+        st.fit_ok[i] = (np.isfinite(res) and res <= s.max_residual) or rms <= 2.0 * floor
+
+
+def _fringe(xs, ys, st: FrameState, i: int, s: FrameSettings) -> np.ndarray:
+    k = st.betas[i].size
+    ma, mb = flamant_geometry(xs, ys, float(st.radius_px[i]), st.betas[i],
+                              float(st.radius_px[i]) / 200.0)
+    ang = st.betas[i] + np.pi + st.out["alpha"][i, :k]
+    ft = st.out["ft"][i, :k]
+    pv = np.r_[ft * np.cos(ang), ft * np.sin(ang)]
+    ph = np.pi * np.hypot(ma @ pv, mb @ pv)
+    return np.sin(ph) ** 2 if s.solver.dark else np.cos(ph) ** 2
 
 
 def determined(st: FrameState, s: FrameSettings) -> np.ndarray:
     """(n,) bool: every contact's standard errors within ``uncertainty_rel`` of the disk's
-    mean contact force, and the fit's residual at most ``max_residual``."""
+    mean contact force, and the fit good (relative residual at most ``max_residual``, or
+    an RMS residual within twice the pixel noise: a weak disk's pixels are mostly noise)."""
     ok = np.zeros(st.n, bool)
     for i in _loaded(st):
         k = st.betas[i].size
         mean_f = float(np.mean(st.out["ft"][i, :k]))
         sem = np.maximum(st.sem_n[i, :k], st.sem_t[i, :k])
-        res = st.out["residual"][i]
         ok[i] = (mean_f > 0 and np.all(sem <= s.uncertainty_rel * mean_f)
-                 and np.isfinite(res) and res <= s.max_residual)
+                 and bool(st.fit_ok[i]))
     return ok
 
 
 def pass_g2(st: FrameState, s: FrameSettings) -> None:
-    """Loaded disks below ``weak_fringes`` whose fringe fit is not determined: normal
-    contact forces from their contact-spot G^2 (method ``g2``)."""
+    """Loaded disks below ``weak_fringes`` whose fringe fit failed (residual above
+    ``max_residual`` and above the pixel noise): normal contact forces from their
+    contact-spot G^2 (method ``g2``). A fit that is good but not determined keeps its
+    forces (on weak twin disks it is closer than the G^2 estimate)."""
     idx = _loaded(st)
-    ok = determined(st, s)
-    weak = idx[~ok[idx]]
+    weak = idx[~st.fit_ok[idx]]
     if weak.size == 0:
         return
     weak = weak[_orders(st, weak, s) < s.weak_fringes]
