@@ -94,3 +94,19 @@ def test_summary_reports_slip_and_bound():
     s = _solve(img, x, y, r)["summary"]
     assert s["above_mu_p"] == 0.0 and s["at_alpha_bound"] == 0.0
     assert s["median_ft_over_fn"] < 0.05 and s["converged"] == 1.0
+
+
+@pytest.mark.parametrize("order", [0.02, 0.05])
+def test_noisy_weak_loads_within_ten_percent(order):
+    img, x, y, r, f = grid_frame(order, noise=0.01, seed=1)
+    res = _solve(img, x, y, r)
+    ratio = res["f"] * np.cos(res["alpha"]) / f
+    assert abs(np.median(ratio) - 1.0) < 0.1
+    conv = res["converged"]
+    assert conv.mean() >= 0.9 and np.all(np.abs(ratio[conv] - 1.0) <= 0.25)
+
+
+def test_below_detection_is_unloaded_not_inflated():
+    img, x, y, r, f = grid_frame(0.005)  # no pixel two grey levels above black
+    res = _solve(img, x, y, r)
+    assert res["disk_unloaded"].all() and np.all(res["f"] == 0.0)
