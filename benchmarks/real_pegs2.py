@@ -9,7 +9,7 @@ normal force, the disks that show no fringe, and per-pass counts.
 
     python benchmarks/real_pegs2.py [--frames 6,7] [--disks N] [--json PATH]
 
-``--disks N``: only the N disks nearest the image centre column at mid-radius (quick
+``--disks N``: only the N disks nearest (2600, 5000) px, a loaded part of the band (quick
 look; the statistics of PeGS2 are then of the whole frame and not comparable).
 """
 
@@ -60,7 +60,7 @@ def subset(x, y, n: int | None):
     if not n:
         return np.ones(len(x), bool)
     sel = np.zeros(len(x), bool)
-    sel[np.argsort(np.hypot(x - 4500.0, y - 3150.0))[:n]] = True
+    sel[np.argsort(np.hypot(x - 2600.0, y - 5000.0))[:n]] = True
     return sel
 
 

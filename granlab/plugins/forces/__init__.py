@@ -229,9 +229,9 @@ class PhotoelasticSolver(_ForceSolver):
         uncertainty_rel: float = option(0.15, "a disk is converged when every contact's "
                                         "f_n_sem and f_t_sem are at most this fraction of "
                                         "its mean contact force", "")
-        weak_fringes: float = option(0.3, "a loaded disk that the fringe fit does not "
-                                     "determine and that shows fewer fringe orders takes "
-                                     "its forces from the contact-spot G2 (method g2)", "")
+        weak_fringes: float = option(0.3, "a loaded disk whose fringe fit failed and that "
+                                     "shows fewer fringe orders takes its forces from the "
+                                     "contact-spot G2 (method g2)", "")
         mu_p: float = option(0.5, "interparticle friction coefficient: the fraction of "
                              "contacts with |f_t| > mu_p f_n is reported", "")
         reconcile_balance: float = option(1.0, "weight of disk balance in the third-law "

@@ -10,8 +10,8 @@ One frame is solved by an ordered list of passes (:data:`PASSES`) over one
    own intensity; the frame's scale refined from them.
 4. :func:`pass_neighbours` -- failed disks re-solved from their neighbours' sides.
 5. :func:`pass_uncertainty` -- per-contact standard errors (:mod:`.uncertainty`).
-6. :func:`pass_g2` -- weak disks the fringe fit does not determine: forces from the G^2
-   of their contact spots.
+6. :func:`pass_g2` -- weak disks whose fringe fit failed: forces from the G^2 of their
+   contact spots.
 """
 
 from __future__ import annotations
@@ -51,9 +51,9 @@ class FrameSettings:
     reconciliation; ``neighbour_pass`` / ``neighbour_rounds`` / ``neighbour_restarts``:
     the re-solve of failed disks from their neighbours; ``uncertainty_rel``: a disk is
     converged when every contact's ``f_n_sem`` and ``f_t_sem`` are at most this fraction
-    of the disk's mean contact force; ``weak_fringes``: a loaded disk whose fringe fit is
-    not determined and whose fit shows fewer fringe orders than this gets its contact
-    forces from the contact-spot G^2 (:func:`~.gsq.spot_g2_forces`); ``mu_p``: the
+    of the disk's mean contact force; ``weak_fringes``: a loaded disk whose fringe fit
+    failed and whose fit shows fewer fringe orders than this gets its contact forces from
+    the contact-spot G^2 (:func:`~.gsq.spot_g2_forces`); ``mu_p``: the
     interparticle friction coefficient against which |f_t| / f_n is reported.
     """
 
