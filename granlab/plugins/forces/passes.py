@@ -91,6 +91,7 @@ class FrameState:
     warm: np.ndarray | None = None
     noise: float = 0.0
     background: list | None = None
+    bg_signal: float = 0.0
     scale: float = 1.0
     offset: float = 0.0
     signal: np.ndarray | None = None
@@ -178,7 +179,7 @@ def pass_unloaded(st: FrameState, s: FrameSettings) -> None:
     st.scale = s.intensity.scale if s.intensity.scale is not None else \
         max(s.intensity.saturation - st.offset, 1e-6)
     st.signal = disk_signal(pix, st.offset, dark)
-    spread = background_signal(st.background)
+    spread = st.bg_signal = background_signal(st.background)
     if s.intensity.unloaded_noise_factor > 0:
         st.unloaded = unloaded_disks(st.signal, st.noise, spread, s.intensity) if dark else \
             np.zeros(st.n, bool)
@@ -269,9 +270,14 @@ def pass_uncertainty(st: FrameState, s: FrameSettings) -> None:
         st.sem_n[i, :k] = sn
         st.sem_t[i, :k] = stt
         res = st.out["residual"][i]
-        model = st.out["offset"][i] + st.out["scale"][i] * _fringe(xs, ys, st, i, s)
-        rms = float(np.sqrt(np.mean((model - d) ** 2)))
-        st.fit_ok[i] = (np.isfinite(res) and res <= s.max_residual) or rms <= 2.0 * floor
+        fr = st.out["scale"][i] * _fringe(xs, ys, st, i, s)
+        rms = float(np.sqrt(np.mean((st.out["offset"][i] + fr - d) ** 2)))
+        # a weak disk's fit is good when it leaves only the noise and its fringes stand
+        # out of it (a fit of noise alone does not)
+        visible = fr.size >= 8 and \
+            np.sort(fr)[-8:].mean() >= max(3.0 * floor, 1.5 * st.bg_signal)
+        st.fit_ok[i] = (np.isfinite(res) and res <= s.max_residual) or \
+            (rms <= 2.0 * floor and visible)
 
 
 def _fringe(xs, ys, st: FrameState, i: int, s: FrameSettings) -> np.ndarray:
