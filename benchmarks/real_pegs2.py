@@ -119,8 +119,9 @@ def main() -> None:
                      s["methods"].get("g2", 0), round(s["cpu_s"], 1)])
         targets += [{"what": f"frame {n}: median f_n / PeGS2's", "target": "0.9-1.1",
                      "measured": f"{med:.3f}", "met": bool(abs(med - 1) <= 0.1)},
-                    {"what": f"frame {n}: total f_n / PeGS2's", "target": "0.9-1.1",
-                     "measured": f"{tot:.3f}", "met": bool(abs(tot - 1) <= 0.1)},
+                    *([] if a.disks else [
+                        {"what": f"frame {n}: total f_n / PeGS2's", "target": "0.9-1.1",
+                         "measured": f"{tot:.3f}", "met": bool(abs(tot - 1) <= 0.1)}]),
                     {"what": f"frame {n}: dark disks given a force", "target": "0",
                      "measured": str(s["dark_disks_with_force"]),
                      "met": s["dark_disks_with_force"] == 0}]
@@ -140,7 +141,10 @@ def main() -> None:
                        "rows": rows,
                        "notes": "force-carrying sides: f_n > 0 after reconciliation; "
                                 "PeGS2: its adjacency rows (one per side with force). "
-                                "Dark disk: no pixel above 2/255 inside 0.9 R."}],
+                                "Dark disk: no pixel above 2/255 inside 0.9 R." +
+                                (f" A window of {a.disks} disks against PeGS2's whole-frame "
+                                 "statistics: totals not comparable, medians only roughly."
+                                 if a.disks else "")}],
            "targets": targets}
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(out, indent=1, default=str))
