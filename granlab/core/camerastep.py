@@ -82,6 +82,7 @@ def run_camera(eng: Engine, st: ExpState) -> dict[str, Any]:
             atomic_write_json(eng.store.results_path(st.name), res)
         status = "done"
     if stored.get("lens") is not None:
+        eng.mark(f"experiments/{st.name}/results.json#camera", key)  # not stale (core.stale)
         apply_lens(st, LensModel.model_validate(stored["lens"]))
     return {"status": status, "plugin": cam.name, "key": key[:16],
             "edge_distortion": stored.get("edge_distortion")}

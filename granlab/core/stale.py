@@ -33,7 +33,8 @@ TABLE_STEP = {"particles": "detection", "trajectories": "tracking",
               "velocity_profile": "kinematics", "contacts": "forces",
               "stress_profile": "stress", "fluctuation_profile": "stress",
               "rheology_measured": "rheology"}
-RESULT_STEP = {"kinematics": "kinematics", "fluctuations": "stress"}
+RESULT_STEP = {"kinematics": "kinematics", "fluctuations": "stress", "stress_cell": "stress",
+               "camera": "detection"}
 
 
 def _move(src: Path, dst: Path) -> None:

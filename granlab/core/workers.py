@@ -71,15 +71,28 @@ def run_marked(task: ChunkTask, marker: str) -> ChunkResult:
         os.unlink(marker)
 
 
-def exit_status(procs: list[Any]) -> str:
+def exit_status(procs: list[Any], timeout_s: float = 30.0) -> str:
+    """Why a pool's worker died, from the exit codes of its processes: a signal other
+    than the SIGTERM the pool sends the survivors first, then a non-zero exit code.
+    Waits up to ``timeout_s`` for each process (a loaded machine reaps slowly)."""
+    codes = []
     for p in procs:
-        p.join(5)
-        code = p.exitcode
-        if code is not None and code < 0:
-            try:
-                return f"killed by {signal.Signals(-code).name}"
-            except ValueError:
-                return f"killed by signal {-code}"
-        if code:
+        p.join(timeout_s)
+        codes.append(p.exitcode)
+
+    def killed(code: int) -> str:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+
+    for code in codes:
+        if code is not None and code < 0 and -code != signal.SIGTERM:
+            return killed(code)
+    for code in codes:
+        if code is not None and code > 0:
             return f"exit code {code}"
+    for code in codes:
+        if code is not None and code < 0:
+            return killed(code)
     return "it ended abruptly"
