@@ -20,8 +20,8 @@ only the force step runs and every contact can be scored against ``truth/contact
     python benchmarks/bench_forces_parallel.py DEMO_DIR [--experiment SI] [--frames 12]
         [--step 4] [--workers 2] [--calibration calibration.json] [--json out.json]
 
-DEMO_DIR is a twin demo set, e.g. ``GRANLAB_DEMO_DIR=/tmp/demo granlab analyze --demo
---quick --out /tmp/run`` writes ``/tmp/demo/twin-demo-quick``.
+DEMO_DIR is a twin demo set, e.g. ``GRANLAB_DEMO_DIR=demo-data granlab analyze --demo
+--quick --out demo-quick`` writes ``demo-data/twin-demo-quick``.
 """
 
 from __future__ import annotations

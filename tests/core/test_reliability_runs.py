@@ -88,16 +88,22 @@ def test_dropped_experiment_leaves_no_slip_result(tmp_path):
 
 
 # -- case 6: a dead worker is named, finished chunks are kept -------------------------
-@pytest.mark.parametrize("how, says", [("exit", "exit code 3"), ("segv", "SIGSEGV")])
-def test_dead_worker_names_stage_plugin_experiment_frames(tmp_path, how, says):
+def _crashed_run(tmp_path, how: str) -> StageError:
+    """The error of a processes run whose plugin kills its worker on frame 7 (``how``:
+    ``exit`` or ``segv``). One worker: which chunks finished before the crash is then
+    determined (with two, the chunk beside the crashing one may or may not have
+    finished: a timing race)."""
     exp = write_experiment(tmp_path / "data", n_frames=12, n_disks=6)
     cfg = write_config(tmp_path, [exp], solver="pair-crash-test", crash_frame=7, crash=how)
     with pytest.raises(StageError) as err:
-        # one worker: which chunks finished before the crash is then determined (with two,
-        # the chunk beside the crashing one may or may not have finished: a timing race)
         granlab.analyze(cfg, tmp_path / "run", until="forces", executor="processes",
                         workers=1, registry=crash_registry())
-    e = err.value
+    return err.value
+
+
+@pytest.mark.parametrize("how", ["exit", "segv"])
+def test_dead_worker_names_stage_plugin_experiment_frames(tmp_path, how):
+    e = _crashed_run(tmp_path, how)
     assert (e.stage, e.plugin, e.experiment, e.frames) == ("forces", "pair-crash-test", "e1",
                                                           "6-8")
     chunks = {p.name for p in (tmp_path / "run" / "cache" / "chunks").glob("*/*")}
@@ -111,12 +117,7 @@ def test_dead_worker_names_stage_plugin_experiment_frames(tmp_path, how, says):
                    "they hold none yet and the error says 'it ended abruptly'")
 @pytest.mark.parametrize("how, says", [("exit", "exit code 3"), ("segv", "SIGSEGV")])
 def test_dead_worker_error_names_the_exit_code_or_signal(tmp_path, how, says):
-    exp = write_experiment(tmp_path / "data", n_frames=12, n_disks=6)
-    cfg = write_config(tmp_path, [exp], solver="pair-crash-test", crash_frame=7, crash=how)
-    with pytest.raises(StageError) as err:
-        granlab.analyze(cfg, tmp_path / "run", until="forces", executor="processes",
-                        workers=1, registry=crash_registry())
-    assert says in str(err.value)
+    assert says in str(_crashed_run(tmp_path, how))
 
 
 def test_killed_dask_worker_names_the_chunk(tmp_path):
