@@ -23,6 +23,7 @@ from granlab.core.engine.registry import Registry
 from granlab.core.engine.threads import one_blas_thread
 from granlab.core.errors import DataError, GranlabError, StageError
 from granlab.core.imaging.frames import check_frame, open_frames, prepare_image
+from granlab.core.imaging.pointmode import output_from_raw, points_lens, tables_to_raw
 from granlab.core.stages import FAMILIES, FrameData, PerFrameStage, StageContext
 
 
@@ -105,15 +106,20 @@ def open_source(task: ChunkTask) -> Any:
 
 def frame_data(task: ChunkTask, source: Any, i: int) -> FrameData:
     """Frame ``i`` of ``task`` as the stage sees it: the prepared image (``source`` not
-    None) and the frame's rows of the chunk's tables."""
-    image = None
+    None) and the frame's rows of the chunk's tables (in ``camera.apply: points`` the
+    raw frame, and the tables' pixel columns on it: :mod:`granlab.core.imaging.pointmode`)."""
+    image, lens = None, None
     if source is not None:  # decoded completely, same shape and dtype as the first frame
 
         raw = check_frame(source.read(i), source.reference(), i, source.label(i))
         image = prepare_image(raw, task.ctx.experiment)
+        lens = points_lens(task.ctx.experiment)
     tables = {name: df[df["frame"] == i].reset_index(drop=True)
               for name, df in task.tables.items()}
-    return FrameData(i, image, tables, source.label(i) if source is not None else f"frame {i}")
+    if lens is not None:
+        tables = tables_to_raw(tables, lens)
+    return FrameData(i, image, tables, source.label(i) if source is not None else f"frame {i}",
+                     lens)
 
 
 def first_frame(task: ChunkTask) -> FrameData:
@@ -148,7 +154,9 @@ def _run_chunk(task: ChunkTask) -> ChunkResult:
                 data = frame_data(task, source, i)
                 if wants and previous is not None:
                     data.tables[f"{wants}_previous"] = previous
-                part = stage.process_frame(data, ctx)
+                part = raw_part = stage.process_frame(data, ctx)
+                if data.lens is not None and isinstance(part, pd.DataFrame):
+                    part = output_from_raw(raw_part, data.tables, data.lens, ctx.experiment)
             except DataError as exc:
                 err = _frame_error(exc, i, label)
                 if not task.skip_bad_frames:
@@ -168,7 +176,7 @@ def _run_chunk(task: ChunkTask) -> ChunkResult:
                                  stage=task.step or stage.family, frame=i)
             parts.append(part)
             if wants:
-                previous = part
+                previous = raw_part  # a warm start in the stage's own (raw) pixels
     finally:
         if source is not None:
             source.close()

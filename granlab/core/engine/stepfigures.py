@@ -95,7 +95,7 @@ def _frame_image(eng: Engine, st: ExpState, frame: int) -> Any:
     try:
         if frame >= len(src):
             return None
-        return prepare_image(src.read(frame), st.experiment)
+        return prepare_image(src.read(frame), st.experiment, undistort=True)  # cell pixels
     finally:
         src.close()
 

@@ -32,6 +32,7 @@ from granlab.core.errors import ConfigError, DataError
 from granlab.core.experiment import Experiment
 from granlab.core.fluctuations import kernels as KF
 from granlab.core.imaging.geometry import cell_to_px, ring_edges
+from granlab.core.imaging.pointmode import raw_label_map
 from granlab.core.kinematics import blocks as KB
 from granlab.core.options import StageOptions, option, validate_options
 from granlab.core.schemas import validate_table
@@ -97,13 +98,15 @@ class FluctuationStage(PerFrameStage):
             self.input_tables = ("trajectories",)
         self._maps: dict[Any, tuple[np.ndarray, int, int]] = {}
 
-    def _ring_map(self, shape, experiment: Experiment):
+    def _ring_map(self, shape, experiment: Experiment, lens: Any = None):
         edges = _edges(experiment, self.options)
         key = (shape, experiment.centre_px(), experiment.optics.pixel_size_m, len(edges),
-               float(edges[0]), float(edges[-1]))
+               float(edges[0]), float(edges[-1]), lens.model_dump_json() if lens else None)
         if key not in self._maps:
-            self._maps[key] = KF.ring_map(shape, experiment.centre_px(),
-                                          experiment.optics.pixel_size_m, edges)
+            rings = KF.ring_map(shape, experiment.centre_px(), experiment.optics.pixel_size_m,
+                                edges)
+            # a raw frame (camera.apply: points): the rings as the lens images them
+            self._maps[key] = raw_label_map(*rings, shape, lens) if lens else rings
         return self._maps[key], edges
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
@@ -112,7 +115,7 @@ class FluctuationStage(PerFrameStage):
         if img is None or img.ndim != 3 or img.shape[2] < 3:
             raise DataError("the fluctuation stage needs an (H, W, 3) image",
                             frame=frame.frame, path=frame.source or None)
-        (rmap, row0, col0), edges = self._ring_map(img.shape[:2], exp)
+        (rmap, row0, col0), edges = self._ring_map(img.shape[:2], exp, frame.lens)
         fc, pc = _CH[exp.optics.fringe_channel], _CH[exp.optics.particle_channel]
         n_rings = len(edges) - 1
         if self.options.particle_mask == "disks":

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -69,6 +70,10 @@ class CameraBlock(BaseModel):
         "channel, px (the correction shifts it back)")
     fringe_scale: float = Field(1.0, gt=0, description="magnification of the fringe "
                                 "channel relative to the particle channel, about the centre")
+    apply: Literal["frames", "points"] = Field(
+        "frames", description="how the lens is undone: frames (every frame remapped before "
+        "the stages see it) or points (stages see the raw frame; disk positions, radii, "
+        "rim angles and forces are mapped between raw and undistorted pixels)")
 
     def files(self) -> list[str]:
         """The relative paths this block reads (hashed into the experiment's key)."""

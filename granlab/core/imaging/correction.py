@@ -116,11 +116,15 @@ def register_channel(channel: np.ndarray, shift_px: tuple[float, float],
                           borderMode=cv2.BORDER_REPLICATE)
 
 
-def correct_frame(img: np.ndarray, experiment: Any) -> np.ndarray:
+def correct_frame(img: np.ndarray, experiment: Any, undistort: bool | None = None
+                  ) -> np.ndarray:
     """Apply the experiment's ``camera`` block to one (H, W, 3) raw frame.
 
-    Returns the frame in its own dtype when only the lens is corrected (the remap runs
-    on the integer pixels, the fast path), else float32 in [0, 1].
+    ``undistort``: remap the frame through the lens; None follows ``camera.apply``
+    (``frames``: yes, ``points``: no, the stages then work on the raw frame,
+    :mod:`granlab.core.imaging.pointmode`). Returns the frame in its own dtype when only
+    the lens is corrected (the remap runs on the integer pixels, the fast path), else
+    float32 in [0, 1].
     """
     block: CameraBlock | None = getattr(experiment, "camera", None)
     if block is None:
@@ -134,7 +138,9 @@ def correct_frame(img: np.ndarray, experiment: Any) -> np.ndarray:
             out *= gain
         img = out
     lens = lens_of(block, experiment)
-    if lens is not None and not lens.is_identity:
+    if undistort is None:
+        undistort = block.apply == "frames"
+    if undistort and lens is not None and not lens.is_identity:
         check_size(lens, img)
         img = undistort_image(img, lens)
     shift, scale = block.fringe_shift_px, block.fringe_scale

@@ -11,6 +11,7 @@ import abc
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -24,13 +25,19 @@ class FrameData:
 
     ``image`` is (H, W, 3) float32 RGB in [0, 1], already leak-corrected, or None for
     stages that need no image. ``tables`` holds this frame's rows of the upstream
-    tables the stage declared in ``input_tables``.
+    tables the stage declared in ``input_tables``. ``lens`` is None unless the
+    experiment's camera block says ``apply: points``: then ``image`` is the raw
+    (distorted) frame, the pixel columns of ``tables`` (``x_px``, ``y_px``,
+    ``radius_px``) are on it, and cell geometry drawn in pixels (wall circles, ring
+    maps) must go through this lens (:mod:`granlab.core.imaging.pointmode`); the
+    coordinates a stage returns are mapped back for it.
     """
 
     frame: int
     image: np.ndarray | None = None
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     source: str = ""
+    lens: Any = None
 
     def channel(self, name: str) -> np.ndarray:
         """(H, W) float32 channel ``red``/``green``/``blue`` or ``gray`` (mean)."""

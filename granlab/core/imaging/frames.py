@@ -101,7 +101,8 @@ def unmix_leak(red: np.ndarray, green: np.ndarray, leak_green_into_red: float,
     return (red - a * green) / det, (green - b * red) / det
 
 
-def prepare_image(raw: np.ndarray, experiment: Experiment) -> np.ndarray:
+def prepare_image(raw: np.ndarray, experiment: Experiment, undistort: bool | None = None
+                  ) -> np.ndarray:
     """Raw frame → (H, W, 3) float32 RGB in [0, 1], camera- and leak-corrected (the
     experiment's ``camera`` block first: dark, flat, lens, registration; docs/camera.md).
 
@@ -111,6 +112,9 @@ def prepare_image(raw: np.ndarray, experiment: Experiment) -> np.ndarray:
         (H, W, 3) or (H, W, 4) RGB(A) or (H, W) grey, uint8, uint16 or float in [0, 1].
     experiment
         Supplies ``optics.leak_green_into_red`` and ``optics.leak_red_into_green``.
+    undistort
+        Remap through the camera lens; None follows ``camera.apply`` (``points``: the
+        raw frame, for stages whose coordinates are mapped instead).
     """
     img = np.asarray(raw)
     if img.ndim == 2:
@@ -119,8 +123,7 @@ def prepare_image(raw: np.ndarray, experiment: Experiment) -> np.ndarray:
         raise DataError(f"a frame must be (H, W), (H, W, 3) or (H, W, 4), got {img.shape}")
     img = np.ascontiguousarray(img[:, :, :3])
     if experiment.camera is not None:  # dark, flat, lens, registration (docs/camera.md)
-
-        img = correct_frame(img, experiment)
+        img = correct_frame(img, experiment, undistort)
     if img.dtype == np.uint8:
         scale = 1.0 / 255.0
     elif img.dtype == np.uint16:

@@ -15,6 +15,7 @@ from pydantic import field_validator
 
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.hookspecs import hookimpl
+from granlab.core.imaging.pointmode import raw_walls
 from granlab.core.options import StageOptions, option
 from granlab.core.schemas import validate_table
 from granlab.core.stages import ForceSolver as _ForceSolver
@@ -376,7 +377,7 @@ class PhotoelasticSolver(_ForceSolver):
         o = self.options
         f_sigma, g2_per_load = disk_calibration(exp, disks, o.fringe_constant_n_per_m)
         unit = f_sigma * exp.optics.pixel_size_m
-        geo = _geometry(exp, disks, o.wall_outline, o.wall_tolerance)
+        geo = raw_walls(_geometry(exp, disks, o.wall_outline, o.wall_tolerance), frame.lens)
         res = solve_frame(fringe, disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
                           disks["radius_px"].to_numpy(), geo, unit,
                           self.frame_settings(exp, g2_per_load),
@@ -422,8 +423,8 @@ class GSquaredSolver(_ForceSolver):
         f_sigma, g2_per_load = disk_calibration(exp, disks, o.fringe_constant_n_per_m)
         unit = f_sigma * exp.optics.pixel_size_m
         x, y, r = (disks[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
-        cl = detect_contacts(x, y, r, fringe, _geometry(exp, disks, o.wall_outline,
-                                                       o.wall_tolerance), o.contact_tolerance,
+        geo = raw_walls(_geometry(exp, disks, o.wall_outline, o.wall_tolerance), frame.lens)
+        cl = detect_contacts(x, y, r, fringe, geo, o.contact_tolerance,
                              o.spot_fraction, o.g2_threshold)
         crops, fracs = zip(*(crop_disk(fringe, x[i], y[i], r[i]) for i in range(len(x)))) \
             if len(x) else ((), ())
