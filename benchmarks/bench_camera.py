@@ -18,6 +18,11 @@
 4. **Cost.** Undistortion of a 2900 x 2900 RGB frame on one thread: the 8-bit
    ``cv2.remap`` fast path, the float32 path with a flat field, the map itself (once
    per lens), and undistorting 1715 centres.
+5. **Points mode** (``camera.apply: points``: raw frames, mapped coordinates) against
+   frames mode on the same renders: centres and v(Δr) with the ``cell`` calibration,
+   F(Δr) and the MAE of a distorted and vignetted twin with the flat field, forces and
+   force angles of lab-like frames imaged through the edge region of the lens, and
+   the cost of the mapping per frame.
 
 Run:  python benchmarks/bench_camera.py [--quick] [--work DIR]
 """
@@ -26,6 +31,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import sys
 import tempfile
 import time
@@ -39,12 +46,12 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from _camera_points import force_part, points_cost  # noqa: E402
 from _results import table, target, write_result  # noqa: E402
 
 from granlab.core.experiment import load_experiment  # noqa: E402
 from granlab.core.imaging.camera import (  # noqa: E402
     CameraBlock,
-    load_lens,
     radial_lens,
     undistort_image,
     undistort_points,
@@ -64,6 +71,19 @@ def twin(work: Path, name: str, frames: int, camera: dict | None, light: bool = 
         if not light:
             render.update(illumination=0.0, illumination_tilt=0.0)
         synth(out, cell="mini", frames=frames, seed=3, mode="kinematic", render=render)
+    return out
+
+
+def with_camera(src: Path, name: str, block: dict) -> Path:
+    """A copy of the twin ``src`` whose experiment.yaml has the camera ``block``."""
+    import yaml
+
+    out = src.parent / name
+    if not out.is_dir():
+        shutil.copytree(src, out)
+    doc = yaml.safe_load((out / "experiment.yaml").read_text())
+    doc["camera"] = block
+    (out / "experiment.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
     return out
 
 
@@ -101,7 +121,10 @@ def lens_part(work: Path, frames: int) -> tuple[list, list, list]:
     exp = load_experiment(clean)
     dirs = {"undistorted render": run(work, clean, "clean", "none"),
             "1 % distortion, no calibration": run(work, bent, "raw", "none"),
-            "1 % distortion, cell calibration": run(work, bent, "cell", "cell")}
+            "1 % distortion, cell calibration": run(work, bent, "cell", "cell"),
+            "1 % distortion, cell calibration, points mode": run(
+                work, with_camera(bent, "bent-points", {"apply": "points"}), "points",
+                "cell")}
     res = json.loads((dirs["1 % distortion, cell calibration"] / "results.json").read_text())
     fit = res["camera"]["fit"]
     vel0 = pd.read_parquet(dirs["undistorted render"] / "velocity_profile.parquet")
@@ -114,26 +137,22 @@ def lens_part(work: Path, frames: int) -> tuple[list, list, list]:
         idx = np.flatnonzero(both)[-3:]  # the three outer rings holding disks
         z = (np.abs(vel["v_theta"].to_numpy()[idx] - vel0["v_theta"].to_numpy()[idx])
              / vel0["v_sem"].to_numpy()[idx])
-        if "cell" in label:
+        if label.endswith("cell calibration"):
             z_cell = z
         rows.append([label, rms, rms_out, n, float(z.max())])
-    raw = pd.read_parquet(dirs["1 % distortion, no calibration"] / "particles.parquet")
-    lens = radial_lens(load_lens(bent / "truth" / "lens.json").size_px, fit["k1"], fit["k2"])
-    ux, uy = undistort_points(lens, raw["x_px"].to_numpy(), raw["y_px"].to_numpy())
-    c = exp.centre_px()
-    moved = raw.assign(x=(ux - c[0]) * exp.optics.pixel_size_m,
-                       y=-(uy - c[1]) * exp.optics.pixel_size_m)
-    rms, rms_out, n = centre_errors(moved, exp)
-    rows.append(["1 % distortion, centres undistorted (no remap)", rms, rms_out, n, ""])
     # wall-row radii: the truth is the mean radius of the innermost / outermost lane
     t = pd.read_parquet(bent / "truth" / "particles.parquet")
     pix = exp.optics.pixel_size_m
     lane = 0.35 * exp.mean_diameter_m / pix
     walls = []
-    for k, f in enumerate(fit["raw_frames"]):
-        r = np.hypot(*t.loc[t["frame"] == f, ["x", "y"]].to_numpy().T) / pix
-        r_in, r_out = r[r < r.min() + lane].mean(), r[r > r.max() - lane].mean()
-        walls.append((fit["inner_row_px"][k] / r_in - 1, fit["outer_row_px"][k] / r_out - 1))
+    pres = json.loads((dirs["1 % distortion, cell calibration, points mode"]
+                       / "results.json").read_text())
+    for run_fit in (fit, pres["camera"]["fit"]):  # the points run calibrates again
+        for k, f in enumerate(run_fit["raw_frames"]):
+            r = np.hypot(*t.loc[t["frame"] == f, ["x", "y"]].to_numpy().T) / pix
+            r_in, r_out = r[r < r.min() + lane].mean(), r[r > r.max() - lane].mean()
+            walls.append((run_fit["inner_row_px"][k] / r_in - 1,
+                          run_fit["outer_row_px"][k] / r_out - 1))
     walls = np.abs(np.array(walls))
     tabs = [
         table("Lens: centres and v(Δr) (mini twin, kinematic)",
@@ -142,15 +161,21 @@ def lens_part(work: Path, frames: int) -> tuple[list, list, list]:
               notes=f"{frames} frames, 1262 x 1262 px, 50 px/d; centre errors in the cell "
               "frame against the truth; Δv against the undistorted render's run. Fitted "
               f"k1 = {fit['k1']:.5f} (true {K1}); wall-row radii off by at most "
-              f"{100 * walls.max():.3f} %."),
+              f"{100 * walls.max():.3f} %. Points mode: no frame remapped, detections "
+              "undistorted (camera.apply: points)."),
     ]
+    pts = rows[3]
     tgs = [
         target("centre RMS, cell calibration, 1 % lens", "<= 0.2 px",
                f"{rows[2][1]:.3f} px", rows[2][1] <= 0.2),
-        target("wall-row radii", "<= 0.05 %", f"{100 * walls.max():.3f} %",
+        target("wall-row radii (both modes)", "<= 0.05 %", f"{100 * walls.max():.3f} %",
                walls.max() <= 5e-4),
         target("v of 3 outer rings", "<= 1 SE",
                f"max {max(z_cell):.2f} SE", max(z_cell) <= 1.0),
+        target("points mode: centre RMS all / beyond 0.8", "<= 0.2 px",
+               f"{pts[1]:.3f} / {pts[2]:.3f} px", max(pts[1], pts[2]) <= 0.2),
+        target("points mode: v of 3 outer rings", "<= 1 SE", f"max {pts[4]:.2f} SE",
+               pts[4] <= 1.0),
     ]
     return tabs, tgs, rows
 
@@ -164,18 +189,22 @@ def flat_part(work: Path, frames: int) -> tuple[list, list]:
     )
     from granlab.core.imaging.flatfit import flat_from_disks, save_flat
     from granlab.core.imaging.frames import open_frames, prepare_image
+    from granlab.core.imaging.pointmode import points_lens
     from granlab.core.stages import FrameData, StageContext
 
     uni = twin(work, "uniform", frames, None, light=False)
     vig = twin(work, "vignetted", frames, {"vignetting": VIGNETTING}, light=False)
+    both = twin(work, "bent-vignetted", frames, {"vignetting": VIGNETTING,
+                                                 "edge_distortion": K1}, light=False)
     reg, opts = Registry(), FluctuationOptions()
 
     def profile(exp):
         stage, ctx = FluctuationStage(opts), StageContext(exp)
         stage.prepare(ctx)
         src = open_frames(exp, reg)
-        parts = [stage.process_frame(FrameData(i, prepare_image(src.read(i), exp)), ctx)
-                 for i in range(len(src))]
+        lens = points_lens(exp)  # as frame_data hands it to the stage
+        parts = [stage.process_frame(FrameData(i, prepare_image(src.read(i), exp),
+                                               lens=lens), ctx) for i in range(len(src))]
         prof = stage.conclude(stage.merge(parts), ctx)
         return prof, fluctuation_fit(prof, exp, opts)
 
@@ -185,11 +214,18 @@ def flat_part(work: Path, frames: int) -> tuple[list, list]:
     save_flat(flat, vig / "calibration" / "flat-disks.png")
     e_disks = e_vig.model_copy(update={"camera": CameraBlock(
         flat="calibration/flat-disks.png")})
+    e_both = load_experiment(both)
+    cams = {m: CameraBlock(lens="truth/lens.json", flat="calibration/flat.png", apply=m)
+            for m in ("frames", "points")}
     ref, ref_fit = profile(e_uni)
     rows, out = [], {}
     for label, exp in (("uniform light", e_uni), ("30 % vignetting, no correction", e_vig),
                        ("30 % vignetting, flat field", e_flat),
-                       ("30 % vignetting, flat fitted from the disks", e_disks)):
+                       ("30 % vignetting, flat fitted from the disks", e_disks),
+                       ("+ 1 % lens, flat field, frames mode",
+                        e_both.model_copy(update={"camera": cams["frames"]})),
+                       ("+ 1 % lens, flat field, points mode",
+                        e_both.model_copy(update={"camera": cams["points"]}))):
         prof, fit = profile(exp) if exp is not e_uni else (ref, ref_fit)
         z = (np.abs(prof["F_norm"] - ref["F_norm"]) / ref["F_norm_sem"]).to_numpy()
         dmae = abs(fit["mae"] - ref_fit["mae"]) / ref_fit["mae_sem"]
@@ -202,11 +238,16 @@ def flat_part(work: Path, frames: int) -> tuple[list, list]:
                   ["render / correction", "max |ΔF_norm|/SE", "rings within 1 SE", "MAE",
                    "MAE SE", "|ΔMAE|/SE"], rows,
                   notes=f"{frames} frames; fluctuation stage (threshold mask); Δ against the "
-                  "uniform-light render of the same disks; SE = jackknife standard error.")]
+                  "uniform-light undistorted render of the same disks; SE = jackknife "
+                  "standard error; with the lens, the true lens (truth/lens.json).")]
+    zp, dmae_p = out["+ 1 % lens, flat field, points mode"]
     tgs = [target("F(Δr), 30 % vignetting, flat field", "<= 1 SE",
                   f"max {np.nanmax(z):.2f} SE", bool(np.nanmax(z) <= 1.0)),
            target("MAE, same", "<= 1 SE",
-                  f"{dmae:.2f} SE", bool(dmae <= 1.0))]
+                  f"{dmae:.2f} SE", bool(dmae <= 1.0)),
+           target("points mode: F(Δr) / MAE, 1 % lens + vignetting, flat", "<= 1 SE",
+                  f"max {np.nanmax(zp):.2f} / {dmae_p:.2f} SE",
+                  bool(max(np.nanmax(zp), dmae_p) <= 1.0))]
     return tabs, tgs
 
 
@@ -259,15 +300,23 @@ def cost_part(repeats: int = 10) -> tuple[list, list]:
     tflat = best(lambda: img32 * gain)
     x, y = rng.uniform(0, 2900, (2, 1715))
     tpts = best(lambda: undistort_points(lens, x, y))
+    load = os.getloadavg()[0]
+    pts = points_cost(repeats)
     cv2.setNumThreads(-1)
+    t_points = sum(r[1] for r in pts)
     rows = [["undistortion map (once per lens)", 1e3 * t_map],
             ["remap, 8-bit RGB frame", t8], ["remap, float32 RGB frame", t32],
-            ["flat-field multiply, float32 RGB", tflat], ["undistort 1715 centres", tpts]]
+            ["flat-field multiply, float32 RGB", tflat], ["undistort 1715 centres", tpts],
+            *pts]
     tabs = [table("Cost per 2900 x 2900 frame (CPU, one thread)", ["operation", "ms"], rows,
-                  notes=f"least thread CPU time of {repeats} runs (the machine is shared: "
-                  "wall times are longer under load); cv2.remap bilinear, fixed-point maps.")]
-    tgs = [target("undistortion, 2900² frame, 1 thread", "<= 30 ms",
-                  f"{t8:.0f} ms (8-bit)", t8 <= 30)]
+                  notes=f"least thread CPU time of {repeats} runs, load average {load:.1f} "
+                  "on 2 cores (wall times are longer under load); cv2.remap bilinear, "
+                  "fixed-point maps; points mode: the mapping of one frame's tables.")]
+    default = CameraBlock().apply
+    cost = {"frames": t8, "points": t_points}
+    tgs = [target(f"undistortion, 2900² frame, 1 thread (default: {default})", "<= 30 ms",
+                  f"frames {t8:.0f} ms (8-bit), points {t_points:.0f} ms",
+                  cost[default] <= 30)]
     return tabs, tgs
 
 
@@ -281,7 +330,8 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     tabs, tgs = [], []
     for part in (cost_part, lambda: lens_part(work, frames)[:2],
-                 lambda: flat_part(work, frames), lambda: registration_part(work)):
+                 lambda: flat_part(work, frames), lambda: registration_part(work),
+                 lambda: force_part(K1, 2 if a.quick else 4)):
         t, g = part()
         tabs += t
         tgs += g
