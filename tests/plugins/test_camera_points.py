@@ -18,6 +18,7 @@ from granlab.core.imaging.pointmode import (
     output_from_raw,
     points_lens,
     raw_label_map,
+    raw_mask,
     raw_walls,
     tables_to_raw,
 )
@@ -102,9 +103,18 @@ def test_wall_circles_and_ring_maps_drawn_through_the_lens():
         xd, _ = distort_points(lens, np.array([c[0] + geo[key]]), np.array([c[1]]))
         assert raw[key] == pytest.approx(xd[0] - c[0], abs=1e-6)
     assert raw_walls(geo, None) is geo
+    from granlab.core.slip.walls import catalogue
+
+    wall = next(iter(catalogue().values()))
+    outlined = raw_walls(dict(geo, outer_wall=wall, pixel_size_m=1e-3), lens)
+    assert outlined["outer_wall"].radius_m == pytest.approx(1e-3 * raw["outer_radius_px"])
     yy, xx = np.mgrid[0:400, 0:400]
     labels = (np.hypot(xx - c[0], yy - c[1]) // 50).astype(np.int16)
     rmap, r0, c0 = raw_label_map(labels, 0, 0, (400, 400), lens)
+    inside = raw_mask(np.hypot(xx - c[0], yy - c[1]) < 150.0, lens)
+    row = int(round(c[1]))
+    edge = distort_points(lens, np.array([c[0] + 150.0]), np.array([c[1]]))[0][0]
+    assert inside[row, int(np.floor(edge)) - 1] and not inside[row, int(np.ceil(edge)) + 1]
     # a raw pixel at distorted radius D(150.5) is labelled with ring 3 (undistorted 150.5)
     xd, _ = distort_points(lens, np.array([c[0] + 150.5, c[0] + 149.5]), np.array([c[1]] * 2))
     row = int(round(c[1])) - r0

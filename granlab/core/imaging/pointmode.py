@@ -40,9 +40,10 @@ import pandas as pd
 from granlab.core.imaging.camera import LensModel, distort_points, distortion_maps, undistort_points
 from granlab.core.imaging.correction import lens_of
 from granlab.core.imaging.geometry import fit_circle, to_polar
+from granlab.core.slip.walls import wall_at_radius
 
 __all__ = ["points_lens", "lens_jacobian", "local_scale", "tables_to_raw",
-           "output_from_raw", "raw_walls", "raw_label_map"]
+           "output_from_raw", "raw_walls", "raw_label_map", "raw_mask"]
 
 _FORCE_COLUMNS = ("f", "f_n", "f_t", "f_side", "f_n_sem", "f_t_sem")
 
@@ -170,7 +171,8 @@ def raw_walls(geometry: dict, lens: LensModel | None) -> dict:
     """An annulus wall geometry (``centre_px``, ``inner_radius_px``, ``outer_radius_px``,
     undistorted pixels) as the raw frame shows it: the circles fitted to the distorted
     walls (a radial lens centred on the cell keeps them circles). Unchanged for no lens
-    or another geometry kind."""
+    or another geometry kind. Catalogue wall outlines (``inner_wall``/``outer_wall``,
+    :func:`granlab.core.slip.walls.wall_at_radius`) are moved to the raw radii too."""
     if lens is None or geometry.get("kind") != "annulus":
         return geometry
     cx, cy = geometry["centre_px"]
@@ -183,6 +185,9 @@ def raw_walls(geometry: dict, lens: LensModel | None) -> dict:
     centre = (0.5 * (fits[0][0] + fits[1][0]), 0.5 * (fits[0][1] + fits[1][1]))
     out = dict(geometry, centre_px=centre, inner_radius_px=fits[0][2],
                outer_radius_px=fits[1][2])
+    for key, (_, _, r_px) in zip(("inner_wall", "outer_wall"), fits):
+        if out.get(key) is not None and out.get("pixel_size_m"):
+            out[key] = wall_at_radius(out[key], r_px * out["pixel_size_m"])
     return out
 
 
@@ -203,3 +208,12 @@ def raw_label_map(labels: np.ndarray, row0: int, col0: int, shape: tuple[int, in
         return raw[:0, :0], 0, 0
     r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
     return np.ascontiguousarray(raw[r0:r1, c0:c1]), int(r0), int(c0)
+
+
+def raw_mask(mask: np.ndarray, lens: LensModel) -> np.ndarray:
+    """An (H, W) bool mask of the undistorted frame as the lens images it on the raw
+    frame (each raw pixel takes the value at the undistorted position it sees)."""
+    h, w = mask.shape
+    mx, my = distortion_maps(lens, (w, h))
+    return cv2.remap(mask.astype(np.uint8), mx, my, cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)

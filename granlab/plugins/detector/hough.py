@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pandas as pd
 
 from granlab.core.errors import ConfigError
 from granlab.core.experiment import Experiment
+from granlab.core.imaging.pointmode import raw_mask
 from granlab.core.kinematics.profile import apply_geometry_fit
 from granlab.core.options import option
 from granlab.core.schemas import validate_table
@@ -23,15 +26,19 @@ def class_radii_px(experiment: Experiment) -> np.ndarray:
 _MASKS: dict = {}
 
 
-def cell_mask(shape: tuple[int, int], experiment: Experiment) -> np.ndarray | None:
-    """Pixels inside the cell (annulus/box), or None (geometry none or centre to fit).
+def cell_mask(shape: tuple[int, int], experiment: Experiment, lens: Any = None
+              ) -> np.ndarray | None:
+    """Pixels inside the cell (annulus/box), or None (geometry none or centre to fit);
+    ``lens`` (a raw frame, ``camera.apply: points``): the cell as the lens images it.
 
-    Masks are cached by shape and geometry (a pure function of both)."""
-    key = (tuple(shape), experiment.geometry.model_dump_json(), experiment.optics.pixel_size_m)
+    Masks are cached by shape, geometry and lens (a pure function of them)."""
+    key = (tuple(shape), experiment.geometry.model_dump_json(), experiment.optics.pixel_size_m,
+           lens.model_dump_json() if lens is not None else None)
     if key not in _MASKS:
         if len(_MASKS) > 8:
             _MASKS.clear()
-        _MASKS[key] = _cell_mask(shape, experiment)
+        mask = _cell_mask(shape, experiment)
+        _MASKS[key] = raw_mask(mask, lens) if mask is not None and lens is not None else mask
     return _MASKS[key]
 
 
@@ -159,8 +166,10 @@ class HoughDetector(Detector):
         second_pass_accumulator: float = option(
             0.2, "accumulator threshold of the second pass (fraction of 2πr)", gt=0, le=1)
 
-    def detect_arrays(self, channel: np.ndarray, experiment: Experiment) -> dict[str, np.ndarray]:
-        """Array-level detection on one (H, W) float particle channel (px outputs).
+    def detect_arrays(self, channel: np.ndarray, experiment: Experiment, lens: Any = None
+                      ) -> dict[str, np.ndarray]:
+        """Array-level detection on one (H, W) float particle channel (px outputs;
+        ``lens``: the channel is a raw frame, see :func:`cell_mask`).
 
         A second Hough pass runs on the image with the disks of the first pass painted
         out (option ``second_pass``): disks pressed into their neighbours lose part of
@@ -170,7 +179,7 @@ class HoughDetector(Detector):
         radii = class_radii_px(experiment)
         # one contiguous copy of a channel view serves both passes' refinement
         channel = np.ascontiguousarray(channel, np.float32)
-        mask = cell_mask(channel.shape, experiment)
+        mask = cell_mask(channel.shape, experiment, lens)
         scale = K.hough_scale(float(radii.min()), o.hough_radius_px)
         small = K.downscale(K.to_uint8(channel, mask), scale)  # one resize serves both passes
         first = self._one_pass(small, scale, channel, radii, mask, o.accumulator)
@@ -224,7 +233,7 @@ class HoughDetector(Detector):
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
         ch = frame.channel(ctx.experiment.optics.particle_channel)
-        d = self.detect_arrays(ch, ctx.experiment)
+        d = self.detect_arrays(ch, ctx.experiment, frame.lens)
         return particles_table(frame.frame, d["x_px"], d["y_px"], d["radius_px"],
                                d["size_class"], d["score"], ctx.experiment, "detection",
                                self.name)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pandas as pd
 
@@ -38,7 +40,9 @@ class TrackpyLocateDetector(Detector):
             "flat-topped disk becomes a peaked blob trackpy can centre (0: none)", ge=0)
         class_tolerance: float = option(0.35, "relative radius tolerance of a class", gt=0)
 
-    def detect_arrays(self, channel: np.ndarray, experiment: Experiment) -> dict[str, np.ndarray]:
+    def detect_arrays(self, channel: np.ndarray, experiment: Experiment, lens: Any = None
+                      ) -> dict[str, np.ndarray]:
+        """Array-level detection on one (H, W) float channel (``lens``: a raw frame)."""
         import trackpy as tp
 
         o = self.options
@@ -50,7 +54,7 @@ class TrackpyLocateDetector(Detector):
 
             img = cv2.GaussianBlur(img, (0, 0), o.blur_fraction * radii.min())
         img = img.astype(np.float64)
-        mask = cell_mask(channel.shape, experiment)
+        mask = cell_mask(channel.shape, experiment, lens)
         if mask is not None:
             img = np.where(mask, img, 0.0)
         f = tp.locate(img, diam, separation=o.separation_factor * 2 * radii.min(),
@@ -64,7 +68,7 @@ class TrackpyLocateDetector(Detector):
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
         d = self.detect_arrays(frame.channel(ctx.experiment.optics.particle_channel),
-                               ctx.experiment)
+                               ctx.experiment, frame.lens)
         return particles_table(frame.frame, d["x_px"], d["y_px"], d["radius_px"],
                                d["size_class"], d["score"], ctx.experiment, "detection",
                                self.name)

@@ -161,7 +161,8 @@ def calibrate_command(experiment_dir, loads_path, out_path):
     chan = {"red": 0, "green": 1, "blue": 2}.get(exp.optics.fringe_channel, 1)
     crops, fracs = [], []
     for row in loads.itertuples():
-        img = prepare_image(source.read(int(row.frame)), exp)[:, :, chan].astype(float)
+        img = prepare_image(source.read(int(row.frame)), exp, undistort=True)  # loads: cell px
+        img = img[:, :, chan].astype(float)
         c, fr = crop_disk(img, row.x_px, row.y_px, row.radius_px)
         crops.append(c)
         fracs.append(fr)
