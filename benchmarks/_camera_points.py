@@ -99,11 +99,11 @@ def force_part(k1: float, seeds: int = 3, rho: float = 0.9) -> tuple[list, list]
               "points": "points mode", "unscaled": "points mode, forces not scaled"}
     for key, label in labels.items():
         rel = ratio[key] / ratio["ref"] - 1
-        da = np.concatenate(alpha_d[key]) if key in alpha_d else np.zeros(1)
+        da = np.concatenate(alpha_d[key]) if key in alpha_d else None
         rows.append([label, float(np.nanmedian(ratio[key]) - 1),
-                     float(np.nanmedian(rel)) if key != "ref" else 0.0,
-                     float(np.nanmedian(np.abs(rel))) if key != "ref" else 0.0,
-                     float(np.degrees(np.sqrt(np.nanmean(da**2))))])
+                     float(np.nanmedian(rel)) if key != "ref" else "",
+                     float(np.nanmedian(np.abs(rel))) if key != "ref" else "",
+                     float(np.degrees(np.sqrt(np.nanmean(da**2)))) if da is not None else ""])
     scale = np.concatenate(scales)
     notes = (f"{seeds} lab-like frames ({ratio['ref'].size} disks, 50 px, fringe orders "
              f"0.3-1) imaged through the lens of a 2900² frame with {abs(k1):.0%} edge "

@@ -100,6 +100,11 @@ class PerFrameStage(Stage):
 
     parallel: ClassVar[bool] = True
     needs_image: ClassVar[bool] = True
+    lens_aware: ClassVar[bool] = False
+    """True: with ``camera.apply: points`` the stage takes the raw frame and
+    ``FrameData.lens`` (draws cell geometry in pixels through it; the core maps the
+    tables' pixel columns and the coordinates it returns, docs/camera.md). False: it
+    gets undistorted frames in either mode."""
     input_tables: ClassVar[tuple[str, ...]] = ()
     output_table: ClassVar[str] = ""
     wants_previous: ClassVar[str] = ""

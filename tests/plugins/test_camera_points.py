@@ -229,3 +229,36 @@ def test_without_the_mapping_edge_centres_are_off_by_pixels(twin_modes):
     e_map = _errors(output_from_raw(raw, {}, lens, exp), truth)
     assert np.median(e_raw["err"][edge.to_numpy()]) > 1.0
     assert np.sqrt(np.mean(e_map["err"][edge.to_numpy()] ** 2)) < 0.2
+
+
+def test_stages_that_do_not_declare_lens_aware_get_undistorted_frames(twin_modes):
+    from granlab.core.engine.chunks import ChunkTask, frame_data, open_source
+    from granlab.core.engine.registry import Registry
+    from granlab.core.imaging.frames import prepare_image
+    from granlab.core.stages import PerFrameStage, StageContext
+
+    class Plain(PerFrameStage):
+        family, name = "detector", "plain"
+        input_tables = ("trajectories",)
+
+        def process_frame(self, frame, ctx):
+            return pd.DataFrame()
+
+    class Aware(Plain):
+        lens_aware = True
+
+    truth, exp = _truth(twin_modes["points"])
+    t = truth[truth["frame"] == 0].assign(radius_px=25.0, particle=0)
+    out = {}
+    for cls in (Plain, Aware):
+        task = ChunkTask(cls(), StageContext(exp), [0], {"trajectories": t}, Registry())
+        src = open_source(task)
+        out[cls.name if cls is Plain else "aware"] = frame_data(task, src, 0), src.read(0)
+        src.close()
+    (plain, raw), (aware, _) = out["plain"], out["aware"]
+    assert plain.lens is None and aware.lens == points_lens(exp)
+    np.testing.assert_array_equal(plain.image, prepare_image(raw, exp, undistort=True))
+    np.testing.assert_array_equal(aware.image, prepare_image(raw, exp, undistort=False))
+    np.testing.assert_array_equal(plain.tables["trajectories"]["x_px"], t["x_px"])
+    moved = aware.tables["trajectories"]["x_px"].to_numpy() - t["x_px"].to_numpy()
+    assert np.abs(moved).max() > 3  # the edge disks, on the raw frame

@@ -112,8 +112,9 @@ def frame_data(task: ChunkTask, source: Any, i: int) -> FrameData:
     if source is not None:  # decoded completely, same shape and dtype as the first frame
 
         raw = check_frame(source.read(i), source.reference(), i, source.label(i))
-        image = prepare_image(raw, task.ctx.experiment)
-        lens = points_lens(task.ctx.experiment)
+        if task.stage.lens_aware:  # else undistorted frames in either camera.apply mode
+            lens = points_lens(task.ctx.experiment)
+        image = prepare_image(raw, task.ctx.experiment, undistort=lens is None)
     tables = {name: df[df["frame"] == i].reset_index(drop=True)
               for name, df in task.tables.items()}
     if lens is not None:

@@ -85,6 +85,7 @@ class FluctuationStage(PerFrameStage):
     version = "1"
     description = "F(Δr): std of fringe intensity over time and ring pixels"
     needs_image = True
+    lens_aware = True
     parallel = True
     output_table = "fluctuation_profile"
     Options = FluctuationOptions

@@ -136,6 +136,7 @@ class HoughDetector(Detector):
 
     name = "hough"
     version = "2"
+    lens_aware = True  # camera.apply: points (cell mask through FrameData.lens)
     description = "OpenCV Hough circles per size class + sub-pixel edge refinement"
 
     class Options(Detector.Options):

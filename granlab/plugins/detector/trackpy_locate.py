@@ -24,6 +24,7 @@ class TrackpyLocateDetector(Detector):
 
     name = "trackpy-locate"
     version = "1"
+    lens_aware = True  # camera.apply: points (cell mask through FrameData.lens)
     description = "trackpy.locate (Crocker–Grier centroids) as a peer detector"
 
     class Options(Detector.Options):
