@@ -194,8 +194,6 @@ def flat_part(work: Path, frames: int) -> tuple[list, list]:
 
     uni = twin(work, "uniform", frames, None, light=False)
     vig = twin(work, "vignetted", frames, {"vignetting": VIGNETTING}, light=False)
-    both = twin(work, "bent-vignetted", frames, {"vignetting": VIGNETTING,
-                                                 "edge_distortion": K1}, light=False)
     reg, opts = Registry(), FluctuationOptions()
 
     def profile(exp):
@@ -214,41 +212,63 @@ def flat_part(work: Path, frames: int) -> tuple[list, list]:
     save_flat(flat, vig / "calibration" / "flat-disks.png")
     e_disks = e_vig.model_copy(update={"camera": CameraBlock(
         flat="calibration/flat-disks.png")})
-    e_both = load_experiment(both)
-    cams = {m: CameraBlock(lens="truth/lens.json", flat="calibration/flat.png", apply=m)
-            for m in ("frames", "points")}
     ref, ref_fit = profile(e_uni)
     rows, out = [], {}
     for label, exp in (("uniform light", e_uni), ("30 % vignetting, no correction", e_vig),
                        ("30 % vignetting, flat field", e_flat),
-                       ("30 % vignetting, flat fitted from the disks", e_disks),
-                       ("+ 1 % lens, flat field, frames mode",
-                        e_both.model_copy(update={"camera": cams["frames"]})),
-                       ("+ 1 % lens, flat field, points mode",
-                        e_both.model_copy(update={"camera": cams["points"]}))):
+                       ("30 % vignetting, flat fitted from the disks", e_disks)):
         prof, fit = profile(exp) if exp is not e_uni else (ref, ref_fit)
-        z = (np.abs(prof["F_norm"] - ref["F_norm"]) / ref["F_norm_sem"]).to_numpy()
-        dmae = abs(fit["mae"] - ref_fit["mae"]) / ref_fit["mae_sem"]
+        z, dmae = _deviation(prof, fit, ref, ref_fit)
         rows.append([label, float(np.nanmax(z)), float(np.mean(z[np.isfinite(z)] <= 1)),
-                     fit["mae"],
-                     fit["mae_sem"], float(dmae)])
+                     fit["mae"], fit["mae_sem"], float(dmae)])
         out[label] = (z, dmae)
     z, dmae = out["30 % vignetting, flat field"]
     tabs = [table("Flat field: F(Δr) and MAE (mini twin, kinematic)",
                   ["render / correction", "max |ΔF_norm|/SE", "rings within 1 SE", "MAE",
                    "MAE SE", "|ΔMAE|/SE"], rows,
                   notes=f"{frames} frames; fluctuation stage (threshold mask); Δ against the "
-                  "uniform-light undistorted render of the same disks; SE = jackknife "
-                  "standard error; with the lens, the true lens (truth/lens.json).")]
-    zp, dmae_p = out["+ 1 % lens, flat field, points mode"]
+                  "uniform-light render of the same disks; SE = jackknife standard error.")]
     tgs = [target("F(Δr), 30 % vignetting, flat field", "<= 1 SE",
                   f"max {np.nanmax(z):.2f} SE", bool(np.nanmax(z) <= 1.0)),
            target("MAE, same", "<= 1 SE",
-                  f"{dmae:.2f} SE", bool(dmae <= 1.0)),
-           target("points mode: F(Δr) / MAE, 1 % lens + vignetting, flat", "<= 1 SE",
-                  f"max {np.nanmax(zp):.2f} / {dmae_p:.2f} SE",
-                  bool(max(np.nanmax(zp), dmae_p) <= 1.0))]
-    return tabs, tgs
+                  f"{dmae:.2f} SE", bool(dmae <= 1.0))]
+    lens_tab, lens_tgs = _flat_through_lens(work, frames, profile, ref)
+    return tabs + lens_tab, tgs + lens_tgs
+
+
+def _deviation(prof, fit, ref, ref_fit):
+    z = (np.abs(prof["F_norm"] - ref["F_norm"]) / ref["F_norm_sem"]).to_numpy()
+    return z, abs(fit["mae"] - ref_fit["mae"]) / ref_fit["mae_sem"]
+
+
+def _flat_through_lens(work: Path, frames: int, profile, undistorted) -> tuple[list, list]:
+    """Frames vs points mode on twins rendered through the 1 % lens with uniform light
+    and with 30 % vignetting (flat field applied): the flat-field check against the
+    same-lens uniform render in the same mode, and F_norm against the undistorted one."""
+    lit = load_experiment(twin(work, "bent-uniform", frames, {"edge_distortion": K1},
+                               light=False))
+    vig = load_experiment(twin(work, "bent-vignetted", frames, {
+        "vignetting": VIGNETTING, "edge_distortion": K1}, light=False))
+    rows, tgs = [], []
+    for mode in ("frames", "points"):
+        cam = CameraBlock(lens="truth/lens.json", apply=mode)
+        ref, ref_fit = profile(lit.model_copy(update={"camera": cam}))
+        prof, fit = profile(vig.model_copy(update={"camera": cam.model_copy(
+            update={"flat": "calibration/flat.png"})}))
+        z, dmae = _deviation(prof, fit, ref, ref_fit)
+        ratio = (ref["F_norm"] / undistorted["F_norm"]).to_numpy()
+        rows.append([mode, float(np.nanmedian(ratio)), float(np.nanmax(z)), float(dmae)])
+        tgs.append(target(f"{mode} mode: F(Δr) / MAE, 1 % lens, 30 % vignetting, flat",
+                          "<= 1 SE", f"max {np.nanmax(z):.2f} / {dmae:.2f} SE",
+                          bool(max(np.nanmax(z), dmae) <= 1.0)))
+    tab = table("Flat field through the 1 % lens: frames vs points mode (mini twin)",
+                ["camera.apply", "F_norm / undistorted render, median over rings",
+                 "max |ΔF_norm|/SE, vignetted + flat vs uniform light", "|ΔMAE|/SE, same"],
+                rows, notes=f"{frames} frames, true lens; the vignetted render with its flat "
+                "field against the uniform-light render through the same lens, analysed "
+                "the same way. The twin's lens render resamples the frame once (bilinear), "
+                "frames mode a second time: each resampling lowers F_norm by ~5 %.")
+    return [tab], tgs
 
 
 def registration_part(work: Path) -> tuple[list, list]:

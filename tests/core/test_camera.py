@@ -120,7 +120,7 @@ def test_flat_of_the_wrong_size_is_a_data_error(tmp_path):
 
 def test_lens_in_experiment_applied_and_size_checked(tmp_path):
     lens = radial_lens((120, 120), -0.05)
-    exp = _exp(tmp_path, CameraBlock(lens=lens))
+    exp = _exp(tmp_path, CameraBlock(lens=lens, apply="frames"))
     raw = np.zeros((120, 120, 3), np.uint8)
     xd, yd = distort_points(lens, np.array([110.0]), np.array([60.0]))
     raw[int(round(yd[0])), int(round(xd[0]))] = 255
@@ -129,6 +129,10 @@ def test_lens_in_experiment_applied_and_size_checked(tmp_path):
     assert out[60, 108:113, 0].max() > 0 and out[60, 100:105, 0].max() == 0
     with pytest.raises(DataError, match="calibrated for 120x120"):
         correct_frame(np.zeros((100, 120, 3), np.uint8), exp)
+    points = _exp(tmp_path, CameraBlock(lens=lens, apply="points"))
+    np.testing.assert_array_equal(correct_frame(raw, points), raw)  # stages map points
+    with pytest.raises(DataError, match="calibrated for 120x120"):
+        correct_frame(np.zeros((100, 120, 3), np.uint8), points)
 
 
 def test_registration_undoes_a_shift_and_scale():

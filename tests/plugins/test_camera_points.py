@@ -45,8 +45,8 @@ def _disks(exp, n=40, size=600, seed=0):
 
 def test_points_lens_only_in_points_mode():
     lens = radial_lens((600, 600), K1)
-    assert points_lens(_experiment(lens=lens.model_dump())) is None  # frames: default
-    assert points_lens(_experiment(lens=lens.model_dump(), apply="points")) == lens
+    assert points_lens(_experiment(lens=lens.model_dump())) == lens  # points: default
+    assert points_lens(_experiment(lens=lens.model_dump(), apply="frames")) is None
     assert points_lens(_experiment(apply="points")) is None  # no lens
     assert points_lens(_experiment()) is None
 
@@ -129,7 +129,7 @@ def test_bad_apply_value_is_a_config_error_naming_the_field(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_experiment(tmp_path)
     assert err.value.fields.get("field") == "camera.apply"
-    assert CameraBlock().apply == "frames"
+    assert CameraBlock().apply == "points"
 
 
 # -- a distorted twin through the pipeline -------------------------------------------------

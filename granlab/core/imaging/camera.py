@@ -71,7 +71,7 @@ class CameraBlock(BaseModel):
     fringe_scale: float = Field(1.0, gt=0, description="magnification of the fringe "
                                 "channel relative to the particle channel, about the centre")
     apply: Literal["frames", "points"] = Field(
-        "frames", description="how the lens is undone: frames (every frame remapped before "
+        "points", description="how the lens is undone: frames (every frame remapped before "
         "the stages see it) or points (stages see the raw frame; disk positions, radii, "
         "rim angles and forces are mapped between raw and undistorted pixels)")
 

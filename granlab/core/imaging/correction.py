@@ -140,9 +140,10 @@ def correct_frame(img: np.ndarray, experiment: Any, undistort: bool | None = Non
     lens = lens_of(block, experiment)
     if undistort is None:
         undistort = block.apply == "frames"
-    if undistort and lens is not None and not lens.is_identity:
-        check_size(lens, img)
-        img = undistort_image(img, lens)
+    if lens is not None and not lens.is_identity:
+        check_size(lens, img)  # in points mode too: the lens is of another camera
+        if undistort:
+            img = undistort_image(img, lens)
     shift, scale = block.fringe_shift_px, block.fringe_scale
     if any(shift) or scale != 1.0:
         c = _CHANNELS.get(experiment.optics.fringe_channel)
