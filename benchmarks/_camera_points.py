@@ -155,3 +155,67 @@ def points_cost(repeats: int, n_disks: int = 1715) -> list[list]:
     return [[f"points mode: {n_disks} disks to the raw frame", t_in],
             [f"points mode: {n_disks} detections back", t_det],
             [f"points mode: {k.size} contacts back", t_con]]
+
+
+def _disk_forces(run_dir) -> pd.DataFrame:
+    c = pd.read_parquet(run_dir / "contacts.parquet")
+    t = pd.read_parquet(run_dir / "trajectories.parquet")
+    tot = c.groupby(["frame", "i"])["f"].sum().rename("F").reset_index()
+    return tot.merge(t[["frame", "particle", "x", "y"]], left_on=["frame", "i"],
+                     right_on=["frame", "particle"])
+
+
+def pipeline_forces_part(work, run, twin, with_camera, k1: float, frames: int = 2
+                         ) -> tuple[list, list]:
+    """Forces through the pipeline (detection, tracking, photoelastic solver) on a
+    mini twin rendered with and without the lens: frames mode, points mode (the solver
+    gets remapped frames, the default) and points mode with the solver made lens-aware
+    (raw frames for it too). Per-disk total force against the undistorted render's run,
+    disks matched by cell position (within 1 px) and loaded there (Σf > 0.5 N)."""
+    import granlab.plugins.force_solver as fs
+
+    clean = twin(work, f"forces-clean-{frames}", frames, None)
+    bent = twin(work, f"forces-bent-{frames}", frames, {"edge_distortion": k1})
+    dirs = {"undistorted render": run(work, clean, "forces-clean", "none", "forces")}
+    for mode in ("frames", "points"):
+        exp = with_camera(bent, f"forces-{mode}", {"lens": "truth/lens.json", "apply": mode})
+        dirs[f"{mode} mode"] = run(work, exp, f"forces-{mode}", "none", "forces")
+    exp = with_camera(bent, "forces-raw", {"lens": "truth/lens.json", "apply": "points"})
+    fs.PhotoelasticSolver.lens_aware = True  # this run only: the solver on raw frames
+    try:
+        dirs["points mode, solver on raw frames"] = run(work, exp, "forces-raw", "none",
+                                                        "forces")
+    finally:
+        fs.PhotoelasticSolver.lens_aware = False
+    ref = _disk_forces(dirs["undistorted render"])
+    pix = 2e-4
+    rows = []
+    for label, d in dirs.items():
+        c = pd.read_parquet(d / "contacts.parquet")
+        fringe = float(np.mean(c["method"] == "fringe")) if "method" in c else np.nan
+        if label == "undistorted render":
+            rows.append([label, len(c), fringe, "", "", ""])
+            continue
+        m, ratios = _disk_forces(d), []
+        for f in sorted(ref["frame"].unique()):
+            a, b = ref[ref["frame"] == f], m[m["frame"] == f]
+            dist, j = cKDTree_query(a, b)
+            ok = (dist < pix) & (a["F"].to_numpy()[j] > 0.5)
+            ratios.append(b["F"].to_numpy()[ok] / a["F"].to_numpy()[j[ok]])
+        r = np.concatenate(ratios)
+        rows.append([label, len(c), fringe, r.size, float(np.median(r) - 1),
+                     float(np.median(np.abs(r - 1)))])
+    tab = {"title": "Forces through the pipeline: frames vs points mode (mini twin)",
+           "columns": ["render / mode", "contacts", "fringe fits", "disks matched",
+                       "median disk force vs undistorted", "median |vs undistorted|"],
+           "rows": rows,
+           "notes": f"{frames} frames, 1262 x 1262 px, 1 % lens (true lens), photoelastic "
+                    "solver with its defaults; per-disk Σf against the undistorted render's "
+                    "run; 'fringe fits': contacts whose force comes from the fringe fit."}
+    return [tab], []
+
+
+def cKDTree_query(a: pd.DataFrame, b: pd.DataFrame):
+    from scipy.spatial import cKDTree
+
+    return cKDTree(a[["x", "y"]].to_numpy()).query(b[["x", "y"]].to_numpy())

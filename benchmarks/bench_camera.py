@@ -46,7 +46,7 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _camera_points import force_part, points_cost  # noqa: E402
+from _camera_points import force_part, pipeline_forces_part, points_cost  # noqa: E402
 from _results import table, target, write_result  # noqa: E402
 
 from granlab.core.experiment import load_experiment  # noqa: E402
@@ -87,13 +87,14 @@ def with_camera(src: Path, name: str, block: dict) -> Path:
     return out
 
 
-def run(work: Path, exp_dir: Path, tag: str, camera: str) -> Path:
+def run(work: Path, exp_dir: Path, tag: str, camera: str, until: str = "kinematics") -> Path:
     from granlab.core.engine.pipeline import analyze
 
     cfg = {"experiments": [{"name": "e", "path": str(exp_dir)}],
-           "stages": {"camera": {"plugin": camera}}, "models": []}
+           "stages": {"camera": {"plugin": camera}}, "models": [],
+           "run": {"figures": False}}
     out = work / f"run-{tag}"
-    analyze(cfg, out, until="kinematics")
+    analyze(cfg, out, until=until)
     return out / "experiments" / "e"
 
 
@@ -121,7 +122,8 @@ def lens_part(work: Path, frames: int) -> tuple[list, list, list]:
     exp = load_experiment(clean)
     dirs = {"undistorted render": run(work, clean, "clean", "none"),
             "1 % distortion, no calibration": run(work, bent, "raw", "none"),
-            "1 % distortion, cell calibration": run(work, bent, "cell", "cell"),
+            "1 % distortion, cell calibration": run(
+                work, with_camera(bent, "bent-frames", {"apply": "frames"}), "cell", "cell"),
             "1 % distortion, cell calibration, points mode": run(
                 work, with_camera(bent, "bent-points", {"apply": "points"}), "points",
                 "cell")}
@@ -351,7 +353,8 @@ def main() -> None:
     tabs, tgs = [], []
     for part in (cost_part, lambda: lens_part(work, frames)[:2],
                  lambda: flat_part(work, frames), lambda: registration_part(work),
-                 lambda: force_part(K1, 2 if a.quick else 4)):
+                 lambda: force_part(K1, 2 if a.quick else 4),
+                 lambda: pipeline_forces_part(work, run, twin, with_camera, K1)):
         t, g = part()
         tabs += t
         tgs += g

@@ -93,4 +93,5 @@ def apply_lens(st: ExpState, lens: LensModel) -> None:
     block = st.experiment.camera or CameraBlock()
     st.experiment = st.experiment.model_copy(
         update={"camera": block.model_copy(update={"lens": lens})})
-    st.key = hash_obj({"experiment": st.key, "lens": lens.model_dump(mode="json")})
+    st.key = hash_obj({"experiment": st.key, "lens": lens.model_dump(mode="json"),
+                       "apply": block.apply})  # a changed default re-runs

@@ -178,7 +178,9 @@ class PhotoelasticSolver(_ForceSolver):
     # weak loads; 11: angles the fringes do not determine set to 0 (angle_level)
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
-    lens_aware = True  # camera.apply: points (wall circles through FrameData.lens)
+    # remapped frames in either camera.apply mode: on raw frames the per-disk forces
+    # scatter 3x more (docs/camera.md); raw_walls below serves lens-aware subclasses
+    lens_aware = False
 
     display_options = frozenset({"figure_frame"})  # the figure, not the forces
 
@@ -402,7 +404,9 @@ class GSquaredSolver(_ForceSolver):
     name = "gsquared"
     version = "3"  # 2: per-size calibration; 3: wall contacts from the real wall outline
     description = "G2-only force estimate per disk and per contact (screening)"
-    lens_aware = True  # camera.apply: points (wall circles through FrameData.lens)
+    # remapped frames in either camera.apply mode: on raw frames the per-disk forces
+    # scatter 3x more (docs/camera.md); raw_walls below serves lens-aware subclasses
+    lens_aware = False
 
     class Options(StageOptions):
         contact_tolerance: float = option(0.4, "pair gap tolerance, fraction of mean radius", "")
