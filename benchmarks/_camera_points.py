@@ -165,53 +165,70 @@ def _disk_forces(run_dir) -> pd.DataFrame:
                      right_on=["frame", "particle"])
 
 
-def pipeline_forces_part(work, run, twin, with_camera, k1: float, frames: int = 2
-                         ) -> tuple[list, list]:
-    """Forces through the pipeline (detection, tracking, photoelastic solver) on a
-    mini twin rendered with and without the lens: frames mode, points mode (the solver
-    gets remapped frames, the default) and points mode with the solver made lens-aware
-    (raw frames for it too). Per-disk total force against the undistorted render's run,
-    disks matched by cell position (within 1 px) and loaded there (Σf > 0.5 N)."""
+def _pipeline_runs(work, run, twin, with_camera, k1: float, frames: int, seed: int) -> dict:
     import granlab.plugins.force_solver as fs
 
-    clean = twin(work, f"forces-clean-{frames}", frames, None)
-    bent = twin(work, f"forces-bent-{frames}", frames, {"edge_distortion": k1})
-    dirs = {"undistorted render": run(work, clean, "forces-clean", "none", "forces")}
+    tag = f"{frames}-{seed}"
+    clean = twin(work, f"forces-clean-{tag}", frames, None, seed=seed)
+    bent = twin(work, f"forces-bent-{tag}", frames, {"edge_distortion": k1}, seed=seed)
+    dirs = {"undistorted render": run(work, clean, f"forces-clean-{tag}", "none", "forces")}
     for mode in ("frames", "points"):
-        exp = with_camera(bent, f"forces-{mode}", {"lens": "truth/lens.json", "apply": mode})
-        dirs[f"{mode} mode"] = run(work, exp, f"forces-{mode}", "none", "forces")
-    exp = with_camera(bent, "forces-raw", {"lens": "truth/lens.json", "apply": "points"})
+        exp = with_camera(bent, f"forces-{mode}-{tag}", {"lens": "truth/lens.json",
+                                                         "apply": mode})
+        dirs[f"{mode} mode"] = run(work, exp, f"forces-{mode}-{tag}", "none", "forces")
+    exp = with_camera(bent, f"forces-raw-{tag}", {"lens": "truth/lens.json",
+                                                  "apply": "points"})
     fs.PhotoelasticSolver.lens_aware = True  # this run only: the solver on raw frames
     try:
-        dirs["points mode, solver on raw frames"] = run(work, exp, "forces-raw", "none",
-                                                        "forces")
+        dirs["points mode, solver on raw frames"] = run(work, exp, f"forces-raw-{tag}",
+                                                        "none", "forces")
     finally:
         fs.PhotoelasticSolver.lens_aware = False
-    ref = _disk_forces(dirs["undistorted render"])
-    pix = 2e-4
+    return dirs
+
+
+def _ratios(ref: pd.DataFrame, d) -> np.ndarray:
+    m, out = _disk_forces(d), []
+    for f in sorted(ref["frame"].unique()):
+        a, b = ref[ref["frame"] == f], m[m["frame"] == f]
+        dist, j = cKDTree_query(a, b)
+        ok = (dist < 2e-4) & (a["F"].to_numpy()[j] > 0.5)
+        out.append(b["F"].to_numpy()[ok] / a["F"].to_numpy()[j[ok]])
+    return np.concatenate(out)
+
+
+def pipeline_forces_part(work, run, twin, with_camera, k1: float, frames: int = 2,
+                         seeds: tuple[int, ...] = (3, 4)) -> tuple[list, list]:
+    """Forces through the pipeline (detection, tracking, photoelastic solver) on mini
+    twins rendered with and without the lens: frames mode, points mode (the solver gets
+    remapped frames, the default) and points mode with the solver made lens-aware (raw
+    frames for it too). Per-disk total force against the undistorted render's run,
+    disks matched by cell position (within 1 px) and loaded there (Σf > 0.5 N)."""
+    per: dict[str, list] = {}
+    for seed in seeds:
+        dirs = _pipeline_runs(work, run, twin, with_camera, k1, frames, seed)
+        ref = _disk_forces(dirs["undistorted render"])
+        for label, d in dirs.items():
+            c = pd.read_parquet(d / "contacts.parquet")
+            r = _ratios(ref, d) if label != "undistorted render" else np.ones(0)
+            per.setdefault(label, []).append((len(c), float(np.mean(c["method"] == "fringe")),
+                                              r))
     rows = []
-    for label, d in dirs.items():
-        c = pd.read_parquet(d / "contacts.parquet")
-        fringe = float(np.mean(c["method"] == "fringe")) if "method" in c else np.nan
-        if label == "undistorted render":
-            rows.append([label, len(c), fringe, "", "", ""])
-            continue
-        m, ratios = _disk_forces(d), []
-        for f in sorted(ref["frame"].unique()):
-            a, b = ref[ref["frame"] == f], m[m["frame"] == f]
-            dist, j = cKDTree_query(a, b)
-            ok = (dist < pix) & (a["F"].to_numpy()[j] > 0.5)
-            ratios.append(b["F"].to_numpy()[ok] / a["F"].to_numpy()[j[ok]])
-        r = np.concatenate(ratios)
-        rows.append([label, len(c), fringe, r.size, float(np.median(r) - 1),
-                     float(np.median(np.abs(r - 1)))])
+    for label, runs in per.items():
+        r = np.concatenate([x[2] for x in runs])
+        rows.append([label, sum(x[0] for x in runs), float(np.mean([x[1] for x in runs])),
+                     r.size or "", float(np.median(r) - 1) if r.size else "",
+                     *[float(np.median(np.abs(x[2] - 1))) if x[2].size else ""
+                       for x in runs]])
     tab = {"title": "Forces through the pipeline: frames vs points mode (mini twin)",
            "columns": ["render / mode", "contacts", "fringe fits", "disks matched",
-                       "median disk force vs undistorted", "median |vs undistorted|"],
+                       "median disk force vs undistorted",
+                       *[f"median |vs undistorted|, seed {s}" for s in seeds]],
            "rows": rows,
-           "notes": f"{frames} frames, 1262 x 1262 px, 1 % lens (true lens), photoelastic "
-                    "solver with its defaults; per-disk Σf against the undistorted render's "
-                    "run; 'fringe fits': contacts whose force comes from the fringe fit."}
+           "notes": f"{len(seeds)} twins of {frames} frames, 1262 x 1262 px, 1 % lens (true "
+                    "lens), photoelastic solver with its defaults; per-disk Σf against the "
+                    "undistorted render's run; 'fringe fits': share of contacts whose force "
+                    "comes from the fringe fit."}
     return [tab], []
 
 

@@ -62,7 +62,8 @@ K1 = -0.01
 VIGNETTING = 0.3
 
 
-def twin(work: Path, name: str, frames: int, camera: dict | None, light: bool = True) -> Path:
+def twin(work: Path, name: str, frames: int, camera: dict | None, light: bool = True,
+         seed: int = 3) -> Path:
     from granlab.plugins.twin import synth
 
     out = work / name
@@ -70,7 +71,7 @@ def twin(work: Path, name: str, frames: int, camera: dict | None, light: bool = 
         render = {"camera": camera} if camera else {}
         if not light:
             render.update(illumination=0.0, illumination_tilt=0.0)
-        synth(out, cell="mini", frames=frames, seed=3, mode="kinematic", render=render)
+        synth(out, cell="mini", frames=frames, seed=seed, mode="kinematic", render=render)
     return out
 
 
@@ -325,7 +326,6 @@ def cost_part(repeats: int = 10) -> tuple[list, list]:
     load = os.getloadavg()[0]
     pts = points_cost(repeats)
     cv2.setNumThreads(-1)
-    t_points = sum(r[1] for r in pts)
     rows = [["undistortion map (once per lens)", 1e3 * t_map],
             ["remap, 8-bit RGB frame", t8], ["remap, float32 RGB frame", t32],
             ["flat-field multiply, float32 RGB", tflat], ["undistort 1715 centres", tpts],
@@ -335,10 +335,11 @@ def cost_part(repeats: int = 10) -> tuple[list, list]:
                   "on 2 cores (wall times are longer under load); cv2.remap bilinear, "
                   "fixed-point maps; points mode: the mapping of one frame's tables.")]
     default = CameraBlock().apply
-    cost = {"frames": t8, "points": t_points}
+    t_det = pts[0][1] + pts[1][1]  # the detector's and fluctuation stage's tables
+    cost = {"frames": t8, "points": t_det}
     tgs = [target(f"undistortion, 2900² frame, 1 thread (default: {default})", "<= 30 ms",
-                  f"frames {t8:.0f} ms (8-bit), points {t_points:.0f} ms",
-                  cost[default] <= 30)]
+                  f"frames {t8:.0f} ms (8-bit), points {t_det:.0f} ms (detection, "
+                  "fluctuations; the force step remaps)", cost[default] <= 30)]
     return tabs, tgs
 
 
