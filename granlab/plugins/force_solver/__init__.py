@@ -15,6 +15,7 @@ from pydantic import field_validator
 
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.hookspecs import hookimpl
+from granlab.core.imaging.pointmode import raw_walls
 from granlab.core.options import StageOptions, option
 from granlab.core.schemas import validate_table
 from granlab.core.stages import ForceSolver as _ForceSolver
@@ -177,6 +178,9 @@ class PhotoelasticSolver(_ForceSolver):
     # weak loads; 11: angles the fringes do not determine set to 0 (angle_level)
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
+    # remapped frames in either camera.apply mode: on raw frames the per-disk forces
+    # scatter 3x more (docs/camera.md); raw_walls below serves lens-aware subclasses
+    lens_aware = False
 
     display_options = frozenset({"figure_frame"})  # the figure, not the forces
 
@@ -376,7 +380,7 @@ class PhotoelasticSolver(_ForceSolver):
         o = self.options
         f_sigma, g2_per_load = disk_calibration(exp, disks, o.fringe_constant_n_per_m)
         unit = f_sigma * exp.optics.pixel_size_m
-        geo = _geometry(exp, disks, o.wall_outline, o.wall_tolerance)
+        geo = raw_walls(_geometry(exp, disks, o.wall_outline, o.wall_tolerance), frame.lens)
         res = solve_frame(fringe, disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
                           disks["radius_px"].to_numpy(), geo, unit,
                           self.frame_settings(exp, g2_per_load),
@@ -400,6 +404,9 @@ class GSquaredSolver(_ForceSolver):
     name = "gsquared"
     version = "3"  # 2: per-size calibration; 3: wall contacts from the real wall outline
     description = "G2-only force estimate per disk and per contact (screening)"
+    # remapped frames in either camera.apply mode: on raw frames the per-disk forces
+    # scatter 3x more (docs/camera.md); raw_walls below serves lens-aware subclasses
+    lens_aware = False
 
     class Options(StageOptions):
         contact_tolerance: float = option(0.4, "pair gap tolerance, fraction of mean radius", "")
@@ -422,8 +429,8 @@ class GSquaredSolver(_ForceSolver):
         f_sigma, g2_per_load = disk_calibration(exp, disks, o.fringe_constant_n_per_m)
         unit = f_sigma * exp.optics.pixel_size_m
         x, y, r = (disks[c].to_numpy() for c in ("x_px", "y_px", "radius_px"))
-        cl = detect_contacts(x, y, r, fringe, _geometry(exp, disks, o.wall_outline,
-                                                       o.wall_tolerance), o.contact_tolerance,
+        geo = raw_walls(_geometry(exp, disks, o.wall_outline, o.wall_tolerance), frame.lens)
+        cl = detect_contacts(x, y, r, fringe, geo, o.contact_tolerance,
                              o.spot_fraction, o.g2_threshold)
         crops, fracs = zip(*(crop_disk(fringe, x[i], y[i], r[i]) for i in range(len(x)))) \
             if len(x) else ((), ())
