@@ -6,7 +6,7 @@ the look of lab recordings (one grayscale fringe channel, uneven illumination, b
 noise, 8-bit JPEG at quality 90), solved by the photoelastic solver with the true
 contacts given. Twin-only: the renders come from granlab's own forward model.
 
-    python benchmarks/bench_forces_lab.py [--seeds 2] [--sizes 40,50,100,150]
+    python benchmarks/bench_forces_lab.py [--seeds 2] [--sizes 40,50,100,150] [--blur auto]
 
 Writes benchmarks/results/forces_lab.json and docs/img/forces_lab.png. CPU times are
 process CPU time (time.process_time) with one numba / BLAS thread.
@@ -29,7 +29,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from granlab.plugins.force_solver import RESAMPLE_DEFAULT_PX  # noqa: E402
+from granlab.plugins.force_solver import BLUR_DEFAULT, RESAMPLE_DEFAULT_PX  # noqa: E402
+from granlab.plugins.force_solver.passes import frame_settings  # noqa: E402
 from granlab.plugins.twin.lab import (  # noqa: E402
     FRINGE_DECADES,
     LabFrameSpec,
@@ -43,22 +44,42 @@ from granlab.plugins.twin.lab import (  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def accuracy_cells(sizes, decades, seeds: int, grid: int, resample) -> list[dict]:
-    """Per (size, decade): the concatenated :func:`disk_errors` of ``seeds`` frames."""
+def accuracy_cells(sizes, decades, seeds: int, grid: int, resample, blur) -> list[dict]:
+    """Per (size, decade): the concatenated :func:`disk_errors` of ``seeds`` frames solved
+    with the solver's ``blur_px`` = ``blur`` (a width in px or ``"auto"``), and the
+    blur modelled in each frame's fit (px)."""
+    settings = frame_settings(None, blur_px=blur)
     cells = []
     for d in sizes:
         for lo, hi in decades:
             spec = LabFrameSpec(diameter_px=float(d), fringe_orders=(lo, hi), grid=grid)
-            errs = [disk_errors(fr, solve_lab_frame(fr, resample))
-                    for fr in (lab_frame(spec, s) for s in range(seeds))]
-            cells.append({"diameter_px": d, "decade": (lo, hi), "errors": {
+            errs, blurs = [], []
+            for fr in (lab_frame(spec, s) for s in range(seeds)):
+                res = solve_lab_frame(fr, resample, settings)
+                errs.append(disk_errors(fr, res))
+                blurs.append(res["blur_px"])
+            cells.append({"diameter_px": d, "decade": (lo, hi), "blur_px": blurs, "errors": {
                 k: np.concatenate([e[k] for e in errs]) for k in errs[0]}})
-            print(f"  {d:>4} px  {lo:g}-{hi:g}: {summarize(cells[-1]['errors'])}",
-                  flush=True)
+            print(f"  blur {blur}: {d:>4} px  {lo:g}-{hi:g}: "
+                  f"{summarize(cells[-1]['errors'])}, blur {blurs}", flush=True)
     return cells
 
 
-def cpu_per_disk(sizes, resample, grid: int, contacts: int = 4, reps: int = 3
+def blur_rows(fixed: list[dict], auto: list[dict]) -> list[list]:
+    """Per cell: converged, median bias and converged-but-wrong without the blur
+    modelled and with it measured (``blur_px: auto``), and the median measured blur."""
+    rows = []
+    for a, b in zip(fixed, auto):
+        sa, sb = summarize(a["errors"]), summarize(b["errors"])
+        rows.append([a["diameter_px"], f"{a['decade'][0]:g}-{a['decade'][1]:g}",
+                     _r(sa["converged"], 3), _r(sb["converged"], 3),
+                     _r(sa["median_bias"]), _r(sb["median_bias"]),
+                     _r(sa["converged_wrong"], 3), _r(sb["converged_wrong"], 3),
+                     _r(np.median(b["blur_px"]), 2)])
+    return rows
+
+
+def cpu_per_disk(sizes, resample, grid: int, settings, contacts: int = 4, reps: int = 3
                  ) -> tuple[dict, dict]:
     """Median over ``reps`` of the CPU s per disk by size at ``contacts`` contacts per disk
     (0.3-1 fringe orders): (resampled with ``resample``, at the recorded resolution).
@@ -70,12 +91,12 @@ def cpu_per_disk(sizes, resample, grid: int, contacts: int = 4, reps: int = 3
     modes = (resample, None) if resample else (None,)
     for fr in frames.values():
         for m in modes:
-            solve_lab_frame(fr, m)
+            solve_lab_frame(fr, m, settings)
     times = {m: {d: [] for d in sizes} for m in modes}
     for _ in range(reps):
         for d, fr in frames.items():
             for m in modes:
-                times[m][d].append(solve_lab_frame(fr, m)["cpu_s"] / fr["x_px"].size)
+                times[m][d].append(solve_lab_frame(fr, m, settings)["cpu_s"] / fr["x_px"].size)
     med = {m: {d: float(np.median(v)) for d, v in t.items()} for m, t in times.items()}
     for d in sizes:
         print(f"  CPU {d:>4} px: " + ", ".join(f"resample={m}: {1e3 * med[m][d]:.1f} ms"
@@ -83,7 +104,8 @@ def cpu_per_disk(sizes, resample, grid: int, contacts: int = 4, reps: int = 3
     return med[modes[0]], med[None]
 
 
-def target_sweep(targets_px, diameter: float, grid: int, reps: int = 2) -> list[list]:
+def target_sweep(targets_px, diameter: float, grid: int, settings, reps: int = 2
+                 ) -> list[list]:
     """Accuracy and CPU per disk of ``diameter``-px disks fitted at each resample target
     (None: recorded resolution), for 0.1-0.3 and 1-3 fringe orders."""
     rows = []
@@ -91,8 +113,8 @@ def target_sweep(targets_px, diameter: float, grid: int, reps: int = 2) -> list[
         fr = lab_frame(LabFrameSpec(diameter_px=diameter, fringe_orders=(lo, hi), grid=grid,
                                     contacts=(4, 4)), 200)
         for t in targets_px:
-            res = solve_lab_frame(fr, t)
-            cpu = np.median([solve_lab_frame(fr, t)["cpu_s"] for _ in range(reps)])
+            res = solve_lab_frame(fr, t, settings)
+            cpu = np.median([solve_lab_frame(fr, t, settings)["cpu_s"] for _ in range(reps)])
             s = summarize(disk_errors(fr, res))
             rows.append([t if t else "recorded", f"{lo:g}-{hi:g}", _r(s["converged"]),
                          _r(s["median_bias"]), _r(s["scatter"]), _r(s["contact_error"]),
@@ -101,24 +123,25 @@ def target_sweep(targets_px, diameter: float, grid: int, reps: int = 2) -> list[
     return rows
 
 
-def look_rows(seeds: int, grid: int, resample) -> list[list]:
+def look_rows(seeds: int, grid: int, resample, settings) -> list[list]:
     """Effect of each lab-look option at 50 px (0.1-1 fringe orders), and of modelling
     the optics blur in the fit at 1-3 orders."""
-    from granlab.plugins.force_solver.solver import SolverSettings
-
     base = LabFrameSpec(diameter_px=50.0, fringe_orders=(0.1, 1.0), grid=grid)
     dense = replace(base, fringe_orders=(1.0, 3.0))
-    blur = SolverSettings(blur_px=base.render.blur_sigma_px)
+    given = frame_settings(None, blur_px=base.render.blur_sigma_px)
     looks = [("lab look (gray, JPEG 90, light fall-off)", base, None),
              ("no JPEG", with_look(base, jpeg_quality=0), None),
              ("even light", with_look(base, illumination=0.0, illumination_tilt=0.0), None),
              ("camera gamma 2.2, not undone", with_look(base, camera_gamma=2.2), None),
              ("JPEG quality 70", with_look(base, jpeg_quality=70), None),
-             ("lab look", dense, None),
-             ("lab look, blur modelled (blur_px 0.8)", dense, blur)]
+             ("lab look, blur not modelled (blur_px 0)", dense, frame_settings(None,
+                                                                             blur_px=0.0)),
+             ("lab look, blur measured (blur_px auto)", dense, frame_settings(
+                 None, blur_px="auto")),
+             ("lab look, the render's blur given (blur_px 0.8)", dense, given)]
     rows = []
-    for name, spec, settings in looks:
-        errs = [disk_errors(fr, solve_lab_frame(fr, resample, settings))
+    for name, spec, how in looks:
+        errs = [disk_errors(fr, solve_lab_frame(fr, resample, how or settings))
                 for fr in (lab_frame(spec, s) for s in range(seeds))]
         s = summarize({k: np.concatenate([e[k] for e in errs]) for k in errs[0]})
         lo, hi = spec.fringe_orders
@@ -214,6 +237,9 @@ def main(argv=None) -> None:
     p.add_argument("--sizes", default="40,50,100,150", help="disk diameters, px")
     p.add_argument("--resample", type=float, default=RESAMPLE_DEFAULT_PX,
                    help="resample_diameter_px of the solve (0: off)")
+    p.add_argument("--blur", default=BLUR_DEFAULT,
+                   help="blur_px of the solve (px, or auto: measured per frame; default the "
+                        "stage's); the cells are also solved with the other of 0 / auto")
     p.add_argument("--sweep", default="0,40,50,64,80,100",
                    help="resample targets (px; 0: recorded resolution) tried on the largest "
                         "size; empty: no sweep")
@@ -223,11 +249,15 @@ def main(argv=None) -> None:
     sizes = [int(s) for s in a.sizes.split(",")]
     resample = a.resample or None
     # warm-up: compile the kernels before any timing
-    solve_lab_frame(lab_frame(LabFrameSpec(diameter_px=40.0, grid=1), 0), resample)
-    cells = accuracy_cells(sizes, FRINGE_DECADES, a.seeds, a.grid, resample)
-    cpu_fit, cpu_native = cpu_per_disk(sizes, resample, a.grid)
+    settings = frame_settings(None, blur_px=a.blur)
+    solve_lab_frame(lab_frame(LabFrameSpec(diameter_px=40.0, grid=1), 0), resample, settings)
+    other = 0.0 if a.blur == "auto" else "auto"
+    cells = accuracy_cells(sizes, FRINGE_DECADES, a.seeds, a.grid, resample, a.blur)
+    alt = accuracy_cells(sizes, FRINGE_DECADES, a.seeds, a.grid, resample, other)
+    fixed, auto = (alt, cells) if a.blur == "auto" else (cells, alt)
+    cpu_fit, cpu_native = cpu_per_disk(sizes, resample, a.grid, settings)
     sweep = target_sweep([float(t) or None for t in a.sweep.split(",") if t.strip()],
-                         float(max(sizes)), a.grid) if a.sweep.strip() else []
+                         float(max(sizes)), a.grid, settings) if a.sweep.strip() else []
     cols = ["diameter (px)", "fringe orders", "disks", "converged", "median bias",
             "scatter", "median contact error", "converged but > 25 % off"]
     rows = [_summary_row([c["diameter_px"], f"{c['decade'][0]:g}-{c['decade'][1]:g}"],
@@ -240,7 +270,7 @@ def main(argv=None) -> None:
          "notes": ("bias and scatter (1.4826 MAD) of fitted / true total contact force per "
                    "disk; contact error: median |f - f_true| / the disk's mean true force; "
                    f"{a.seeds} frames of {a.grid}x{a.grid} disks with 2-6 contacts per cell, "
-                   f"resample_diameter_px = {resample}")},
+                   f"resample_diameter_px = {resample}, blur_px = {a.blur}")},
         {"title": "Force accuracy per decade of fringe order, all sizes", "columns": cols,
          "rows": pool, "notes": "the cells above pooled over the disk sizes"},
         {"title": "CPU time per disk by size (4 contacts, 0.3-1 fringe orders)",
@@ -257,13 +287,21 @@ def main(argv=None) -> None:
          "rows": sweep,
          "notes": "one frame per row group, the same disks at every target; CPU: median of "
                   "2 timed solves after an untimed one"},
+        {"title": "Optics blur not modelled (blur_px 0) vs measured per frame (auto)",
+         "columns": ["diameter (px)", "fringe orders", "converged, 0", "converged, auto",
+                     "median bias, 0", "median bias, auto", "converged but > 25 % off, 0",
+                     "converged but > 25 % off, auto", "measured blur (px)"],
+         "rows": blur_rows(fixed, auto),
+         "notes": "the cells of the first table solved both ways in this run; render blur "
+                  "0.8 px (measured: the effective width of the fit grid, with "
+                  "resampling's area averaging, in recorded px; median over the frames)"},
         {"title": "Effect of the lab-look options and of the blur model (50 px)",
          "columns": ["look", "fringe orders", "disks", "converged", "median bias", "scatter",
                      "median contact error"],
-         "rows": look_rows(a.seeds, a.grid, resample),
-         "notes": "each row changes one render option of the lab look, or (last row) "
-                  "models the render's 0.8 px blur in the fit; elsewhere the blur is not "
-                  "modelled (blur_px = 0)"},
+         "rows": look_rows(a.seeds, a.grid, resample, settings),
+         "notes": "each row changes one render option of the lab look (blur_px the "
+                  f"solver's default, {a.blur}), or, at 1-3 orders, sets how the render's "
+                  "0.8 px blur is modelled"},
     ]
     figure(cells, cpu_fit, cpu_native, Path(a.figure))
     fig_rel = os.path.relpath(a.figure, ROOT)

@@ -119,7 +119,8 @@ class Optics(_Strict):
     field: Literal["dark", "bright"] = "dark"
     calibration: str | None = Field(None, description="calibration file (granlab calibrate)")
     blur_px: float | None = Field(None, ge=0, description="Gaussian blur of the optics "
-                                  "(standard deviation), px; unset = none")
+                                  "(standard deviation), px; unset = measured by the "
+                                  "photoelastic solver (blur_px auto)")
 
 
 class Timing(_Strict):

@@ -8,6 +8,7 @@ frame and this frame's disks (``FrameData.tables["trajectories"]``) and write th
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pandas as pd
@@ -30,6 +31,10 @@ from .solver import SolverSettings
 
 #: default fit resolution of large disks, px per diameter (docs/stages/force_solver.md)
 RESAMPLE_DEFAULT_PX = 64.0
+
+#: the optics blur modelled where neither the option nor ``optics.blur_px`` gives one:
+#: measured on each frame (:mod:`.blur_estimate`; docs/stages/force_solver.md)
+BLUR_DEFAULT = "auto"
 
 
 def _geometry(experiment, disks: pd.DataFrame, wall_outline: bool = True,
@@ -169,12 +174,13 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "11"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "12"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
     # 8: large disks fitted on a coarser grid (resample_diameter_px); 9: warm start on by
     # default; 10: the frame's intensity model, uncertainties, converged = determined, G2
-    # weak loads; 11: angles the fringes do not determine set to 0 (angle_level)
+    # weak loads; 11: angles the fringes do not determine set to 0 (angle_level);
+    # 12: blur_px auto (the optics blur measured per frame)
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
 
@@ -226,9 +232,10 @@ class PhotoelasticSolver(_ForceSolver):
         max_residual: float = option(0.55, "relative residual above which a disk is flagged "
                                      "converged = false", "")
         alpha_max: float = option(1.2, "bound on |alpha|", "rad")
-        blur_px: float | None = option(None, "Gaussian blur of the optics modelled in the fit "
-                                       "(standard deviation; None: optics.blur_px, else 0)",
-                                       "px")
+        blur_px: float | Literal["auto"] | None = option(
+            None, "Gaussian blur of the optics modelled in the fit (standard deviation); "
+            "auto: measured on each frame's most loaded disks (docs/stages/force_solver.md); "
+            "None: optics.blur_px, else auto", "px")
         fit_intensity: bool = option(True, "a disk whose fit shows at least own_fringes "
                                      "fringe orders gets its own intensity scale and "
                                      "offset (off: every disk the frame's)", "")
@@ -281,6 +288,13 @@ class PhotoelasticSolver(_ForceSolver):
             RESAMPLE_DEFAULT_PX, "disks wider than this are fitted on a coarser grid of "
             "about this many pixels per diameter (exact area averaging; forces in N as "
             "usual); None or 0: every disk at its recorded resolution", "px")
+
+        @field_validator("blur_px")
+        @classmethod
+        def _blur(cls, v):
+            if isinstance(v, int | float) and v < 0:
+                raise ValueError("blur_px must be none, auto or >= 0 px")
+            return v
 
         @field_validator("resample_diameter_px")
         @classmethod
@@ -339,7 +353,7 @@ class PhotoelasticSolver(_ForceSolver):
                               restart_noise_factor=o.restart_noise_factor,
                               restart_model_factor=o.restart_model_factor,
                               multistart=o.multistart, multistart_keep=o.multistart_keep,
-                              g2_match=o.g2_match, blur_px=self.blur_px(experiment),
+                              g2_match=o.g2_match, blur_px=_fixed_blur(self.blur_px(experiment)),
                               blur_multistart=o.blur_multistart,
                               blur_multistart_keep=o.blur_multistart_keep,
                               blur_multistart_max_fraction=o.blur_multistart_max_fraction,
@@ -358,13 +372,18 @@ class PhotoelasticSolver(_ForceSolver):
                              o.neighbour_rounds, o.neighbour_restarts, o.uncertainty_rel,
                              o.weak_fringes, o.mu_p,
                              resample_diameter_px=o.resample_diameter_px,
-                             angle_level=o.angle_level)
+                             angle_level=o.angle_level,
+                             blur_auto=self.blur_px(experiment) == "auto")
 
-    def blur_px(self, experiment) -> float:
-        """The optics blur (px) modelled in the fit: the option, else ``optics.blur_px``."""
+    def blur_px(self, experiment) -> float | str:
+        """The optics blur (px) modelled in the fit: the option (``"auto"``: measured per
+        frame, :mod:`.blur_estimate`), else ``optics.blur_px``, else :data:`BLUR_DEFAULT`."""
+        if self.options.blur_px == "auto":
+            return "auto"
         if self.options.blur_px is not None:
             return float(self.options.blur_px)
-        return float(getattr(experiment.optics, "blur_px", None) or 0.0)
+        given = getattr(experiment.optics, "blur_px", None)
+        return BLUR_DEFAULT if given is None else float(given)
 
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:
         disks, fringe = _frame_inputs(frame, ctx, self.name)
@@ -383,6 +402,7 @@ class PhotoelasticSolver(_ForceSolver):
                           previous=frame.tables.get("contacts_previous"),
                           ids=disks["particle"].to_numpy())
         table = contacts_table(frame.frame, disks, res, exp)
+        table.attrs["blur_px"] = {str(frame.frame): res["blur_px"]}  # per frame, px
         if ctx.run_dir is not None and frame.frame == o.figure_frame:
             from .figure import draw_force_network
 
@@ -391,6 +411,21 @@ class PhotoelasticSolver(_ForceSolver):
             draw_force_network(fringe, disks, table, out / f"forces_frame_{frame.frame:05d}.png",
                                exp.optics.pixel_size_m, f"{exp.name} frame {frame.frame}")
         return table
+
+
+    def merge(self, parts) -> pd.DataFrame:
+        """The frames' contacts in frame order, with ``attrs["blur_px"]`` (frame -> the
+        optics blur modelled in its fit, px) of every part."""
+        out = super().merge(parts)
+        blur = {}
+        for p in parts:
+            blur.update((getattr(p, "attrs", None) or {}).get("blur_px") or {})
+        out.attrs["blur_px"] = dict(sorted(blur.items(), key=lambda kv: int(kv[0])))
+        return out
+
+
+def _fixed_blur(blur) -> float:
+    return 0.0 if blur == "auto" else float(blur)
 
 
 class GSquaredSolver(_ForceSolver):

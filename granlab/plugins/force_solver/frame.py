@@ -129,8 +129,9 @@ def solve_frame(
     the side's disk), ``spot_g2``; per disk ``disk_residual``, ``disk_converged``,
     ``disk_unloaded``, ``disk_method``, ``scale``, ``offset``; per pair
     ``third_law_mismatch`` (before reconciliation); and ``intensity`` (the frame's scale
-    and offset), ``fringe_noise``, ``passes`` (counts per pass), ``summary``
-    (:func:`force_summary`).
+    and offset), ``fringe_noise``, ``passes`` (counts per pass), ``blur_px`` (the optics
+    blur modelled, px: :func:`frame_blur_px`), ``summary`` (:func:`force_summary`, with
+    ``blur_px``).
     """
     s = frame_settings(settings, **options)
     n = len(x_px)
@@ -159,7 +160,7 @@ def solve_frame(
         elif step not in FIT_GRID_PASSES and native is not None:
             s = to_recorded_grid(st, s, native)
             native = None
-        step(st, s)
+        s = step(st, s) or s  # the blur pass returns the settings that model the blur
     if native is not None:
         s = to_recorded_grid(st, s, native)
     res = _assemble(st, s)
@@ -236,6 +237,7 @@ def to_fit_grid(st: FrameState, s: FrameSettings, x_px: np.ndarray,
     if not (scale < 1.0).any():
         return None, s
     native = (st.crops, st.fracs, st.radius_px, st.unit, s.solver, scale)
+    st.grid_scale = float(np.median(scale[scale < 1.0]))  # fit-grid px per recorded px
     st.crops, st.fracs, st.radius_px, st.unit, solver = fit.astuple()
     st.guesses = [g * k for g, k in zip(st.guesses, scale)]
     st.g2_guess = [g * k for g, k in zip(st.g2_guess, scale)]
@@ -309,9 +311,20 @@ def _assemble(st: FrameState, s: FrameSettings) -> dict:
            "disk_method": st.method.astype(str), "scale": st.out["scale"],
            "offset": st.out["offset"], "third_law_mismatch": mismatch, "spot_g2": cl.spot_g2,
            "neighbour_pass": st.log.get("neighbour_pass", {"rounds": []}),
-           "fringe_noise": st.noise, "intensity": (st.scale, st.offset), "passes": st.log}
+           "fringe_noise": st.noise, "intensity": (st.scale, st.offset), "passes": st.log,
+           "blur_px": frame_blur_px(st, s)}
     out["summary"] = force_summary(out, s.mu_p, s.solver.alpha_max)
+    out["summary"]["blur_px"] = out["blur_px"]
     return out
+
+
+def frame_blur_px(st: FrameState, s: FrameSettings) -> float:
+    """The optics blur modelled in the frame's fit, px of the recorded image: the one
+    measured on the frame (``blur_auto``; measured on the fit grid, / its scale), else
+    the solver's ``blur_px``."""
+    if st.blur_px is not None:
+        return round(float(st.blur_px) / st.grid_scale, 4)
+    return float(s.solver.blur_px)
 
 
 def force_summary(res: dict, mu_p: float, alpha_max: float) -> dict:

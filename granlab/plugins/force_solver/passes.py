@@ -5,6 +5,8 @@ One frame is solved by an ordered list of passes (:data:`PASSES`) over one
 
 1. :func:`pass_unloaded` -- the frame's black level, scale and pixel noise
    (:mod:`.intensity`); disks without fringe signal carry no force.
+   :func:`pass_blur` -- with ``blur_auto``, the optics blur measured on the frame
+   (:mod:`.blur_estimate`) and modelled in every later fit.
 2. :func:`pass_fringe` -- every loaded disk fitted with the frame's intensity fixed.
 3. :func:`pass_own_intensity` -- disks showing at least a fringe order refit with their
    own intensity; the frame's scale refined from them.
@@ -25,6 +27,7 @@ import numpy as np
 from granlab.core.imaging.photoelastic import disk_pixel_grid, flamant_geometry
 
 from .angles import pass_angles
+from .blur_estimate import frame_blur
 from .contacts import ContactList
 from .gsq import disk_g2_stats, spot_g2_forces
 from .intensity import (
@@ -62,7 +65,8 @@ class FrameSettings:
     this many pixels per diameter (:mod:`.resample`; None or 0: as recorded);
     ``angle_level``: significance level of the test that keeps a contact's force angle
     only where the fringes reject alpha = 0 (:mod:`.angles`; 0, the default: every angle
-    as fitted).
+    as fitted); ``blur_auto``: measure the optics blur on ``blur_sample`` of the frame's
+    most loaded disks and model it (:mod:`.blur_estimate`; ``solver.blur_px`` unused).
     """
 
     solver: SolverSettings = field(default_factory=SolverSettings)
@@ -82,6 +86,8 @@ class FrameSettings:
     mu_p: float = 0.5
     resample_diameter_px: float | None = None
     angle_level: float = 0.0
+    blur_auto: bool = False
+    blur_sample: int = 6
 
 
 @dataclass
@@ -113,6 +119,8 @@ class FrameState:
     sem_t: np.ndarray | None = None
     fit_ok: np.ndarray | None = None
     zeroed: np.ndarray | None = None
+    blur_px: float | None = None
+    grid_scale: float = 1.0
     log: dict = field(default_factory=dict)
 
     @property
@@ -198,6 +206,12 @@ def pass_unloaded(st: FrameState, s: FrameSettings) -> None:
         st.unloaded = np.zeros(st.n, bool)
     st.method[st.unloaded] = "unloaded"
     st.log["unloaded"] = int(st.unloaded.sum())
+
+
+def pass_blur(st: FrameState, s: FrameSettings) -> FrameSettings | None:
+    """With ``s.blur_auto``: the frame's blur measured on its most loaded disks
+    (:func:`~.blur_estimate.frame_blur`); the settings that model it (None: off)."""
+    return frame_blur(st, s, _loaded(st), _solve_subset) if s.blur_auto else None
 
 
 def pass_fringe(st: FrameState, s: FrameSettings) -> None:
@@ -348,11 +362,11 @@ def pass_g2(st: FrameState, s: FrameSettings) -> None:
     st.log["g2"] = int(weak.size)
 
 
-PASSES = (pass_unloaded, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
+PASSES = (pass_unloaded, pass_blur, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
           pass_uncertainty, pass_g2)
 """The passes of :func:`solve_frame`, in order."""
 
-FIT_GRID_PASSES = (pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
+FIT_GRID_PASSES = (pass_blur, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
                    pass_uncertainty)
 """The passes that fit the fringes: they run on the coarser grid of large disks
 (``FrameSettings.resample_diameter_px``); the others see the recorded pixels."""
@@ -360,12 +374,13 @@ FIT_GRID_PASSES = (pass_fringe, pass_own_intensity, pass_neighbours, pass_angles
 _LEGACY = {"tol_frac", "spot_frac", "g2_threshold", "rim_frac", "max_residual",
            "g2_per_load", "reconcile_balance", "neighbour_pass", "neighbour_rounds",
            "neighbour_restarts", "uncertainty_rel", "weak_fringes", "mu_p",
-           "resample_diameter_px", "angle_level"}
+           "resample_diameter_px", "angle_level", "blur_auto", "blur_sample"}
 
 
 def frame_settings(settings=None, **options) -> FrameSettings:
     """A :class:`FrameSettings` from a FrameSettings, a bare SolverSettings or None, with
-    keyword overrides of its fields (``unloaded_noise_factor`` goes to ``intensity``)."""
+    keyword overrides of its fields (``unloaded_noise_factor`` goes to ``intensity``;
+    ``blur_px``: a width in px for the solver, or ``"auto"`` for ``blur_auto``)."""
     if isinstance(settings, FrameSettings):
         fs = settings
     else:
@@ -373,6 +388,11 @@ def frame_settings(settings=None, **options) -> FrameSettings:
     if "unloaded_noise_factor" in options:
         fs = replace(fs, intensity=replace(
             fs.intensity, unloaded_noise_factor=float(options.pop("unloaded_noise_factor"))))
+    if "blur_px" in options:
+        blur = options.pop("blur_px")
+        auto = isinstance(blur, str) and blur.strip().lower() == "auto"
+        fs = replace(fs, blur_auto=auto, solver=replace(
+            fs.solver, blur_px=0.0 if auto or blur is None else float(blur)))
     bad = set(options) - _LEGACY
     if bad:
         raise TypeError(f"solve_frame got unknown options {sorted(bad)}")
