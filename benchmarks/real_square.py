@@ -4,7 +4,8 @@ No true forces exist. Two parts:
 
 * through the CLI as a user runs it (``granlab analyze config.yaml --until forces`` on
   the experiment directory of docs/real-data.md, built in a scratch directory), once
-  with the solver's defaults and once with the angle test on (``angle_level: 0.01``):
+  with the solver's defaults, once with the angle test on (``angle_level: 0.01``) and
+  once without the optics blur modelled (``blur_px: 0``; the default measures it):
   converged fraction, median |f_t| / f_n, fraction of contacts above mu_p (0.5) and at
   the alpha bound, median per-disk balance |ΣF| / Σ|F| of the reconciled forces;
 * ``--direct``: ``solve_frame`` on the leak-corrected green channel at the recorded
@@ -143,6 +144,15 @@ def cli_rows(work: Path, frames, options: dict) -> tuple[list[list], float]:
     return rows, res["cpu_s"]
 
 
+def blur_note(work: Path) -> str:
+    """The blur the default run measured per frame (the contacts table's attrs)."""
+    from granlab.core.engine.runstore import read_table
+
+    path = work / "run" / "experiments" / "square-compression" / "contacts.parquet"
+    blur = read_table(path).attrs.get("blur_px", {})
+    return "measured " + " / ".join(f"{v:.2f}" for v in blur.values()) + " px"
+
+
 CLI_COLUMNS = ["frame", "disks", "sides", "converged", "median |f_t|/f_n",
                "|f_t| > 0.5 f_n", "at alpha bound", "median |ΣF|/Σ|F|"]
 DIRECT_COLUMNS = ["frame", "disks", "sides", "median |ΣF|/Σ|F| (one-sided)",
@@ -193,6 +203,11 @@ def main(argv=None) -> None:
             ref, cpu0 = cli_rows(Path(tmp) / "angles", a.frames, {"angle_level": 0.01})
             tables.append(table("the same with the angle test on (angle_level: 0.01)",
                                 CLI_COLUMNS, ref, f"CPU {cpu0:.0f} s"))
+            ref, cpu0 = cli_rows(Path(tmp) / "noblur", a.frames, {"blur_px": 0.0})
+            tables.append(table("the same without the optics blur modelled (blur_px: 0)",
+                                CLI_COLUMNS, ref, f"the default measures it per frame "
+                                f"(blur_px: auto; {blur_note(Path(tmp) / 'default')}); "
+                                f"CPU {cpu0:.0f} s"))
     if a.direct:
         tables.append(table("solve_frame defaults at the recorded resolution",
                             DIRECT_COLUMNS, direct(a.frames, a.npz),

@@ -14,7 +14,8 @@ radius: dense fringes are what the blur changes). Each sample disk is fitted onc
 restarts at a typical width (:data:`BLUR_REF_PX`), then refitted from that solution
 (Levenberg-Marquardt only) at every width of a coarse grid (:data:`BLUR_GRID_PX`, px of
 the fit grid; extended while the widest width is the best, up to :data:`MAX_BLUR_PX`),
-each fit with the disk's own intensity scale and offset. The cost of a width is the sum over
+each fit with the intensity that fits the disk better at the reference width (the
+frame's scale and offset, or the disk's own from its pixels). The cost of a width is the sum over
 the sample of the relative residuals squared, each capped at 1 (the residual of the
 disk's mean: a fit that ended in a wrong minimum at one width does not decide the
 estimate); a disk fitted badly at every width (above :data:`KEEP_RESIDUAL`) is left out,
@@ -185,9 +186,17 @@ def frame_blur(st, s, loaded: np.ndarray, solve_subset):
     fits the disks ``idx``. Returns ``s`` with the measured blur in its solver settings."""
     sample = blur_sample(st.g2_guess, st.radius_px, loaded, s.blur_sample)
     own = st.own.copy()
-    st.own[sample] = True  # each sample disk's intensity from its own pixels
-    ref = solve_subset(st, sample, replace(s, solver=replace(s.solver, blur_px=BLUR_REF_PX)),
-                       True, None)
+    at_ref = replace(s, solver=replace(s.solver, blur_px=BLUR_REF_PX))
+    # each sample disk with the intensity that fits it better: the frame's (kept within
+    # x0.8-1.25) or its own pixels' (right where it shows a full fringe order)
+    st.own[sample] = False
+    ref = solve_subset(st, sample, at_ref, True, None)
+    st.own[sample] = True
+    ref_own = solve_subset(st, sample, at_ref, True, None)
+    better = ref_own["residual"] < np.nan_to_num(ref["residual"], nan=np.inf)
+    st.own[sample] = better
+    for key in ("ft", "alpha"):
+        ref[key][better] = ref_own[key][better]
     start = ([ref["ft"][r, :st.betas[i].size] for r, i in enumerate(sample)],
              [ref["alpha"][r, :st.betas[i].size] for r, i in enumerate(sample)])
     polish = replace(s.solver, n_restarts=0, multistart=0, blur_multistart=0)
