@@ -62,6 +62,13 @@ PROFILES = {
 }
 SCALARS = {"v_slip": ("kinematics", "v_slip_m_s", "v_slip_sem_m_s"),
            "MAE": ("fluctuations", "mae", "mae_sem")}
+#: autocorrelation times (frames, medians over rings) recorded per seed
+KIN_KEYS = ("autocorrelation_time_frames", "autocorrelation_time_frames_gamma_dot",
+            "autocorrelation_time_frames_dv2", "autocorrelation_time_frames_v_slip",
+            "sem_window_frames", "sem_window_frames_v_slip", "sem_groups")
+STRESS_KEYS = ("autocorrelation_time_frames", "autocorrelation_time_frames_pressure",
+               "autocorrelation_time_frames_mu", "sem_window_frames",
+               "sem_window_frames_pressure")
 FLUCTUATIONS = {"fit_start_d": 2.0, "excess_from_outer_d": 2.5}  # the demo's regions
 Z95 = 1.959964
 
@@ -131,19 +138,13 @@ def analyse(run: Path, args: argparse.Namespace, seed: int) -> dict:
         sec = results.get(section, {})
         out["scalars"][name] = {"value": sec.get(col), "sem": sec.get(err)}
     kin, fl = results.get("kinematics", {}), results.get("fluctuations", {})
-    out["blocks"] = {k: kin.get(k) for k in ("sem_block_frames", "sem_blocks",
-                                             "autocorrelation_time_frames",
-                                             "v_slip_sem_blocks", "sem_block_bias_factor",
-                                             "sem_block_bias_factor_dv2")}
+    out["blocks"] = {k: kin.get(k) for k in KIN_KEYS}
     out["blocks"]["mae_noise"] = fl.get("mae_noise")
     st = res.table("twin", "stress_profile")
-    out["stress_blocks"] = {k: float(st[k].iloc[0]) if k in st else None for k in (
-        "sem_block_frames", "sem_blocks", "autocorrelation_time_frames",
-        "sem_block_bias_factor")}
+    out["stress_blocks"] = {k: float(st[k].iloc[0]) if k in st else None for k in STRESS_KEYS}
     fp = res.table("twin", "fluctuation_profile")
     out["fluctuation_blocks"] = {k: float(fp[k].iloc[0]) if k in fp else None for k in (
-        "sem_autocorrelation_time_frames", "sem_group_frames", "sem_groups_used",
-        "sem_block_bias_factor")}
+        "sem_autocorrelation_time_frames", "sem_group_frames", "sem_groups_used")}
     out["stress_blocks"]["force_share"] = _force_share(st)
     truth = json.loads((run / "truth" / "truth.json").read_text())
     out["truth"] = {"v_slip_m_s": truth["figures"]["v_slip_m_s"],
@@ -214,45 +215,94 @@ def _leave_one_out(x: np.ndarray) -> np.ndarray:
     return (x.sum() - x) / (len(x) - 1)
 
 
-def summarise(records: list[dict], args: argparse.Namespace) -> dict:
-    rows, targets = [], []
+def _ratios(records: list[dict]) -> list[list]:
+    """[profile, pooled ratio, min ring ratio, max ring ratio, rings] per profile."""
+    rows = []
     for name in PROFILES:
         r = ratio(_stack(records, name, "value"), _stack(records, name, "sem"))
         rows.append([name, round(r["pooled"], 3), round(r["min"], 3), round(r["max"], 3),
                      r["rings"]])
-    cover_rows = []
     for name in SCALARS:
-        v = np.array([r["scalars"][name]["value"] for r in records], float)
-        s = np.array([r["scalars"][name]["sem"] for r in records], float)
+        v, s = _scalar(records, name)
         rows.append([name, round(float(np.std(v, ddof=1) / np.sqrt(np.mean(s**2))), 3),
                      None, None, 1])
+    return rows
+
+
+def _scalar(records: list[dict], name: str) -> tuple[np.ndarray, np.ndarray]:
+    return (np.array([r["scalars"][name]["value"] for r in records], float),
+            np.array([r["scalars"][name]["sem"] for r in records], float))
+
+
+def _coverages(records: list[dict], args: argparse.Namespace) -> list[tuple]:
+    """(quantity, truth kind, coverage, value, truth, sem, |dev|/sem) per check."""
+    out = []
+    for name in SCALARS:
+        v, s = _scalar(records, name)
         truths = {"displacements" if name == "v_slip" else "other seeds": _leave_one_out(v)}
         if name == "v_slip":
             truths["instantaneous velocities"] = _leave_one_out(
                 np.array([_slip_truth(r, args) for r in records]))
         for kind, truth in truths.items():
             cov, z = coverage(v, s, truth)
-            cover_rows.append([name, kind, round(cov, 3), float(np.mean(v)),
-                               float(np.mean(truth)), float(np.mean(s)),
-                               float(np.std(v, ddof=1)), z])
-            targets.append({"what": f"nominal 95 % interval of {name} covers the ensemble "
-                                    f"truth from {kind} ({len(records)} twin seeds)",
-                            "target": ">= 90 %", "measured": f"{100 * cov:.0f} %",
-                            "met": bool(cov >= 0.9)})
+            out.append((name, kind, cov, v, truth, s, z))
+    return out
+
+
+#: per-seed record keys of each profile's autocorrelation time (frames)
+TAU_KEYS = {"v": ("blocks", "autocorrelation_time_frames"),
+            "gamma_dot": ("blocks", "autocorrelation_time_frames_gamma_dot"),
+            "dv2": ("blocks", "autocorrelation_time_frames_dv2"),
+            "v_slip": ("blocks", "autocorrelation_time_frames_v_slip"),
+            "tau": ("stress_blocks", "autocorrelation_time_frames"),
+            "P": ("stress_blocks", "autocorrelation_time_frames_pressure"),
+            "mu": ("stress_blocks", "autocorrelation_time_frames_mu"),
+            "F": ("fluctuation_blocks", "sem_autocorrelation_time_frames")}
+
+
+def _tau_rows(records: list[dict]) -> list[list]:
+    rows = []
+    for name, (sec, key) in TAU_KEYS.items():
+        t = np.array([(r.get(sec) or {}).get(key) or np.nan for r in records], float)
+        if np.isfinite(t).any():
+            rows.append([name, round(float(np.nanmedian(t)), 2),
+                         round(float(np.nanmin(t)), 2), round(float(np.nanmax(t)), 2)])
+    return rows
+
+
+def summarise(records: list[dict], args: argparse.Namespace,
+              before: list[dict] | None = None) -> dict:
+    rows, targets = _ratios(records), []
+    old = {r[0]: r[1] for r in _ratios(before)} if before else {}
+    old_cov = {(c[0], c[1]): c[2] for c in _coverages(before, args)} if before else {}
+    for row in rows:
+        row.append(old.get(row[0]))
+    cover_rows = []
+    for name, kind, cov, v, truth, s, z in _coverages(records, args):
+        cover_rows.append([name, kind, round(cov, 3), old_cov.get((name, kind)),
+                           float(np.mean(v)), float(np.mean(truth)), float(np.mean(s)),
+                           float(np.std(v, ddof=1)), z])
+        targets.append({"what": f"nominal 95 % interval of {name} covers the ensemble "
+                                f"truth from {kind} ({len(records)} twin seeds)",
+                        "target": ">= 90 %", "measured": f"{100 * cov:.0f} %",
+                        "met": bool(cov >= 0.9)})
     for row in rows:
         targets.append({"what": f"scatter across {len(records)} twin seeds / reported SEM "
                                 f"of {row[0]}", "target": "0.75-1.25",
                         "measured": f"{row[1]:.2f}", "met": bool(0.75 <= row[1] <= 1.25)})
-    blocks = [r["blocks"]["sem_block_frames"] for r in records]
-    taus = [r["blocks"]["autocorrelation_time_frames"] for r in records]
     seeds = [r["seed"] for r in records]
+    prev = (" 'before': the previous estimator (blocks of 2τ, τ summed to the first zero "
+            "crossing of ρ, pooled over rings, times a neighbour-block factor; force errors "
+            "added in quadrature; F from 8 jackknife groups) on the same runs and force "
+            "draws.") if before else ""
     return {
         "benchmark": "twin_sem",
         "title": "Standard errors of all profiles against the scatter of independent "
                  "twin runs (twin-only)",
         "command": f"python benchmarks/bench_twin_sem.py --seeds {args.seeds} --frames "
                    f"{args.frames} --wall {args.wall} --force-rel {args.force_rel} "
-                   f"--force-floor {args.force_floor}",
+                   f"--force-floor {args.force_floor}"
+                   + (" --before RECORDS.jsonl" if before else ""),
         "date": datetime.now(UTC).strftime("%Y-%m-%d"),
         "machine": f"{platform.machine()} build VM, {platform.system()}, Python "
                    f"{platform.python_version()}",
@@ -260,20 +310,21 @@ def summarise(records: list[dict], args: argparse.Namespace) -> dict:
         "tables": [{
             "title": f"scatter across {len(records)} independent seeds / mean reported SEM",
             "columns": ["profile", "pooled ratio", "min ring ratio", "max ring ratio",
-                        "rings"],
+                        "rings", "pooled ratio before"],
             "rows": rows,
             "notes": f"DEM twin, wall {args.wall}, mini cell, {args.frames} frames at "
                      f"0.2 d, seeds {min(seeds)}-{max(seeds)}; trajectories = truth "
                      f"particles; contacts = truth forces + N(0, ({args.force_rel}|f| + "
                      f"{args.force_floor} N)²) errors, reported as f_n_sem/f_t_sem. "
-                     f"Kinematic block length median {np.median(blocks):.0f} frames "
-                     f"(autocorrelation time median {np.median(taus):.1f} frames). A "
-                     f"ratio from {len(records)} seeds is uncertain by about "
-                     f"{100 / np.sqrt(2 * (len(records) - 1)):.0f} %.",
+                     f"Errors: delete-one-frame replicates, each profile's and ring's own "
+                     f"integrated autocorrelation time (flat-top window, automatic "
+                     f"bandwidth). A ratio from {len(records)} seeds is uncertain by about "
+                     f"{100 / np.sqrt(2 * (len(records) - 1)):.0f} %." + prev,
         }, {
             "title": "nominal 95 % intervals (±1.96 SEM) holding the truth",
-            "columns": ["quantity", "truth from", "coverage", "mean value", "mean truth",
-                        "mean SEM", "scatter", "|value - truth|/SEM per seed"],
+            "columns": ["quantity", "truth from", "coverage", "coverage before",
+                        "mean value", "mean truth", "mean SEM", "scatter",
+                        "|value - truth|/SEM per seed"],
             "rows": cover_rows,
             "notes": "The truth is the ensemble value one run estimates: the mean over "
                      "the other seeds. v_slip from displacements: the truth positions' "
@@ -281,14 +332,15 @@ def summarise(records: list[dict], args: argparse.Namespace) -> dict:
                      "(the trajectories are the truth table, so this is the other seeds' "
                      "measured v_slip); from instantaneous velocities: the tangential "
                      "truth velocity (vx, vy of truth/particles.parquet) in the same "
-                     "rings, which samples the slip bursts at the frame instants only "
-                     "and scatters more. MAE: the other seeds' MAE (no truth table holds "
-                     "an image MAE), so its coverage tests the error bar's size, not a "
-                     "bias.",
+                     "rings. MAE: the other seeds' MAE (no truth table holds an image "
+                     "MAE), so its coverage tests the error bar's size, not a bias.",
+        }, {
+            "title": "integrated autocorrelation time per profile (frames)",
+            "columns": ["profile", "median over seeds", "min", "max"],
+            "rows": _tau_rows(records),
+            "notes": "Medians over rings of each seed's τ_eff (SEM² = σ̂² τ_eff / T).",
         }],
         "targets": targets,
-        "per_seed_blocks": [{"seed": r["seed"], **r["blocks"], "stress": r["stress_blocks"]}
-                            for r in records],
     }
 
 
@@ -308,6 +360,9 @@ def main() -> None:
     ap.add_argument("--wait", type=float, default=0.0,
                     help="seconds to wait for a run another process generates")
     ap.add_argument("--reanalyse", action="store_true", help="ignore --partial records")
+    ap.add_argument("--before", default=None,
+                    help="JSON lines of records of the same seeds from another estimator "
+                         "(e.g. a --partial file of an earlier version), shown beside")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "twin_sem.json"))
     a = ap.parse_args()
     data = Path(a.data).resolve()
@@ -328,7 +383,12 @@ def main() -> None:
             fh.write(json.dumps(rec) + "\n")
         print(f"seed {s}: {rec['wall_s']} s", flush=True)
     records = [done[s] for s in sorted(done) if a.first_seed <= s < a.first_seed + a.seeds]
-    result = summarise(records, a)
+    before = None
+    if a.before:
+        old = {r["seed"]: r for r in map(json.loads, Path(a.before).read_text().splitlines())}
+        before = [old[r["seed"]] for r in records if r["seed"] in old]
+        before = before if len(before) == len(records) else None
+    result = summarise(records, a, before)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result["tables"], indent=1))

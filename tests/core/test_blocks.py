@@ -98,11 +98,10 @@ def test_kinematics_block_errors_see_the_correlated_flow():
     naive, _ = velocity_profile(traj, exp, KinematicsOptions(sem="samples"))
     ok = np.isfinite(prof["v_sem"])
     assert np.median(prof["v_sem"][ok] / naive["v_sem"][ok]) > 3
-    assert summ["sem_method"] == "block jackknife"
+    assert summ["sem_method"] == "gamma (flat-top window)"
     assert summ["autocorrelation_time_frames"] > 8
-    assert summ["sem_block_frames"] == min(int(np.ceil(2 * summ[
-        "autocorrelation_time_frames"])), 60)
-    assert summ["sem_blocks"] == 600 // summ["sem_block_frames"]
+    assert summ["sem_window_frames"] >= summ["autocorrelation_time_frames"]
+    assert summ["sem_groups"] == 299 and summ["sem_group_frames"] == 2  # 599 > 500 pairs
     assert np.isfinite(prof["dv2_sem"][ok]).all() and (prof["gamma_dot_sem"][ok] > 0).all()
     assert summ["v_slip_sem_m_s"] > 3 * summ["v_slip_sem_samples_m_s"]
 
@@ -152,10 +151,11 @@ def test_block_sem_of_an_ar1_series_is_the_analytic_sem(phi):
 
 def test_stress_block_sems_of_ar1_frames_are_the_analytic_sem():
     """The coarse-grainer's τ and P errors (block jackknife of per-frame rows) on AR(1)
-    per-frame stresses: the analytic SEM within 10 %; std/√n_frames 3x too small."""
+    per-frame stresses: the analytic SEM within 10 % (24 bins: each bin's own
+    autocorrelation time scatters by ~12 %); std/√n_frames 3x too small."""
     from granlab.plugins.coarse_grainer.errors import block_sems
 
-    phi, t, bins = 0.8, 1500, 6
+    phi, t, bins = 0.8, 1500, 24
     rng = np.random.default_rng(12)
     s_rt = 2.0 + 0.3 * _ar1(rng, t, bins, phi)
     p = 40.0 + 1.5 * _ar1(rng, t, bins, phi)
@@ -167,7 +167,7 @@ def test_stress_block_sems_of_ar1_frames_are_the_analytic_sem():
     assert np.sqrt(np.mean(sems["tau"] ** 2)) / (0.3 * exact) == pytest.approx(1, abs=0.1)
     assert np.sqrt(np.mean(sems["pressure"] ** 2)) / (1.5 * exact) == pytest.approx(
         1, abs=0.1)
-    assert info["sem_block_bias_factor"] > 1.05
+    assert info["autocorrelation_time_frames_pressure"] == pytest.approx(9.0, rel=0.3)
     naive = np.mean(s_rt.std(axis=0, ddof=1)) / np.sqrt(t)
     assert naive < 0.5 * 0.3 * exact
 
@@ -203,7 +203,7 @@ def test_kinematics_block_sem_is_the_analytic_sem_of_correlated_rings():
         traj = _rings_with_own_ar1(seed)
         prof, summ = velocity_profile(traj, exp, KinematicsOptions())
         ok = np.isfinite(prof["v_sem"].to_numpy()) & (prof["n"].to_numpy() > 0)
-        assert ok.sum() == 13 and summ["sem_block_bias_factor"] > 1.05
+        assert ok.sum() == 13 and summ["autocorrelation_time_frames"] > 4
         block.append(prof["v_sem"].to_numpy()[ok] ** 2)
         samp, _ = velocity_profile(traj, exp, KinematicsOptions(sem="samples"))
         naive.append(samp["v_sem"].to_numpy()[ok] ** 2)
@@ -230,7 +230,8 @@ def test_fluctuation_F_sem_is_the_analytic_sem_of_a_correlated_brightness():
     """Ring pixels = 0.4 + a_k(t) + pixel noise, a_k an AR(1) per ring (std 0.05,
     φ = 0.9): F² = σ_pix² + the time variance of a, whose error for an AR(1) is
     σ_a² √(2 (1 + φ²) / ((1 − φ²) T)); F_sem (delete-one-group jackknife of the ring
-    sums) matches SEM(F²)/(2F) within 15 % pooled over 20 rings and 4 runs."""
+    sums, with their autocorrelation) matches SEM(F²)/(2F) within 15 % pooled over 20
+    rings and 4 runs."""
     from granlab.core.fluctuations.profile import FluctuationStage
 
     phi, t, rings, n_pix, s_pix, s_a = 0.9, 800, 20, 1000.0, 0.1, 0.05
@@ -244,7 +245,7 @@ def test_fluctuation_F_sem_is_the_analytic_sem_of_a_correlated_brightness():
                           s_pix**2 * np.sqrt(2 / (n_pix * t)))
         want.append((sem_f2 / (2 * prof["F"].to_numpy())) ** 2)
         got.append(prof["F_sem"].to_numpy() ** 2)
-        assert prof["sem_groups_used"].iloc[0] == 8
+        assert prof["sem_groups_used"].iloc[0] == 160  # one replicate per block
     assert np.sqrt(np.mean(got) / np.mean(want)) == pytest.approx(1.0, abs=0.15)
 
 

@@ -263,7 +263,7 @@ def _noisy_runs(n_runs, excess, seed=7, n_frames=16):
 
 
 def test_jackknife_sem_matches_run_to_run_scatter():
-    """F_sem and mae_sem (delete-one-group jackknife) predict the scatter between
+    """F_sem and mae_sem (replicates and their autocorrelation) predict the scatter between
     independent runs when the frames, not the pixels, are the independent samples, and
     the common brightness change of a frame (which moves all rings together and cancels
     in the MAE) does not inflate mae_sem."""
@@ -303,22 +303,39 @@ def _block_sums(sigma_t: np.ndarray, rings: int = 6) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def test_jackknife_groups_follow_the_autocorrelation_time():
-    """Correlated blocks (AR(1), φ = 0.9: τ = 19 blocks) get longer, fewer groups
-    (200 blocks // 2τ = 5); independent blocks keep the 8 groups."""
-    from granlab.core.fluctuations.profile import _groups_from_autocorrelation
+def test_replicate_groups_and_their_autocorrelation_time():
+    """One delete-one replicate per block up to ``sem_groups`` blocks, runs of blocks
+    beyond; correlated blocks (AR(1), φ = 0.9: τ = 19 blocks of 5 frames) give a long
+    autocorrelation time of F's replicate series, independent blocks one of ~1 block."""
+    from granlab.core.fluctuations.profile import _f_of_sums, _replicates
+    from granlab.core.kinematics.autocorr import replicate_sem
 
     rng = np.random.default_rng(4)
     x = np.empty(200)
     x[0] = 0.0
     for t in range(1, 200):
         x[t] = 0.9 * x[t - 1] + np.sqrt(1 - 0.81) * rng.standard_normal()
-    opt = FluctuationOptions(sem_block_frames=5)
-    groups, info = _groups_from_autocorrelation(_block_sums(0.1 + 0.01 * x), np.arange(6),
-                                                opt)
-    assert 3 <= groups <= 6 and info["sem_groups_used"] == groups
-    assert info["sem_autocorrelation_time_frames"] > 5 * 8
-    assert info["sem_group_frames"] == pytest.approx(200 * 5 / groups)
-    white, info_w = _groups_from_autocorrelation(
-        _block_sums(0.1 + 0.01 * rng.standard_normal(200)), np.arange(6), opt)
-    assert white == 8 and info_w["sem_autocorrelation_time_frames"] < 1.5 * 5
+    rings = np.arange(6)
+
+    def sums(tab):
+        return tuple(tab.groupby("ring")[c].sum().to_numpy(float)
+                     for c in ("count", "sum", "sumsq"))
+
+    corr = _block_sums(0.1 + 0.01 * x)
+    (reps, _), info = _replicates(corr, rings, sums(corr),
+                                  FluctuationOptions(sem_block_frames=5))
+    assert len(reps) == 200 and info["sem_groups_used"] == 200
+    assert info["sem_group_frames"] == 5
+    tau = replicate_sem(reps)[1] * info["sem_group_frames"]
+    assert np.median(tau) > 5 * 8
+    (few, _), info50 = _replicates(corr, rings, sums(corr),
+                                   FluctuationOptions(sem_block_frames=5, sem_groups=50))
+    assert len(few) == 50 and info50["sem_group_frames"] == 20
+    # a replicate leaves its group's pixels out of the pooled sums
+    n, s1, s2 = sums(corr)
+    keep = corr[corr["block"] >= 4]
+    np.testing.assert_allclose(few[0], _f_of_sums(*sums(keep))[0], rtol=1e-12)
+    white = _block_sums(0.1 + 0.01 * rng.standard_normal(200))
+    (w_reps, _), _ = _replicates(white, rings, sums(white),
+                                 FluctuationOptions(sem_block_frames=5))
+    assert np.median(replicate_sem(w_reps)[1] * 5) < 1.5 * 5

@@ -1,4 +1,4 @@
-"""Standard errors of the stress profile: block jackknife over frames, force errors."""
+"""Standard errors of the stress profile: per-frame series (Γ-method), force errors."""
 
 from __future__ import annotations
 
@@ -58,13 +58,16 @@ def test_force_sem_reaches_the_profile_and_inf_is_counted():
     prof = stage.conclude(stage.merge(rows), ctx)
     ok = prof["pressure"] > 0
     assert (prof["pressure_sem_forces"][ok] > 0).all()
-    # identical frames: no scatter over frames, the whole error is the forces'
-    np.testing.assert_allclose(prof["pressure_sem"][ok], prof["pressure_sem_forces"][ok])
+    # identical frames: no scatter over frames. The measured frames carry their force
+    # errors, so the force part is reported beside the error, not added to it (it
+    # would count force noise that changes between frames twice)
+    np.testing.assert_allclose(prof["pressure_sem"][ok], 0.0, atol=1e-12)
+    np.testing.assert_allclose(prof["pressure_sem"], prof["pressure_sem_frames"])
     assert rows[0]["n_force_sem_missing"].iloc[0] == 5
 
 
 def test_block_sem_follows_the_autocorrelation():
-    """AR(1) per-frame pressure (φ = 0.8, τ = 9 frames): the block jackknife matches the
+    """AR(1) per-frame pressure (φ = 0.8, τ = 9 frames): the Γ-method error matches the
     true error of the time mean, σ √(τ/T); the naive std/√T is 3× too small."""
     exp = experiment()
     _, r_c = annulus_bins(exp, 0.65)
@@ -82,5 +85,6 @@ def test_block_sem_follows_the_autocorrelation():
     assert np.median(prof["pressure_sem"]) == pytest.approx(true_sem, rel=0.15)
     naive = np.median(prof["pressure_std"] / np.sqrt(prof["n_frames"]))
     assert naive < 0.45 * true_sem
-    assert prof["autocorrelation_time_frames"].iloc[0] == pytest.approx(9.0, rel=0.3)
-    assert prof["sem_block_frames"].iloc[0] >= 2 * 9 * 0.7
+    assert prof["autocorrelation_time_frames_pressure"].iloc[0] == pytest.approx(9.0, rel=0.3)
+    assert prof["sem_window_frames_pressure"].iloc[0] >= 9  # the window spans the decay
+    assert prof["pressure_autocorr_frames"].to_numpy() == pytest.approx(9.0, rel=0.4)

@@ -6,18 +6,19 @@ pixels of a ring of width 0.57 d (the paper; its printed formula misses the squa
 all frames. Streamed: each frame gives per-ring sums (count, Σ I, Σ I²), merged by
 addition, so the image stack is never held in memory. See docs/stages/fluctuations.md.
 
-Uncertainty: the sums are kept per block of ``sem_block_frames`` consecutive frames;
-``conclude`` splits the blocks into at most ``sem_groups`` contiguous groups, fewer when
-the per-block F stays correlated longer than a group (each group spans at least twice
-the measured autocorrelation time; recorded in the constant columns
-``sem_autocorrelation_time_frames``, ``sem_group_frames``; the replicates' spread is
-widened by ``sem_block_bias_factor`` for the correlation between neighbouring groups,
-see :func:`granlab.core.kinematics.blocks.block_bias_factor`), and adds, per ring,
-the delete-one-group jackknife replicates of F and F_norm (``F_jk<g>``, ``F_norm_jk<g>``)
-and their standard errors (``F_sem``, ``F_norm_sem``). :func:`fluctuation_fit` refits the
-line on every replicate, so ``mae_sem`` carries the correlations between rings (a common
-brightness change of a group of frames moves all rings together and cancels in the MAE),
-and ``mae_noise`` is the MAE that noise of that size alone gives around the line.
+Uncertainty: the sums are kept per block of ``sem_block_frames`` consecutive frames
+(default one frame); ``conclude`` adds, per ring, the delete-one-group replicates of F
+and F_norm (``F_jk<g>``, ``F_norm_jk<g>``, one group per block, or per run of blocks
+beyond ``sem_groups`` blocks, in time order) and their standard errors ``F_sem``,
+``F_norm_sem`` from the replicates' own autocorrelation (Γ-method with an automatic
+window, :mod:`granlab.core.kinematics.autocorr`; per ring ``F_autocorr_frames``, median
+``sem_autocorrelation_time_frames``). The replicates leave out a frame's pixels from
+the pooled sums, so a slow drift of the brightness (which moves the frame's mean away
+from the run's) shows in their series. :func:`fluctuation_fit` refits the line on every
+replicate, so ``mae_sem`` (the same estimator on the MAE's own replicate series) carries
+the correlations between rings (a common brightness change moves all rings together and
+cancels in the MAE), and ``mae_noise`` is the MAE that noise of that size alone gives
+around the line.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from granlab.core.errors import ConfigError, DataError
 from granlab.core.experiment import Experiment
 from granlab.core.fluctuations import kernels as KF
 from granlab.core.imaging.geometry import cell_to_px, ring_edges
-from granlab.core.kinematics import blocks as KB
+from granlab.core.kinematics import autocorr as AC
 from granlab.core.options import StageOptions, option, validate_options
 from granlab.core.schemas import validate_table
 from granlab.core.stages import FrameData, PerFrameStage, StageContext
@@ -61,11 +62,12 @@ class FluctuationOptions(StageOptions):
     excess_stop_from_outer_d: float = option(
         0.0, "excess region ends this far from the outer wall", unit="d", ge=0)
     sem_block_frames: int = option(
-        5, "frames per block of the ring sums kept for the standard errors (consecutive "
+        1, "frames per block of the ring sums kept for the standard errors (consecutive "
         "frame indices)", unit="frames", ge=1)
     sem_groups: int = option(
-        8, "contiguous groups of blocks of the delete-one-group jackknife (fewer if there "
-        "are fewer blocks; < 2: no standard errors)", ge=1)
+        200, "most delete-one-group replicates (F_jk<g> columns): one per block of frames, "
+        "or per run of consecutive blocks when there are more blocks; fewer than 3: no "
+        "standard errors", ge=1)
 
 
 def _edges(experiment: Experiment, opt: FluctuationOptions) -> np.ndarray:
@@ -173,49 +175,26 @@ class FluctuationStage(PerFrameStage):
             fbar = m["sum_fstd"].to_numpy(float) / nf
             fsd = np.sqrt(np.maximum(m["sum_fstd2"].to_numpy(float) / nf - fbar**2, 0.0))
         F, mean_all = _f_of_sums(n, s1, s2)
-        groups, sem_info = _groups_from_autocorrelation(blocks, m["ring"].to_numpy(),
-                                                        self.options)
-        reps = _jackknife(blocks, m["ring"].to_numpy(), n, s1, s2, groups)
-        reps = tuple(KB.scale_replicates(r, sem_info["sem_block_bias_factor"]) for r in reps)
+        reps, sem_info = _replicates(blocks, m["ring"].to_numpy(), (n, s1, s2),
+                                     self.options)
         out = pd.DataFrame({
             "dr": m["dr"].to_numpy(float), "F": F, "F_norm": F / mean_all,
             "n_pixels": np.rint(n / np.maximum(nf, 1)).astype(np.int64),
             "r": m["r"].to_numpy(float), "mean_intensity": s1 / np.maximum(n, 1),
             "mean_particle_intensity": mean_all, "F_frame_mean": fbar, "F_frame_std": fsd,
             "n_frames": nf.astype(np.int64)})
-        for key, value in sem_info.items():  # constant columns: kept in the parquet file
-            out[key] = value
+        extra: dict[str, Any] = dict(sem_info)  # constant columns: kept in the parquet
         for col, r in (("F", reps[0]), ("F_norm", reps[1])):
-            out[f"{col}_sem"] = _jk_sem(r) if len(r) else np.nan
-            for g, rep in enumerate(r):
-                out[f"{col}_jk{g}"] = rep
+            sem, tau, _ = AC.replicate_sem(r) if len(r) >= 3 else (np.nan,) * 3
+            extra[f"{col}_sem"] = sem
+            extra[f"{col}_autocorr_frames"] = np.asarray(tau) * sem_info["sem_group_frames"]
+            extra.update({f"{col}_jk{g}": rep for g, rep in enumerate(r)})
+        tau_f = np.broadcast_to(extra["F_autocorr_frames"], len(out))
+        extra["sem_autocorrelation_time_frames"] = float(np.nanmedian(tau_f)) if \
+            np.isfinite(tau_f).any() else float("nan")
+        out = pd.concat([out, pd.DataFrame({k: np.broadcast_to(v, len(out)) for k, v in
+                                            extra.items()}, index=out.index)], axis=1)
         return validate_table(out, "fluctuation_profile", stage="fluctuations")
-
-
-def _groups_from_autocorrelation(blocks: pd.DataFrame, rings: np.ndarray,
-                                 opt: FluctuationOptions) -> tuple[int, dict[str, Any]]:
-    """Jackknife groups: at most ``sem_groups``, fewer when the per-block F of the rings
-    stays correlated longer than a group (autocorrelation time τ above 1.5 blocks: each
-    group spans at least 2τ); the time and the group length recorded."""
-    ids = np.unique(blocks["block"].to_numpy())
-    pos = np.searchsorted(rings, blocks["ring"].to_numpy())
-    row = np.searchsorted(ids, blocks["block"].to_numpy())
-    shape = (ids.size, rings.size)
-    sums = [np.zeros(shape) for _ in range(3)]
-    for arr, col in zip(sums, ("count", "sum", "sumsq")):
-        np.add.at(arr, (row, pos), blocks[col].to_numpy(float))
-    f_block, _ = _f_of_sums(*sums)
-    tau_blocks, rho = KB.autocorrelation_time(f_block) if ids.size > 3 else (1.0, [1.0])
-    # blocks correlated over more than ~1.5 blocks: groups of at least 2τ blocks
-    need = int(np.ceil(2.0 * tau_blocks)) if tau_blocks > 1.5 else 1
-    groups = int(max(2, min(opt.sem_groups, ids.size // need))) if ids.size >= 2 else 1
-    groups = min(groups, opt.sem_groups)
-    frames_per_group = ids.size * opt.sem_block_frames / max(groups, 1)
-    factor = KB.block_bias_factor(rho, max(ids.size // max(groups, 1), 1))
-    return groups, {"sem_autocorrelation_time_frames": float(tau_blocks
-                                                             * opt.sem_block_frames),
-                    "sem_group_frames": float(frames_per_group), "sem_groups_used": groups,
-                    "sem_block_bias_factor": factor}
 
 
 def _f_of_sums(n: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> tuple[np.ndarray, float]:
@@ -226,32 +205,31 @@ def _f_of_sums(n: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> tuple[np.ndarra
     return np.where(n > 1, np.sqrt(var), np.nan), mean_all
 
 
-def _jackknife(blocks: pd.DataFrame, rings: np.ndarray, n: np.ndarray, s1: np.ndarray,
-               s2: np.ndarray, groups: int) -> tuple[list, list]:
-    """Delete-one-group jackknife replicates of F and F_norm per ring: ``groups``
-    contiguous groups of blocks (none with fewer than 2 blocks)."""
+def _replicates(blocks: pd.DataFrame, rings: np.ndarray, sums: tuple, opt: FluctuationOptions
+                ) -> tuple[tuple[list, list], dict[str, Any]]:
+    """Delete-one-group replicates of F and F_norm per ring, in time order: groups of
+    one block of frames, or of consecutive blocks when there are more than
+    ``sem_groups`` blocks; fewer than 3 groups give none. The group details."""
     ids = np.unique(blocks["block"].to_numpy())
-    g_n = min(groups, ids.size)
-    if g_n < 2:
-        return [], []
+    length = max(1, int(np.ceil(ids.size / max(opt.sem_groups, 1))))
+    g_n = ids.size // length
+    info = {"sem_method": "gamma (flat-top window)", "sem_groups_used": int(g_n),
+            "sem_group_frames": float(length * opt.sem_block_frames)}
+    if g_n < 3:
+        info["sem_groups_used"] = 0
+        return ([], []), info
+    n, s1, s2 = sums
     pos = np.searchsorted(rings, blocks["ring"].to_numpy())
-    grp = np.searchsorted(ids, blocks["block"].to_numpy()) * g_n // ids.size
+    grp = np.minimum(np.searchsorted(ids, blocks["block"].to_numpy()) // length, g_n - 1)
+    cols = [np.zeros((g_n, rings.size)) for _ in range(3)]
+    for arr, c in zip(cols, ("count", "sum", "sumsq")):
+        np.add.at(arr, (grp, pos), blocks[c].to_numpy(float))
     reps_f, reps_n = [], []
     for k in range(g_n):
-        sel = grp == k
-        dn, d1, d2 = (np.bincount(pos[sel], blocks[c].to_numpy(float)[sel], rings.size)
-                      for c in ("count", "sum", "sumsq"))
-        f, mean_all = _f_of_sums(n - dn, s1 - d1, s2 - d2)
+        f, mean_all = _f_of_sums(n - cols[0][k], s1 - cols[1][k], s2 - cols[2][k])
         reps_f.append(f)
         reps_n.append(f / mean_all)
-    return reps_f, reps_n
-
-
-def _jk_sem(reps) -> np.ndarray:
-    """Jackknife standard error from delete-one replicates (axis 0)."""
-    a = np.asarray(reps, float)
-    g = a.shape[0]
-    return np.sqrt((g - 1) / g * np.sum((a - a.mean(axis=0)) ** 2, axis=0))
+    return (reps_f, reps_n), info
 
 
 def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
@@ -326,20 +304,22 @@ def _line_mae(x: np.ndarray, ys: np.ndarray, fit: np.ndarray, exc: np.ndarray) -
 
 def _mae_uncertainty(x: np.ndarray, y: np.ndarray, reps: list[np.ndarray], fit: np.ndarray,
                      exc: np.ndarray) -> tuple[float | None, float | None]:
-    """(jackknife standard error of the MAE, MAE of the fitted line plus the replicates'
-    noise alone); None without replicates. The noise draws are the jackknife deviations
-    scaled by √(G−1), which have the jackknife covariance between rings."""
-    if len(reps) < 2:
+    """(standard error of the MAE from its own time-ordered replicate series, MAE of the
+    fitted line plus the replicates' noise alone); None without 3 replicates. The noise
+    draws are the replicates' deviations scaled to each ring's standard error
+    (:func:`~granlab.core.kinematics.autocorr.scaled_deviations`), which keep the
+    replicates' covariance between rings."""
+    if len(reps) < 3:
         return None, None
     r = np.asarray(reps, float)
     use = fit | exc
     if not np.all(np.isfinite(r[:, use])):
         return None, None
-    g = r.shape[0]
     maes = _line_mae(x, r, fit, exc)
-    mae_sem = float(np.sqrt((g - 1) / g * np.sum((maes - maes.mean()) ** 2)))
+    mae_sem = float(AC.replicate_sem(maes)[0])
     slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
     line = icpt + slope_d * x
-    dev = np.sqrt(g - 1) * (r - r.mean(axis=0))
+    _, tau, _ = AC.replicate_sem(r)
+    dev = AC.scaled_deviations(r, np.nan_to_num(tau, nan=1.0))
     noise = float(np.mean(_line_mae(x, line[None, :] + dev, fit, exc)))
     return mae_sem, noise

@@ -12,17 +12,16 @@ Method (docs/stages/kinematics.md, the paper's "flow profile" paragraph):
 4. ``v_slip``: mean of the ``slip_bins`` non-empty rings nearest the outer wall;
 5. standard errors (``sem: blocks``, the default): samples of one frame pair and of
    neighbouring frames are correlated, so ``v_sem``, ``dv2_sem``, ``gamma_dot_sem`` and
-   ``v_slip_sem`` come from a delete-one-block jackknife over blocks of consecutive
-   frames, the block length twice the integrated autocorrelation time of the per-frame
-   ring means (recorded as ``sem_block_frames``, ``autocorrelation_time_frames``),
-   multiplied by the factor that undoes the correlation between neighbouring blocks
-   (``sem_block_bias_factor``, :func:`~granlab.core.kinematics.blocks.block_bias_factor`;
-   for dv2 from the correlation of the per-frame second moments,
-   ``sem_block_bias_factor_dv2``);
-   γ̇ and v_slip are recomputed on each replicate, so their errors include the
-   correlation between rings. ``sem: samples`` gives the scatter of the particle
-   speeds instead (the paper's error bars, far too small: docs/twin.md), with γ̇'s
-   error propagated linearly and v_slip's from ``slip_sem_blocks`` blocks.
+   ``v_slip_sem`` come from delete-one-frame replicates (groups of frames beyond
+   ``sem_max_groups`` frames) and each profile's own integrated autocorrelation time,
+   per ring, summed up to an automatic window that includes negative lobes
+   (:mod:`granlab.core.kinematics.autocorr`; medians over rings recorded as
+   ``autocorrelation_time_frames``, ``sem_window_frames`` and, per profile,
+   ``autocorrelation_time_frames_dv2`` ...); γ̇ and v_slip are recomputed on each
+   replicate, so their errors include the correlation between rings. ``sem: samples``
+   gives the scatter of the particle speeds instead (the paper's error bars, far too
+   small: docs/twin.md), with γ̇'s error propagated linearly and v_slip's from
+   ``slip_sem_blocks`` blocks.
 
 A table whose ``attrs["geometry_fit"]`` holds a fitted annulus (``centre_px: fit``,
 written by the table readers and the detector) is analysed with that centre and wall
@@ -39,16 +38,9 @@ import pandas as pd
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.experiment import Experiment
 from granlab.core.imaging.geometry import fit_circle, ring_edges
-from granlab.core.kinematics.blocks import (
-    autocorrelation_time,
-    block_bias_factor,
-    block_length,
-    frame_blocks,
-    jackknife_sem,
-)
+from granlab.core.kinematics import autocorr as AC
 from granlab.core.kinematics.kernels import (
     azimuthal_velocities,
-    frame_ring_means,
     ring_block_replicates,
     ring_profile,
     shear_rate,
@@ -76,9 +68,9 @@ class KinematicsOptions(StageOptions):
         "autocorrelation time), 'samples' (scatter of all particle speeds of a ring, the "
         "paper's error bars; ignores correlation) or 'frames' (scatter of per-frame-pair "
         "ring means)")
-    sem_min_blocks: int = option(
-        10, "sem 'blocks': the block length is capped so that at least this many blocks "
-        "remain", ge=2)
+    sem_max_groups: int = option(
+        500, "sem 'blocks': frames are left out one at a time, or in groups of consecutive "
+        "frames when there are more frames than this", ge=3)
     min_samples: int = option(2, "rings with fewer velocity samples are reported empty",
                               ge=1)
     slip_sem_blocks: int = option(
@@ -201,41 +193,43 @@ def velocity_profile(trajectories: pd.DataFrame, experiment: Experiment,
 
 def _block_errors(r_mid, v, f0, edges, prof: pd.DataFrame, opts: KinematicsOptions
                   ) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Block-jackknife standard errors of v, dv2, gamma_dot and v_slip (see
-    :mod:`granlab.core.kinematics.blocks`); the profile with them, and the block details."""
-    series = frame_ring_means(r_mid, v, edges, f0)
-    tau, rho = autocorrelation_time(series)
-    n_frames = series.shape[0]
-    length = block_length(tau, n_frames, opts.sem_min_blocks)
-    block, n_blocks = frame_blocks(f0, length)
-    c = block_bias_factor(rho, length)  # neighbouring blocks are correlated too
-    # δv² follows the per-frame second moments, which decorrelate at their own rate
-    ring = np.clip(np.searchsorted(edges, r_mid, side="right") - 1, 0, len(edges) - 2)
-    dev2 = (v - np.nan_to_num(prof["v_theta"].to_numpy(float))[ring]) ** 2
-    _, rho2 = autocorrelation_time(frame_ring_means(r_mid, dev2, edges, f0))
-    c2 = block_bias_factor(rho2, length)
-    info: dict[str, Any] = {"sem_method": "block jackknife", "sem_block_frames": length,
-                            "sem_blocks": n_blocks, "autocorrelation_time_frames": tau,
-                            "sem_block_bias_factor": c, "sem_block_bias_factor_dv2": c2,
-                            "v_slip_sem_samples_m_s": float("nan")}
-    if n_blocks < 2:
-        info["sem_method"] = "samples (fewer than 2 blocks of frames)"
+    """Standard errors of v, dv2, gamma_dot and v_slip from delete-one-group replicates
+    and each profile's own autocorrelation (see :mod:`granlab.core.kinematics.autocorr`);
+    the profile with them, and the details (median τ and window over rings)."""
+    group, n_groups, length = AC.frame_groups(f0, opts.sem_max_groups)
+    info: dict[str, Any] = {"sem_method": "gamma (flat-top window)", "sem_group_frames": length,
+                            "sem_groups": n_groups, "v_slip_sem_samples_m_s": float("nan")}
+    if n_groups < 3:
+        info["sem_method"] = "samples (fewer than 3 frames)"
         return prof.assign(dv2_sem=np.nan), info
-    rep = ring_block_replicates(r_mid, v, edges, block, n_blocks)
+    rep = ring_block_replicates(r_mid, v, edges, group, n_groups)
     empty = ~np.isfinite(prof["v_theta"].to_numpy(float))
     mean = np.where(empty[None, :], np.nan, rep["mean"])
     centres, width = prof["r"].to_numpy(float), float(edges[1] - edges[0])
     gd = np.array([shear_rate(m, centres, width, None, opts.gamma_smoothing_bins)[0]
                    for m in mean])
     ok = np.flatnonzero(~empty)[-opts.slip_bins:]
-    slips = np.nanmean(mean[:, ok], axis=1) if len(ok) else np.full(n_blocks, np.nan)
+    slips = np.nanmean(mean[:, ok], axis=1) if len(ok) else np.full(n_groups, np.nan)
     info["v_slip_sem_samples_m_s"] = float(np.sqrt(np.nansum(
         prof["v_sem"].to_numpy(float)[ok] ** 2)) / max(len(ok), 1))
-    info["v_slip_sem_m_s"] = float(c * jackknife_sem(slips))
-    info["v_slip_sem_blocks"] = n_blocks
-    out = prof.assign(v_sem=c * jackknife_sem(mean), gamma_dot_sem=c * jackknife_sem(gd),
-                      dv2_sem=np.where(empty, np.nan, c2 * jackknife_sem(rep["var"])))
+    sems = {}
+    for name, reps in (("v", mean), ("gamma_dot", gd), ("dv2", rep["var"]),
+                       ("v_slip", slips)):
+        sem, tau, win = AC.replicate_sem(reps)
+        sems[name] = sem
+        suffix = "" if name == "v" else f"_{name}"
+        info[f"autocorrelation_time_frames{suffix}"] = _median(tau) * length
+        info[f"sem_window_frames{suffix}"] = _median(win) * length
+    info["v_slip_sem_m_s"] = float(sems["v_slip"])
+    info["v_slip_sem_blocks"] = n_groups
+    out = prof.assign(v_sem=sems["v"], gamma_dot_sem=sems["gamma_dot"],
+                      dv2_sem=np.where(empty, np.nan, sems["dv2"]))
     return out, info
+
+
+def _median(a) -> float:
+    a = np.asarray(a, float)
+    return float(np.nanmedian(a)) if np.isfinite(a).any() else float("nan")
 
 
 def _slip_sem_blocks(r_mid, v, f0, edges, prof: pd.DataFrame, opts: KinematicsOptions,

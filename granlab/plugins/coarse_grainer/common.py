@@ -97,12 +97,13 @@ def time_average(rows: pd.DataFrame, experiment: Experiment, near_wall_m: float,
     ``tau = |<sigma_rt>|`` (the sign-preserving mean, then its magnitude), ``tau_std`` the
     std of sigma_rt over frames; ``pressure`` the mean of (σ_rr + σ_θθ)/2. Extra columns:
     the mean polar components, their stds, ``near_wall`` (bins within ``near_wall_m`` of
-    a wall) and the standard errors ``tau_sem``, ``pressure_sem`` (block jackknife over
-    frames and, when the rows carry force-error variances, the force errors, in
-    quadrature; both parts kept as ``*_sem_frames``, ``*_sem_forces``; block details in
-    the constant columns ``sem_block_frames``, ``autocorrelation_time_frames`` ...,
-    see :mod:`.errors`) and ``mu_sem``, the error of tau/pressure (jackknife of the
-    ratio, with the force parts added). One frame gives std 0.
+    a wall) and the standard errors ``tau_sem``, ``pressure_sem`` (from the per-frame
+    series and their own autocorrelation times ``*_autocorr_frames`` per bin; the measured
+    frames carry the force errors, so the force-error part ``*_sem_forces`` is kept
+    beside, not added; ``*_sem_frames`` equals ``*_sem``; medians over bins in the
+    constant columns ``autocorrelation_time_frames``, ``sem_window_frames`` ..., see
+    :mod:`.errors`) and ``mu_sem``, the error of tau/pressure (from the ratio of each
+    replicate). One frame gives std 0.
     """
     if rows is None or not len(rows):
         raise DataError("no per-frame stress rows to average", stage=stage, plugin=plugin)
@@ -120,18 +121,12 @@ def time_average(rows: pd.DataFrame, experiment: Experiment, near_wall_m: float,
     sems, info = block_sems(rows)
     forces = force_sems(rows)
     for name in ("tau", "pressure"):
-        frame_part = sems[name]
-        out[f"{name}_sem_frames"] = frame_part
+        out[f"{name}_sem_frames"] = sems[name]
         f = forces[name]
         out[f"{name}_sem_forces"] = np.nan if f is None else f
-        both = frame_part if f is None else np.sqrt(frame_part**2 + np.nan_to_num(f) ** 2)
-        out[f"{name}_sem"] = both
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mu = out["tau"].to_numpy(float) / out["pressure"].to_numpy(float)
-        mu_forces = np.hypot(np.nan_to_num(out["tau_sem_forces"].to_numpy(float)),
-                             mu * np.nan_to_num(out["pressure_sem_forces"].to_numpy(float))
-                             ) / out["pressure"].to_numpy(float)
-    out["mu_sem"] = np.hypot(sems["mu"], mu_forces)
+        out[f"{name}_sem"] = sems[name]  # the frames' scatter holds the force errors
+        out[f"{name}_autocorr_frames"] = sems[f"{name}_tau"]
+    out["mu_sem"] = sems["mu"]
     for c in cols:
         if c != "pressure":
             out[c] = mean[c]

@@ -2,19 +2,23 @@
 
 Two parts, added in quadrature:
 
-- **frames**: the per-frame stresses of one bin are correlated in time (the same
-  contacts persist), so the standard error of their time mean comes from a
-  delete-one-block jackknife over blocks of consecutive frames, the block length twice
-  the integrated autocorrelation time of the per-frame σ_rθ and P series
-  (:mod:`granlab.core.kinematics.blocks`), times the factor that undoes the correlation
-  between neighbouring blocks (``sem_block_bias_factor``);
-- **forces**: the contact forces carry their own standard errors (``f_n_sem``,
-  ``f_t_sem`` of the contacts table, when the force solver gives them). Each frame is
-  coarse-grained again with forces drawn from those errors (``force_error_draws``
-  draws); the variance of the draws is that frame's force-error variance, and the
-  frames' variances add (force errors independent between frames) into the error of the
-  time mean. A contact whose error is not finite (a force the fit does not determine)
-  is left unperturbed and counted (``n_force_sem_missing``).
+- **frames** (the standard error): the per-frame stresses of one bin are correlated in
+  time (the same contacts persist), so the standard error of their time mean comes
+  from the per-frame series with its own integrated autocorrelation time, summed up
+  to an automatic window that includes negative lobes (Γ-method,
+  :mod:`granlab.core.kinematics.autocorr`), separately for σ_rθ, P and μ and per bin.
+  The measured per-frame stresses carry the force errors of their frames, so force
+  errors that change from frame to frame, and those that persist over a few frames,
+  are already in this scatter, with their own correlation;
+- **forces** (reported, not added): the contact forces carry their own standard errors
+  (``f_n_sem``, ``f_t_sem`` of the contacts table, when the force solver gives them).
+  Each frame is coarse-grained again with forces drawn from those errors
+  (``force_error_draws`` draws); the variance of the draws is that frame's force-error
+  variance, and ``*_sem_forces`` is the error of the time mean they give if independent
+  between frames. Adding it to the frame part would count that noise twice; it is kept
+  as a column to compare (the share of force errors in the scatter). A contact whose
+  error is not finite (a force the fit does not determine) is left unperturbed and
+  counted (``n_force_sem_missing``).
 """
 
 from __future__ import annotations
@@ -25,13 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from granlab.core.kinematics.blocks import (
-    autocorrelation_time,
-    block_bias_factor,
-    block_length,
-    frame_blocks,
-    jackknife_sem,
-)
+from granlab.core.kinematics import autocorr as AC
 
 FORCE_VAR_COLUMNS = ("tau_force_var", "pressure_force_var")
 
@@ -74,36 +72,49 @@ def _pivot(rows: pd.DataFrame, col: str) -> np.ndarray:
                             sort=True).to_numpy(float)
 
 
-def block_sems(rows: pd.DataFrame, min_blocks: int = 10) -> tuple[dict[str, np.ndarray],
-                                                                    dict[str, Any]]:
-    """Block-jackknife standard errors of |<σ_rθ>|, <P> and their ratio μ per bin
-    (sorted by r), and the block details (autocorrelation time, block length, blocks).
-    μ's error comes from the ratio of each replicate: σ_rθ and P of a bin fluctuate
-    together (correlation 0.3-0.8 between frames in the twin's DEM), so the error
-    propagated as if they were independent would be up to 2x too large."""
+def block_sems(rows: pd.DataFrame, min_frames: int = 3) -> tuple[dict[str, np.ndarray],
+                                                                  dict[str, Any]]:
+    """Standard errors of |<σ_rθ>|, <P> and their ratio μ per bin (sorted by r) from
+    the per-frame series (:mod:`granlab.core.kinematics.autocorr`): delete-one-frame
+    replicates, each profile and bin with its own integrated autocorrelation time
+    (automatic window). μ's error comes from the ratio of each replicate: σ_rθ and P
+    of a bin fluctuate together (correlation 0.3-0.8 between frames in the twin's DEM),
+    so the error propagated as if they were independent would be up to 2x too large.
+    Returns the errors and the details (median τ and window over bins, per profile)."""
     s_rt, p = _pivot(rows, "sigma_rt"), _pivot(rows, "pressure")
     n_frames = s_rt.shape[0]
-    tau, rho = autocorrelation_time(np.hstack([s_rt, p]))
-    length = block_length(tau, n_frames, min_blocks)
-    block, n_blocks = frame_blocks(np.arange(n_frames), length)
-    c = block_bias_factor(rho, length)
-    info = {"sem_method": "block jackknife", "autocorrelation_time_frames": float(tau),
-            "sem_block_frames": int(length), "sem_blocks": int(n_blocks),
-            "sem_block_bias_factor": float(c)}
-    if n_blocks < 2:
-        info["sem_method"] = "none (fewer than 2 blocks of frames)"
+    info: dict[str, Any] = {"sem_method": "gamma (flat-top window)",
+                            "sem_frames": int(n_frames)}
+    if n_frames < min_frames:
+        info["sem_method"] = f"none (fewer than {min_frames} frames)"
         nan = np.full(s_rt.shape[1], np.nan)
         return {"tau": nan, "pressure": nan, "mu": nan}, info
-    reps_t, reps_p = [], []
-    for g in range(n_blocks):
-        keep = block != g
-        reps_t.append(np.abs(np.nanmean(s_rt[keep], axis=0)))
-        reps_p.append(np.nanmean(p[keep], axis=0))
-    reps_t, reps_p = np.array(reps_t), np.array(reps_p)
     with np.errstate(invalid="ignore", divide="ignore"):
+        reps_t = np.abs(_leave_one_out(s_rt))
+        reps_p = _leave_one_out(p)
         reps_mu = reps_t / reps_p  # τ and P of a bin move together: μ from the ratio
-    return {"tau": c * jackknife_sem(reps_t), "pressure": c * jackknife_sem(reps_p),
-            "mu": c * jackknife_sem(reps_mu)}, info
+    out = {}
+    for name, reps in (("tau", reps_t), ("pressure", reps_p), ("mu", reps_mu)):
+        sem, tau, win = AC.replicate_sem(reps)
+        out[name] = sem
+        out[f"{name}_tau"] = tau
+        suffix = "" if name == "tau" else f"_{name}"
+        info[f"autocorrelation_time_frames{suffix}"] = _median(tau)
+        info[f"sem_window_frames{suffix}"] = _median(win)
+    return out, info
+
+
+def _leave_one_out(x: np.ndarray) -> np.ndarray:
+    """(T, B) means over frames with each frame left out in turn (NaN-aware)."""
+    ok = np.isfinite(x)
+    total = np.where(ok, x, 0.0).sum(axis=0)
+    count = ok.sum(axis=0)
+    return (total - np.where(ok, x, 0.0)) / (count - ok)
+
+
+def _median(a: np.ndarray) -> float:
+    a = np.asarray(a, float)
+    return float(np.nanmedian(a)) if np.isfinite(a).any() else float("nan")
 
 
 def force_sems(rows: pd.DataFrame) -> dict[str, np.ndarray]:

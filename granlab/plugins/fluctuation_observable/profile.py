@@ -3,9 +3,10 @@
 All three read the ``fluctuation_profile`` of a wall (columns ``dr``, ``F``, ``F_norm``,
 ``mean_intensity`` and the jackknife replicates ``F_jk<g>`` / ``F_norm_jk<g>`` where the
 fluctuation step wrote them) and use the fit windows of
-:func:`granlab.core.slip.observables.fit_regions_d`. Standard errors: the delete-one-group
-jackknife over the replicates (each replicate gives the observable again), None without
-replicates. For the local normalisation the replicates of F are divided by the ring's
+:func:`granlab.core.slip.observables.fit_regions_d`. Standard errors: each replicate
+gives the observable again, and the time-ordered series of those values gives its
+error with its own autocorrelation (:func:`replicate_sem`), None without replicates.
+For the local normalisation the replicates of F are divided by the ring's
 mean intensity of all frames (its own replicates are not stored; the mean intensity of
 a ring is determined much better than its standard deviation).
 """
@@ -20,6 +21,7 @@ import pandas as pd
 
 from granlab.core.errors import DataError
 from granlab.core.fluctuations.profile import fluctuation_fit
+from granlab.core.kinematics import autocorr as AC
 from granlab.core.slip.observables import fit_regions_d, region_masks
 from granlab.core.stages import FluctuationObservable
 
@@ -56,6 +58,18 @@ def jackknife_sem(fn: Callable[[np.ndarray], float], reps: list[np.ndarray]) -> 
         return None
     g = vals.size
     return float(np.sqrt((g - 1) / g * np.sum((vals - vals.mean()) ** 2)))
+
+
+def replicate_sem(fn: Callable[[np.ndarray], float], reps: list[np.ndarray]) -> float | None:
+    """Standard error of ``fn`` from the time-ordered delete-one-group replicates of its
+    input (the fluctuation profile's ``F_jk<g>``): ``fn`` of each replicate, then the
+    Γ-method of :func:`granlab.core.kinematics.autocorr.replicate_sem`."""
+    if len(reps) < 3:
+        return None
+    vals = np.array([fn(r) for r in reps], float)
+    if not np.all(np.isfinite(vals)):
+        return None
+    return float(AC.replicate_sem(vals)[0])
 
 
 def one_sided_excess(x_d: np.ndarray, f: np.ndarray, local_mean: np.ndarray,
@@ -121,7 +135,7 @@ class SignedExcessObservable(FluctuationObservable):
         m_in, m_out = region_masks(x, experiment, windows, self.name)
         f, mean = prof["F"].to_numpy(float), _local_mean(prof, self.name)
         value = one_sided_excess(x, f, mean, m_in, m_out)
-        sem = jackknife_sem(lambda r: one_sided_excess(x, r, mean, m_in, m_out),
+        sem = replicate_sem(lambda r: one_sided_excess(x, r, mean, m_in, m_out),
                             _replicates(prof, "F"))
         inner, outer = fit_regions_d(experiment, windows)
         return {"value": value, "sem": sem, "inner_region_d": list(inner),
@@ -142,7 +156,7 @@ class RingCvObservable(FluctuationObservable):
         mean = _local_mean(prof, self.name)
         cv = prof["F"].to_numpy(float) / mean
         value = cv_ratio(cv, m_in, m_out)
-        sem = jackknife_sem(lambda r: cv_ratio(r / mean, m_in, m_out), _replicates(prof, "F"))
+        sem = replicate_sem(lambda r: cv_ratio(r / mean, m_in, m_out), _replicates(prof, "F"))
         inner, outer = fit_regions_d(experiment, windows)
         return {"value": value, "sem": sem, "inner_region_d": list(inner),
                 "outer_region_d": list(outer)}
