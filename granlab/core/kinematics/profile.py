@@ -64,8 +64,8 @@ class KinematicsOptions(StageOptions):
         unit="bins", ge=0)
     sem: Literal["blocks", "samples", "frames"] = option(
         "blocks", "standard errors of v, dv2, gamma_dot and v_slip: 'blocks' (delete-one-"
-        "block jackknife over blocks of consecutive frames, block length from the measured "
-        "autocorrelation time), 'samples' (scatter of all particle speeds of a ring, the "
+        "frame replicates and each profile's and ring's own integrated autocorrelation "
+        "time, automatic flat-top window), 'samples' (scatter of all particle speeds of a ring, the "
         "paper's error bars; ignores correlation) or 'frames' (scatter of per-frame-pair "
         "ring means)")
     sem_max_groups: int = option(

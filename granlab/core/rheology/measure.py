@@ -46,7 +46,7 @@ class RheologyOptions(StageOptions):
         "assume_stress", "", gt=0)
     stress_error: Literal["sem", "std"] = option(
         "sem", "error of tau, P and mu: the stress profile's standard errors tau_sem, "
-        "pressure_sem, mu_sem (block jackknife over frames + force errors; mu's from the "
+        "pressure_sem, mu_sem (per-frame series and their autocorrelation; mu's from the "
         "ratio; std/sqrt(n_frames) and independent tau, P when absent) ('sem') or the std "
         "over frames")
 
