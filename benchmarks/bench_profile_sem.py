@@ -8,7 +8,7 @@ alike), plus each disk's own OU velocity fluctuation (``--tau-disk`` frames) and
 radial random walk. For each of ``--seeds`` independent runs the kinematics step
 measures v, γ̇, δv² per ring and v_slip with their standard errors; the benchmark
 compares the mean reported SEM with the standard deviation of the same quantity
-across the runs (ratio = scatter / SEM, 1 is right), for the default block jackknife
+across the runs (ratio = scatter / SEM, 1 is right), for the default replicate estimator
 (``sem: blocks``) and the particle-speed scatter (``sem: samples``). Writes
 ``benchmarks/results/profile_sem.json``.
 
@@ -128,7 +128,7 @@ def measure(seeds, frames, n_disks, tau_g, tau_d, sem: str):
                 sems[q].append(np.abs(prof["dv2"].to_numpy(float)) * np.sqrt(2 / (n - 1)))
         slip.append(summ["v_slip_m_s"])
         slip_sem.append(summ["v_slip_sem_m_s"])
-        info.append({k: summ.get(k) for k in ("sem_block_frames", "sem_blocks",
+        info.append({k: summ.get(k) for k in ("sem_window_frames", "sem_groups",
                                               "autocorrelation_time_frames", "v_slip_true",
                                               "v_true")})
     return ({q: np.array(v) for q, v in vals.items()},
@@ -196,7 +196,7 @@ def main() -> None:
                                         f"of {q} (pooled over rings)",
                                 "target": "0.75-1.25", "measured": f"{r['pooled']:.2f}",
                                 "met": bool(0.75 <= r["pooled"] <= 1.25)})
-    lengths = [i["sem_block_frames"] for i in infos]
+    lengths = [i["sem_window_frames"] for i in infos]
     taus = [i["autocorrelation_time_frames"] for i in infos]
     result = {
         "benchmark": "profile_sem",
@@ -216,8 +216,9 @@ def main() -> None:
             "rows": rows,
             "notes": f"{a.frames} frames, {a.disks} disks, collective fluctuation 15 % with "
                      f"correlation time {a.tau_global} frames, own fluctuation correlation "
-                     f"time {a.tau_disk} frames. Block length (frames) chosen per run: "
-                     f"median {np.median(lengths):.0f} (range {min(lengths)}-{max(lengths)}),"
+                     f"time {a.tau_disk} frames. Window bandwidth of v (frames, median over "
+                     f"rings) chosen per run: median {np.median(lengths):.0f} (range "
+                     f"{min(lengths):.0f}-{max(lengths):.0f}),"
                      f" autocorrelation time median {np.median(taus):.1f} frames. A ratio "
                      f"from {a.seeds} seeds is itself uncertain by about "
                      f"{100 / np.sqrt(2 * (a.seeds - 1)):.0f} % per ring.",

@@ -83,7 +83,7 @@ class FluctuationStage(PerFrameStage):
     """Per-frame ring sums of the fringe channel → ``fluctuation_profile``."""
 
     name = "fluctuations"
-    version = "1"
+    version = "2"
     description = "F(Δr): std of fringe intensity over time and ring pixels"
     needs_image = True
     parallel = True

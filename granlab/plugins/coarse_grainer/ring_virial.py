@@ -81,7 +81,7 @@ class RingVirialCoarseGrainer(CoarseGrainer):
     """Classic per-disk virial stress Σ l⊗f / area, binned in rings (for comparison)."""
 
     name = "ring-virial"
-    version = "1"
+    version = "2"
     description = "per-disk virial stress binned in concentric rings"
     Options = RingVirialOptions
 

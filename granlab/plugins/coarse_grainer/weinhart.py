@@ -123,7 +123,7 @@ class WeinhartCoarseGrainer(CoarseGrainer):
     """Goldhirsch/Weinhart coarse-graining of contact (and kinetic) stress, θ-averaged."""
 
     name = "weinhart"
-    version = "1"
+    version = "2"
     geometries = ("annulus", "box", "none")
     description = ("contact stress f⊗l spread along branches (Gaussian/Lucy, w = 1.3 d), "
                    "polar components averaged over θ")

@@ -111,7 +111,7 @@ class MaeObservable(FluctuationObservable):
     """The MAE ⟨|F′ − F|⟩ of F/⟨I⟩ over the near-wall region (the paper's observable)."""
 
     name = "mae"
-    version = "1"
+    version = "2"
     description = "MAE of F/<I> about the inner linear fit, near-wall region (unsigned)"
 
     def compute(self, tables, experiment, windows) -> dict[str, Any]:
@@ -126,7 +126,7 @@ class SignedExcessObservable(FluctuationObservable):
     """Only fluctuation above the bulk: ⟨max(F − F′, 0) / Ī_ring⟩ near the wall."""
 
     name = "excess-signed"
-    version = "1"
+    version = "2"
     description = ("one-sided excess of F above the inner linear fit, each ring "
                    "normalised by its own mean intensity")
 
@@ -146,7 +146,7 @@ class RingCvObservable(FluctuationObservable):
     """Per-ring coefficient of variation F/Ī_ring: near-wall mean over bulk mean."""
 
     name = "ring-cv"
-    version = "1"
+    version = "2"
     description = ("per-ring coefficient of variation of the fringe intensity, near-wall "
                    "mean over inner-region mean")
 
