@@ -48,7 +48,7 @@ MIN_TAU = 0.1
 
 @dataclass(frozen=True)
 class AutocorrTime:
-    """Result of :func:`integrated_time`: τ_eff and W in groups, the pooled ρ(l)."""
+    """Result of :func:`integrated_time`: τ_eff and the bandwidth M (in rows), ρ(0..M)."""
 
     tau: float
     window: int

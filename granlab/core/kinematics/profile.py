@@ -65,9 +65,9 @@ class KinematicsOptions(StageOptions):
     sem: Literal["blocks", "samples", "frames"] = option(
         "blocks", "standard errors of v, dv2, gamma_dot and v_slip: 'blocks' (delete-one-"
         "frame replicates and each profile's and ring's own integrated autocorrelation "
-        "time, automatic flat-top window), 'samples' (scatter of all particle speeds of a ring, the "
-        "paper's error bars; ignores correlation) or 'frames' (scatter of per-frame-pair "
-        "ring means)")
+        "time, automatic flat-top window), 'samples' (scatter of all particle speeds of "
+        "a ring, the paper's error bars; ignores correlation) or 'frames' (scatter of "
+        "per-frame-pair ring means)")
     sem_max_groups: int = option(
         500, "sem 'blocks': frames are left out one at a time, or in groups of consecutive "
         "frames when there are more frames than this", ge=3)

@@ -26,7 +26,8 @@ class RingVirialOptions(StageOptions):
     converged_only: bool = option(False, "use only contacts whose disk fit converged")
     force_error_draws: int = option(
         8, "draws of the contact forces from their standard errors (f_n_sem, f_t_sem) "
-        "per frame, for the force part of tau_sem and pressure_sem; 0: off", ge=0)
+        "per frame, for tau_sem_forces and pressure_sem_forces (reported beside the "
+        "errors, which the per-frame scatter gives); 0: off", ge=0)
 
 
 def _disks_per_ring(cv, particles, frames, pos, ring, edges) -> np.ndarray:

@@ -46,7 +46,8 @@ class WeinhartOptions(StageOptions):
         False, "use only contacts whose disk fit converged (default: all contacts)")
     force_error_draws: int = option(
         8, "draws of the contact forces from their standard errors (f_n_sem, f_t_sem) "
-        "per frame, for the force part of tau_sem and pressure_sem; 0: off", ge=0)
+        "per frame, for tau_sem_forces and pressure_sem_forces (reported beside the "
+        "errors, which the per-frame scatter gives); 0: off", ge=0)
     grid_spacing_d: float = option(
         0.5, "box and none cells: spacing of the Cartesian stress map", unit="d", gt=0)
 
