@@ -24,10 +24,11 @@ intervals of v_slip and the MAE against the ensemble value a run estimates, the 
 over the *other* seeds: for v_slip from the truth positions' displacements (the other
 seeds' measured v_slip, since the trajectories are the truth table) and from the truth
 table's instantaneous velocities in the same rings; for the MAE the other seeds' MAE (no
-truth table holds an image MAE). Writes
-``benchmarks/results/twin_sem.json``.
+truth table holds an image MAE). ``--before`` adds the ratios and coverages of another
+estimator's records of the same seeds (a ``--partial`` file written by the block
+estimator) beside. Writes ``benchmarks/results/twin_sem.json``.
 
-    python benchmarks/bench_twin_sem.py --seeds 12 --frames 120 --data /tmp/twin_sem
+    python benchmarks/bench_twin_sem.py --seeds 20 --frames 120 --data /tmp/twin_sem
 """
 
 from __future__ import annotations
@@ -291,7 +292,7 @@ def summarise(records: list[dict], args: argparse.Namespace,
                                 f"of {row[0]}", "target": "0.75-1.25",
                         "measured": f"{row[1]:.2f}", "met": bool(0.75 <= row[1] <= 1.25)})
     seeds = [r["seed"] for r in records]
-    prev = (" 'before': the previous estimator (blocks of 2τ, τ summed to the first zero "
+    prev = (" 'blocks': a block estimator (blocks of 2τ, τ summed to the first zero "
             "crossing of ρ, pooled over rings, times a neighbour-block factor; force errors "
             "added in quadrature; F from 8 jackknife groups) on the same runs and force "
             "draws.") if before else ""
@@ -310,7 +311,7 @@ def summarise(records: list[dict], args: argparse.Namespace,
         "tables": [{
             "title": f"scatter across {len(records)} independent seeds / mean reported SEM",
             "columns": ["profile", "pooled ratio", "min ring ratio", "max ring ratio",
-                        "rings", "pooled ratio before"],
+                        "rings", "pooled ratio, blocks"],
             "rows": rows,
             "notes": f"DEM twin, wall {args.wall}, mini cell, {args.frames} frames at "
                      f"0.2 d, seeds {min(seeds)}-{max(seeds)}; trajectories = truth "
@@ -322,7 +323,7 @@ def summarise(records: list[dict], args: argparse.Namespace,
                      f"{100 / np.sqrt(2 * (len(records) - 1)):.0f} %." + prev,
         }, {
             "title": "nominal 95 % intervals (±1.96 SEM) holding the truth",
-            "columns": ["quantity", "truth from", "coverage", "coverage before",
+            "columns": ["quantity", "truth from", "coverage", "coverage, blocks",
                         "mean value", "mean truth", "mean SEM", "scatter",
                         "|value - truth|/SEM per seed"],
             "rows": cover_rows,
@@ -362,7 +363,7 @@ def main() -> None:
     ap.add_argument("--reanalyse", action="store_true", help="ignore --partial records")
     ap.add_argument("--before", default=None,
                     help="JSON lines of records of the same seeds from another estimator "
-                         "(e.g. a --partial file of an earlier version), shown beside")
+                         "(a --partial file of the block estimator), shown beside")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "twin_sem.json"))
     a = ap.parse_args()
     data = Path(a.data).resolve()

@@ -126,7 +126,8 @@ class FluctuationsSection(ReportSection):
                  e["line_source"]) for e in data["experiments"]]
         return ("F: normalised standard deviation of the fringe intensity in rings; "
                 "MAE = ⟨|F′ − F|⟩ over the shaded outer region, F′ the inner linear fit. "
-                "± sem: its standard error (jackknife over frame groups); MAE / noise: the "
+                "± sem: its standard error (frame replicates and their autocorrelation); MAE / "
+                "noise: the "
                 "MAE over the MAE that noise of the measured size alone gives around the "
                 "line (near 1: the excess is not resolved).\n\n"
                 + md_table(["experiment", "MAE", "± sem", "MAE / noise", "MAE (redrawn line)",
