@@ -26,7 +26,8 @@ class RingVirialOptions(StageOptions):
     converged_only: bool = option(False, "use only contacts whose disk fit converged")
     force_error_draws: int = option(
         8, "draws of the contact forces from their standard errors (f_n_sem, f_t_sem) "
-        "per frame, for the force part of tau_sem and pressure_sem; 0: off", ge=0)
+        "per frame, for tau_sem_forces and pressure_sem_forces (reported beside the "
+        "errors, which the per-frame scatter gives); 0: off", ge=0)
 
 
 def _disks_per_ring(cv, particles, frames, pos, ring, edges) -> np.ndarray:
@@ -81,7 +82,7 @@ class RingVirialCoarseGrainer(CoarseGrainer):
     """Classic per-disk virial stress Σ l⊗f / area, binned in rings (for comparison)."""
 
     name = "ring-virial"
-    version = "1"
+    version = "2"
     description = "per-disk virial stress binned in concentric rings"
     Options = RingVirialOptions
 

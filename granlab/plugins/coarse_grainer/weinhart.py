@@ -46,7 +46,8 @@ class WeinhartOptions(StageOptions):
         False, "use only contacts whose disk fit converged (default: all contacts)")
     force_error_draws: int = option(
         8, "draws of the contact forces from their standard errors (f_n_sem, f_t_sem) "
-        "per frame, for the force part of tau_sem and pressure_sem; 0: off", ge=0)
+        "per frame, for tau_sem_forces and pressure_sem_forces (reported beside the "
+        "errors, which the per-frame scatter gives); 0: off", ge=0)
     grid_spacing_d: float = option(
         0.5, "box and none cells: spacing of the Cartesian stress map", unit="d", gt=0)
 
@@ -123,7 +124,7 @@ class WeinhartCoarseGrainer(CoarseGrainer):
     """Goldhirsch/Weinhart coarse-graining of contact (and kinetic) stress, θ-averaged."""
 
     name = "weinhart"
-    version = "1"
+    version = "2"
     geometries = ("annulus", "box", "none")
     description = ("contact stress f⊗l spread along branches (Gaussian/Lucy, w = 1.3 d), "
                    "polar components averaged over θ")
