@@ -71,6 +71,12 @@ def frame_offset(pixels: list[np.ndarray], dark: bool = True) -> float:
     return float(np.percentile(np.concatenate(vals), 0.5))
 
 
+LEVEL_ROUNDING = 1e-6
+"""Intensities reach the solver as float32 (an image read by the pipeline), whose grey
+level ``k / 255`` lies up to 6e-8 above the float64 ``k / 255`` of the thresholds: a
+signal within this of the threshold is at it (a disk whose brightest pixels sit exactly
+at ``unloaded_floor`` is unloaded whether the image came as float32 or float64)."""
+
 SIGNAL_PIXELS = 8
 """A disk's fringe signal is the mean of its this many brightest pixels: a weak contact
 lights only a few pixels next to the rim."""
@@ -109,7 +115,7 @@ def unloaded_disks(signal: np.ndarray, noise: float, spread: float,
     (:func:`background_signal`, clipping included): they show no fringe and carry no
     measurable force."""
     thr = max(s.unloaded_floor, s.unloaded_noise_factor * float(noise), 1.5 * float(spread))
-    return np.isfinite(signal) & (signal <= thr)
+    return np.isfinite(signal) & (signal <= thr + LEVEL_ROUNDING)
 
 
 def max_fringe_order(xs: np.ndarray, ys: np.ndarray, radius_px: float, beta: np.ndarray,
