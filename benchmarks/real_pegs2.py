@@ -101,8 +101,8 @@ def solve(n: int, disks: int | None = None, geometry: str = "annulus", **options
 
 
 def frame_stats(n: int, disks: int | None = None, geometry: str = "annulus",
-                npz: Path | None = None) -> dict:
-    res, adj, dark, cpu = solve(n, disks, geometry)
+                npz: Path | None = None, **options) -> dict:
+    res, adj, dark, cpu = solve(n, disks, geometry, **options)
     forced = np.zeros(dark.size, bool)
     on = res["f"] > 0
     forced[res["disk"][on]] = True
@@ -157,12 +157,20 @@ def main() -> None:
     ap.add_argument("--geometry", choices=("annulus", "none"), default="annulus")
     ap.add_argument("--json", default=None)
     ap.add_argument("--npz", type=Path, default=None)
+    ap.add_argument("--g2-threshold", type=float, default=None, help="solver option "
+                    "g2_threshold (contacts confirmed by their spot G^2; default: the "
+                    "solver's)")
+    ap.add_argument("--angle-level", type=float, default=None, help="solver option "
+                    "angle_level (default: the solver's)")
     a = ap.parse_args()
+    options = {k: v for k, v in (("g2_threshold", a.g2_threshold),
+                                 ("angle_level", a.angle_level)) if v is not None}
     stats = []
     for n in (int(v) for v in a.frames.split(",")):
-        stats.append(frame_stats(n, a.disks, a.geometry, a.npz))
+        stats.append(frame_stats(n, a.disks, a.geometry, a.npz, **options))
         print(json.dumps(stats[-1], default=str), flush=True)
     what = f"{a.disks} disks nearest (2600, 5000) px" if a.disks else "whole frames"
+    what += "".join(f", {k} {v:g}" for k, v in options.items())
     notes = ("Force-carrying sides: disk-disk contact sides whose one-sided normal force "
              "(the disk's own fit) exceeds PeGS2's fmin 1e-6 N; PeGS2: its adjacency rows "
              "(one per side with force, its own fits; no wall contacts). Reconciled: one "

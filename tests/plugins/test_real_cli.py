@@ -106,3 +106,24 @@ def test_square_compression_frame_forces_and_cell_stress_through_the_cli(tmp_pat
     assert cell["pressure_n_per_m"] > 0 and cell["n_frames"] == 1
     assert (run.dir / "experiments" / "square-compression" / "figures" /
             "stress-map.png").is_file()
+
+
+def test_pegs2_crop_disks_without_fringes_get_no_force(tmp_path, capsys):
+    """A crop round a disk whose only light is its neighbours' at the rim (frame 6,
+    centres row 1368): through the CLI (float32 intensities) every disk with no pixel
+    above two grey levels inside 0.9 R carries no force on any side."""
+    import cv2
+
+    geo, _ = _fitted_geometry(tmp_path, capsys)
+    cfg = pegs2_experiment(tmp_path / "crop", 6, geometry=geo, window=(196, 2723, 400))
+    run = _analyze(cfg, tmp_path / "run", "forces", capsys)
+    sub = np.loadtxt(tmp_path / "crop" / "Img0006_centers.txt", delimiter=",")
+    img = cv2.imread(str(next((tmp_path / "crop" / "frames").iterdir())),
+                     cv2.IMREAD_GRAYSCALE) / 255.0
+    yy, xx = np.mgrid[:img.shape[0], :img.shape[1]]
+    contacts = run.table("pegs2-frame6", "contacts")
+    dark = [k for k, (x, y, r, _) in enumerate(sub)
+            if img[np.hypot(xx - (x - 1), yy - (y - 1)) < 0.9 * r].max() <= 2 / 255]
+    assert dark
+    mine = contacts[contacts["i"].isin(dark)]
+    assert len(mine) and (mine["f"] == 0).all() and (mine["f_side"] == 0).all()
