@@ -11,10 +11,13 @@ normal force of the force-carrying disk-disk sides, one-sided and reconciled, th
 that show no fringe, tangential-force fractions, CPU time.
 
     python benchmarks/real_pegs2.py [--frames 6,7] [--disks N] [--json PATH] [--npz DIR]
+        [--g2-threshold G2] [--angle-level LEVEL]
 
 ``--disks N``: only the N disks nearest (2600, 5000) px, a loaded part of the band (a
 quick look: PeGS2's statistics are of the whole frame, so only medians are indicative
 and totals are not compared). ``--npz DIR``: keep the per-side arrays.
+``--g2-threshold``, ``--angle-level``: those solver options (contacts kept only where
+both spots' G^2 exceed it; the angle test), for the measurements of docs/real-data.md.
 """
 
 from __future__ import annotations
