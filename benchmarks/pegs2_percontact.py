@@ -1,4 +1,4 @@
-"""Contact by contact against PeGS2's adjacency list (annulus-pegs2-synth frame 6).
+"""Contact by contact against PeGS2's adjacency lists (annulus-pegs2-synth frames 6 and 7).
 
 PeGS2's adjacency ids are the particle ids of that lab's tracked positions file
 (``particle_positions.txt`` in its public annularPeGS repository: ``frame, id, x, y, r,
