@@ -88,7 +88,8 @@ def block_sems(rows: pd.DataFrame, min_frames: int = 3) -> tuple[dict[str, np.nd
     if n_frames < min_frames:
         info["sem_method"] = f"none (fewer than {min_frames} frames)"
         nan = np.full(s_rt.shape[1], np.nan)
-        return {"tau": nan, "pressure": nan, "mu": nan}, info
+        return {name: nan.copy() for name in ("tau", "pressure", "mu", "tau_tau",
+                                               "pressure_tau", "mu_tau")}, info
     with np.errstate(invalid="ignore", divide="ignore"):
         reps_t = np.abs(_leave_one_out(s_rt))
         reps_p = _leave_one_out(p)
