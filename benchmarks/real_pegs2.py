@@ -165,9 +165,12 @@ def main() -> None:
                     "solver's)")
     ap.add_argument("--angle-level", type=float, default=None, help="solver option "
                     "angle_level (default: the solver's)")
+    ap.add_argument("--force-level", type=float, default=None, help="solver option "
+                    "force_level (default: the solver's)")
     a = ap.parse_args()
     options = {k: v for k, v in (("g2_threshold", a.g2_threshold),
-                                 ("angle_level", a.angle_level)) if v is not None}
+                                 ("angle_level", a.angle_level),
+                                 ("force_level", a.force_level)) if v is not None}
     stats = []
     for n in (int(v) for v in a.frames.split(",")):
         stats.append(frame_stats(n, a.disks, a.geometry, a.npz, **options))

@@ -4,8 +4,9 @@ No true forces exist. Two parts:
 
 * through the CLI as a user runs it (``granlab analyze config.yaml --until forces`` on
   the experiment directory of docs/real-data.md, built in a scratch directory), once
-  with the solver's defaults, once with the angle test on (``angle_level: 0.01``) and
-  once without the optics blur modelled (``blur_px: 0``; the default measures it):
+  with the solver's defaults, then with the angle test on (``angle_level: 0.01``), the
+  force test on (``force_level: 0.01``), both, and without the optics blur modelled
+  (``blur_px: 0``; the default measures it) (``--variants`` picks among these):
   converged fraction, median |f_t| / f_n, fraction of contacts above mu_p (0.5) and at
   the alpha bound, median per-disk balance |ΣF| / Σ|F| of the reconciled forces;
 * ``--direct``: ``solve_frame`` on the leak-corrected green channel at the recorded
@@ -162,6 +163,16 @@ DIRECT_COLUMNS = ["frame", "disks", "sides", "median |ΣF|/Σ|F| (one-sided)",
                   "wall s"]
 
 
+VARIANTS = {
+    "angles": ("the same with the angle test on (angle_level: 0.01)", {"angle_level": 0.01}),
+    "force": ("the same with the force test on (force_level: 0.01)", {"force_level": 0.01}),
+    "both": ("the same with both tests on (angle_level, force_level: 0.01)",
+             {"angle_level": 0.01, "force_level": 0.01}),
+    "noblur": ("the same without the optics blur modelled (blur_px: 0)", {"blur_px": 0.0}),
+}
+"""Runs with other solver options than the defaults: name -> (title, options)."""
+
+
 def targets(rows: list[list]) -> list[dict]:
     def worst(col, fn):
         return fn(r[col] for r in rows)
@@ -187,7 +198,9 @@ def main(argv=None) -> None:
     p.add_argument("--direct", action="store_true", help="also solve_frame at full size")
     p.add_argument("--npz", default=None, help="write the first frame's re-rendering")
     p.add_argument("--no-reference", action="store_true",
-                   help="skip the run with the angle test on")
+                   help="skip the runs with other options than the defaults")
+    p.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS),
+                   help="runs with other options than the defaults")
     a = p.parse_args(argv)
     tables = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -199,15 +212,14 @@ def main(argv=None) -> None:
                             f"|alpha| >= 0.99 x 1.2 rad; "
                             f"balance of the reconciled forces; CPU {cpu:.0f} s for the "
                             f"run on a shared 2-core machine"))
-        if not a.no_reference:
-            ref, cpu0 = cli_rows(Path(tmp) / "angles", a.frames, {"angle_level": 0.01})
-            tables.append(table("the same with the angle test on (angle_level: 0.01)",
-                                CLI_COLUMNS, ref, f"CPU {cpu0:.0f} s"))
-            ref, cpu0 = cli_rows(Path(tmp) / "noblur", a.frames, {"blur_px": 0.0})
-            tables.append(table("the same without the optics blur modelled (blur_px: 0)",
-                                CLI_COLUMNS, ref, f"the default measures it per frame "
-                                f"(blur_px: auto; {blur_note(Path(tmp) / 'default')}); "
-                                f"CPU {cpu0:.0f} s"))
+        for name in ([] if a.no_reference else a.variants):
+            title, options = VARIANTS[name]
+            ref, cpu0 = cli_rows(Path(tmp) / name, a.frames, options)
+            note = f"CPU {cpu0:.0f} s"
+            if name == "noblur":
+                note = (f"the default measures it per frame (blur_px: auto; "
+                        f"{blur_note(Path(tmp) / 'default')}); " + note)
+            tables.append(table(title, CLI_COLUMNS, ref, note))
     if a.direct:
         tables.append(table("solve_frame defaults at the recorded resolution",
                             DIRECT_COLUMNS, direct(a.frames, a.npz),

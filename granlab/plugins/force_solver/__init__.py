@@ -175,13 +175,14 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "12"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "13"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
     # 8: large disks fitted on a coarser grid (resample_diameter_px); 9: warm start on by
     # default; 10: the frame's intensity model, uncertainties, converged = determined, G2
     # weak loads; 11: angles the fringes do not determine set to 0 (angle_level);
-    # 12: blur_px auto (the optics blur measured per frame)
+    # 12: blur_px auto (the optics blur measured per frame); 13: force_level (contact
+    # forces the fringes do not tell from zero: method undetermined)
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
     # remapped frames in either camera.apply mode: on raw frames the per-disk forces
@@ -263,6 +264,10 @@ class PhotoelasticSolver(_ForceSolver):
                                     "contact's force angle only where the fringes reject "
                                     "alpha = 0 (likelihood ratio, e.g. 0.01; 0: off, "
                                     "every angle as fitted)", "")
+        force_level: float = option(0.0, "significance level of the test that keeps a "
+                                    "contact's force only where the fringes reject f = 0 "
+                                    "(likelihood ratio, e.g. 0.01; sides that fail: method "
+                                    "undetermined, no force; 0: off)", "")
         mu_p: float = option(0.5, "interparticle friction coefficient: the fraction of "
                              "contacts with |f_t| > mu_p f_n is reported", "")
         reconcile_balance: float = option(1.0, "weight of disk balance in the third-law "
@@ -376,7 +381,7 @@ class PhotoelasticSolver(_ForceSolver):
                              o.neighbour_rounds, o.neighbour_restarts, o.uncertainty_rel,
                              o.weak_fringes, o.mu_p,
                              resample_diameter_px=o.resample_diameter_px,
-                             angle_level=o.angle_level,
+                             angle_level=o.angle_level, force_level=o.force_level,
                              blur_auto=self.blur_px(experiment) == "auto")
 
     def blur_px(self, experiment) -> float | str:

@@ -18,13 +18,13 @@ from .passes import (
     PASSES,
     FrameSettings,
     FrameState,
-    determined,
     frame_settings,
     pass_unloaded,
 )
 from .previous import previous_guess
 from .reconcile import reconcile_nt, third_law_mismatch
 from .resample import FitInputs, resample_inputs
+from .significance import determined
 from .solver import SolverSettings
 
 
@@ -275,10 +275,24 @@ def reconcile_weights(ok: np.ndarray, unloaded: np.ndarray, sem_n: np.ndarray,
     return out[0], out[1]
 
 
+def undetermined_contacts(cl: ContactList, und: np.ndarray, tested) -> np.ndarray:
+    """(m,) bool: the sides whose contact gets no force -- some side of it is
+    ``und`` (the fringes do not tell its force from zero, :mod:`.significance`) and no
+    side of it is ``tested`` (m,) bool (its disk's fit tested) and determined."""
+    if not np.any(und):
+        return np.zeros(cl.disk.size, bool)
+    key = np.where(cl.other >= 0, np.minimum(cl.disk, cl.other) * (cl.disk.max() + 2)
+                   + np.maximum(cl.disk, cl.other), -1 - np.arange(cl.disk.size))
+    support = np.asarray(tested, bool) & ~und
+    pairs = set(key[und].tolist()) - set(key[support].tolist())
+    return np.isin(key, list(pairs))
+
+
 def _assemble(st: FrameState, s: FrameSettings) -> dict:
     """Per-side result of a solved :class:`FrameState`, reconciled (third law)."""
     cl, m = st.cl, st.cl.disk.size
     alpha_side, f_side, zeroed = np.zeros(m), np.zeros(m), np.zeros(m, bool)
+    und = np.zeros(m, bool)
     sem_n, sem_t = np.full(m, np.nan), np.full(m, np.nan)
     for i in range(st.n):
         sides = cl.of(i)
@@ -287,6 +301,8 @@ def _assemble(st: FrameState, s: FrameSettings) -> dict:
         f_side[sides] = st.out["ft"][i, :k] * st.unit[i]
         if st.zeroed is not None:
             zeroed[sides] = st.zeroed[i, :k]
+        if st.undetermined is not None:
+            und[sides] = st.undetermined[i, :k]
         sem_n[sides] = st.sem_n[i, :k] * st.unit[i]
         sem_t[sides] = st.sem_t[i, :k] * st.unit[i]
     ok = determined(st, s)
@@ -295,13 +311,17 @@ def _assemble(st: FrameState, s: FrameSettings) -> dict:
     sem_n[st.unloaded[cl.disk]] = 0.0
     sem_t[st.unloaded[cl.disk]] = 0.0
     mismatch = third_law_mismatch(cl.disk, cl.other, f_side, alpha_side, cl.beta)
+    hold = undetermined_contacts(cl, und, st.undetermined is not None and st.fit_ok is not None
+                                 and st.fit_ok[cl.disk] & (st.method[cl.disk] == "fringe"))
     alpha_r, f_r = reconcile_nt(cl.disk, cl.other, cl.beta, alpha_side, f_side,
-                                reconcile_weights(ok[cl.disk], st.unloaded[cl.disk],
-                                                  sem_n, sem_t), s.reconcile_balance)
-    zero = st.unloaded[cl.disk] | np.isin(cl.other, np.flatnonzero(st.unloaded))
+                                reconcile_weights(ok[cl.disk] & ~und,
+                                                  st.unloaded[cl.disk] | hold, sem_n, sem_t),
+                                s.reconcile_balance)
+    zero = st.unloaded[cl.disk] | np.isin(cl.other, np.flatnonzero(st.unloaded)) | hold
     f_r = np.where(zero, 0.0, f_r)
     alpha_r = np.where(zero, 0.0, alpha_r)
     method = st.method[cl.disk].astype(str) if m else np.zeros(0, str)
+    method = np.where(und, "undetermined", method) if m else method
     out = {"disk": cl.disk, "other": cl.other, "beta": cl.beta, "alpha": alpha_r, "f": f_r,
            "f_n_sem": sem_n, "f_t_sem": sem_t, "method": method,
            "alpha_side": alpha_side, "f_side": f_side, "alpha_zeroed": zeroed,
@@ -331,7 +351,8 @@ def force_summary(res: dict, mu_p: float, alpha_max: float) -> dict:
     """Fractions over the force-carrying contact sides (f > 0) of a :func:`solve_frame`
     result: ``above_mu_p`` (|f_t| > mu_p f_n), ``at_alpha_bound`` (|alpha| within 1 % of
     ``alpha_max``), ``median_ft_over_fn``, ``alpha_zeroed`` (one-sided angles set to 0 by
-    the angle test); and ``converged`` (fraction of disks)."""
+    the angle test); ``converged`` (fraction of disks); ``undetermined`` (number of
+    sides whose force the fringes do not tell from zero, all sides)."""
     f, a = np.asarray(res["f"]), np.asarray(res["alpha"])
     on = f > 0
     fn, ft = f[on] * np.cos(a[on]), np.abs(f[on] * np.sin(a[on]))
@@ -345,4 +366,5 @@ def force_summary(res: dict, mu_p: float, alpha_max: float) -> dict:
             if on.any() else float("nan"),
             "alpha_zeroed": frac(np.asarray(res.get("alpha_zeroed", np.zeros(f.size, bool)),
                                             bool)[on]),
-            "converged": frac(np.asarray(res["disk_converged"]))}
+            "converged": frac(np.asarray(res["disk_converged"])),
+            "undetermined": int(np.sum(np.asarray(res["method"]) == "undetermined"))}

@@ -14,6 +14,8 @@ One frame is solved by an ordered list of passes (:data:`PASSES`) over one
 5. :func:`~.angles.pass_angles` -- force angles the fringes do not determine set to 0
    (a likelihood-ratio test, :mod:`.tangential`).
 6. :func:`pass_uncertainty` -- per-contact standard errors (:mod:`.uncertainty`).
+   :func:`~.significance.pass_significance` -- contact forces the fringes do not tell
+   from zero set to 0 (method ``undetermined``; a likelihood-ratio test).
 7. :func:`pass_g2` -- weak disks whose fringe fit failed: forces from the G^2 of their
    contact spots.
 """
@@ -40,6 +42,7 @@ from .intensity import (
     unloaded_disks,
 )
 from .neighbours import neighbour_pass as _neighbour_pass
+from .significance import pass_significance
 from .solver import SolverSettings, pack_batch, solve_batch
 from .uncertainty import contact_sem
 
@@ -65,8 +68,10 @@ class FrameSettings:
     this many pixels per diameter (:mod:`.resample`; None or 0: as recorded);
     ``angle_level``: significance level of the test that keeps a contact's force angle
     only where the fringes reject alpha = 0 (:mod:`.angles`; 0, the default: every angle
-    as fitted); ``blur_auto``: measure the optics blur on ``blur_sample`` of the frame's
-    most loaded disks and model it (:mod:`.blur_estimate`; ``solver.blur_px`` unused).
+    as fitted); ``force_level``: significance level of the test that keeps a contact's
+    force only where the fringes reject f = 0 (:mod:`.significance`; 0: off);
+    ``blur_auto``: measure the optics blur on ``blur_sample`` of the frame's most loaded
+    disks and model it (:mod:`.blur_estimate`; ``solver.blur_px`` unused).
     """
 
     solver: SolverSettings = field(default_factory=SolverSettings)
@@ -86,6 +91,7 @@ class FrameSettings:
     mu_p: float = 0.5
     resample_diameter_px: float | None = None
     angle_level: float = 0.0
+    force_level: float = 0.0
     blur_auto: bool = False
     blur_sample: int = 6
 
@@ -119,6 +125,7 @@ class FrameState:
     sem_t: np.ndarray | None = None
     fit_ok: np.ndarray | None = None
     zeroed: np.ndarray | None = None
+    undetermined: np.ndarray | None = None
     blur_px: float | None = None
     grid_scale: float = 1.0
     log: dict = field(default_factory=dict)
@@ -316,20 +323,6 @@ def _fringe(xs, ys, st: FrameState, i: int, s: FrameSettings) -> np.ndarray:
     return np.sin(ph) ** 2 if s.solver.dark else np.cos(ph) ** 2
 
 
-def determined(st: FrameState, s: FrameSettings) -> np.ndarray:
-    """(n,) bool: every contact's standard errors within ``uncertainty_rel`` of the disk's
-    mean contact force, and the fit good (relative residual at most ``max_residual``, or
-    an RMS residual within twice the pixel noise: a weak disk's pixels are mostly noise)."""
-    ok = np.zeros(st.n, bool)
-    for i in _loaded(st):
-        k = st.betas[i].size
-        mean_f = float(np.mean(st.out["ft"][i, :k]))
-        sem = np.maximum(st.sem_n[i, :k], st.sem_t[i, :k])
-        ok[i] = (mean_f > 0 and np.all(sem <= s.uncertainty_rel * mean_f)
-                 and bool(st.fit_ok[i]))
-    return ok
-
-
 def pass_g2(st: FrameState, s: FrameSettings) -> None:
     """Loaded disks below ``weak_fringes`` whose fringe fit failed (residual above
     ``max_residual`` and above the pixel noise), or whose fit is worse than their mean
@@ -363,18 +356,19 @@ def pass_g2(st: FrameState, s: FrameSettings) -> None:
 
 
 PASSES = (pass_unloaded, pass_blur, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
-          pass_uncertainty, pass_g2)
+          pass_uncertainty, pass_significance, pass_g2)
 """The passes of :func:`solve_frame`, in order."""
 
 FIT_GRID_PASSES = (pass_blur, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
-                   pass_uncertainty)
+                   pass_uncertainty, pass_significance)
 """The passes that fit the fringes: they run on the coarser grid of large disks
 (``FrameSettings.resample_diameter_px``); the others see the recorded pixels."""
 
 _LEGACY = {"tol_frac", "spot_frac", "g2_threshold", "rim_frac", "max_residual",
            "g2_per_load", "reconcile_balance", "neighbour_pass", "neighbour_rounds",
            "neighbour_restarts", "uncertainty_rel", "weak_fringes", "mu_p",
-           "resample_diameter_px", "angle_level", "blur_auto", "blur_sample"}
+           "resample_diameter_px", "angle_level", "force_level", "blur_auto",
+           "blur_sample"}
 
 
 def frame_settings(settings=None, **options) -> FrameSettings:
