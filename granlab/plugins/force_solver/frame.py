@@ -275,15 +275,15 @@ def reconcile_weights(ok: np.ndarray, unloaded: np.ndarray, sem_n: np.ndarray,
     return out[0], out[1]
 
 
-def undetermined_contacts(cl: ContactList, und: np.ndarray, tested) -> np.ndarray:
+def undetermined_contacts(cl: ContactList, und: np.ndarray, loaded: np.ndarray) -> np.ndarray:
     """(m,) bool: the sides whose contact gets no force -- some side of it is
     ``und`` (the fringes do not tell its force from zero, :mod:`.significance`) and no
-    side of it is ``tested`` (m,) bool (its disk's fit tested) and determined."""
+    other side of it is ``loaded`` (m,) bool (a force from its own disk's pixels)."""
     if not np.any(und):
         return np.zeros(cl.disk.size, bool)
     key = np.where(cl.other >= 0, np.minimum(cl.disk, cl.other) * (cl.disk.max() + 2)
                    + np.maximum(cl.disk, cl.other), -1 - np.arange(cl.disk.size))
-    support = np.asarray(tested, bool) & ~und
+    support = np.asarray(loaded, bool) & ~und
     pairs = set(key[und].tolist()) - set(key[support].tolist())
     return np.isin(key, list(pairs))
 
@@ -311,8 +311,7 @@ def _assemble(st: FrameState, s: FrameSettings) -> dict:
     sem_n[st.unloaded[cl.disk]] = 0.0
     sem_t[st.unloaded[cl.disk]] = 0.0
     mismatch = third_law_mismatch(cl.disk, cl.other, f_side, alpha_side, cl.beta)
-    hold = undetermined_contacts(cl, und, st.undetermined is not None and st.fit_ok is not None
-                                 and st.fit_ok[cl.disk] & (st.method[cl.disk] == "fringe"))
+    hold = undetermined_contacts(cl, und, f_side > 0)
     alpha_r, f_r = reconcile_nt(cl.disk, cl.other, cl.beta, alpha_side, f_side,
                                 reconcile_weights(ok[cl.disk] & ~und,
                                                   st.unloaded[cl.disk] | hold, sem_n, sem_t),
