@@ -15,7 +15,7 @@ from granlab.plugins.force_solver.significance import force_test
 from granlab.plugins.force_solver.synthetic import force_for_fringes
 from granlab.plugins.force_solver.tangential import DiskPixels, refit
 
-from ._forces_frame import S, FS, experiment, render_frame
+from ._forces_frame import FS, S, experiment, render_frame
 
 R = 25.0
 UNIT = FS * S  # N per reduced force unit
