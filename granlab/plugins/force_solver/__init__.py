@@ -175,14 +175,15 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "13"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "14"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
     # 8: large disks fitted on a coarser grid (resample_diameter_px); 9: warm start on by
     # default; 10: the frame's intensity model, uncertainties, converged = determined, G2
     # weak loads; 11: angles the fringes do not determine set to 0 (angle_level);
     # 12: blur_px auto (the optics blur measured per frame); 13: force_level (contact
-    # forces the fringes do not tell from zero: method undetermined)
+    # forces the fringes do not tell from zero: method undetermined); 14: angle test on
+    # by default (angle_level 0.01)
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
     # remapped frames in either camera.apply mode: on raw frames the per-disk forces
@@ -260,10 +261,10 @@ class PhotoelasticSolver(_ForceSolver):
         weak_fringes: float = option(0.3, "a loaded disk whose fringe fit failed and that "
                                      "shows fewer fringe orders takes its forces from the "
                                      "contact-spot G2 (method g2)", "")
-        angle_level: float = option(0.0, "significance level of the test that keeps a "
+        angle_level: float = option(0.01, "significance level of the test that keeps a "
                                     "contact's force angle only where the fringes reject "
-                                    "alpha = 0 (likelihood ratio, e.g. 0.01; 0: off, "
-                                    "every angle as fitted)", "")
+                                    "alpha = 0 (likelihood ratio; 0: off, every angle as "
+                                    "fitted)", "")
         force_level: float = option(0.0, "significance level of the test that keeps a "
                                     "contact's force only where the fringes reject f = 0 "
                                     "(likelihood ratio, e.g. 0.01; sides that fail: method "
