@@ -19,6 +19,17 @@ from granlab.core.imaging.camera import (
 from granlab.core.imaging.pointmode import lens_jacobian, output_from_raw, tables_to_raw
 
 
+def best_thread_ms(fn, repeats: int) -> float:
+    """Least CPU time of this thread over ``repeats`` calls of ``fn`` (ms): a shared
+    machine's load inflates wall time, not the work done."""
+    times = []
+    for _ in range(repeats):
+        t = time.thread_time()
+        fn()
+        times.append(time.thread_time() - t)
+    return 1e3 * min(times)
+
+
 def _experiment(pixel_size_m: float) -> Experiment:
     return Experiment.model_validate({
         "name": "points", "geometry": {"kind": "none"}, "particles": {"diameters_m": [0.01]},
@@ -142,12 +153,7 @@ def points_cost(repeats: int, n_disks: int = 1715) -> list[list]:
                         "y_c": 0.0})
 
     def best(fn) -> float:
-        times = []
-        for _ in range(repeats):
-            t = time.thread_time()
-            fn()
-            times.append(time.thread_time() - t)
-        return 1e3 * min(times)
+        return best_thread_ms(fn, repeats)
 
     t_in = best(lambda: tables_to_raw({"trajectories": traj}, lens))
     t_det = best(lambda: output_from_raw(det, {}, lens, exp))

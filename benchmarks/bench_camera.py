@@ -46,7 +46,12 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _camera_points import force_part, pipeline_forces_part, points_cost  # noqa: E402
+from _camera_points import (  # noqa: E402
+    best_thread_ms,
+    force_part,
+    pipeline_forces_part,
+    points_cost,
+)
 from _results import table, target, write_result  # noqa: E402
 
 from granlab.core.experiment import load_experiment  # noqa: E402
@@ -308,14 +313,7 @@ def cost_part(repeats: int = 10) -> tuple[list, list]:
     t_map = time.thread_time() - t0
 
     def best(fn) -> float:
-        """Least CPU time of this thread (ms): a shared machine's load inflates wall
-        time, not the work done."""
-        times = []
-        for _ in range(repeats):
-            t = time.thread_time()
-            fn()
-            times.append(time.thread_time() - t)
-        return 1e3 * min(times)
+        return best_thread_ms(fn, repeats)
 
     t8 = best(lambda: undistort_image(img8, lens))
     t32 = best(lambda: undistort_image(img32, lens))
