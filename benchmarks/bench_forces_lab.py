@@ -29,7 +29,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from granlab.plugins.force_solver import BLUR_DEFAULT, RESAMPLE_DEFAULT_PX  # noqa: E402
+from granlab.plugins.force_solver.options import BLUR_DEFAULT, RESAMPLE_DEFAULT_PX  # noqa: E402
 from granlab.plugins.force_solver.passes import frame_settings  # noqa: E402
 from granlab.plugins.twin.lab import (  # noqa: E402
     FRINGE_DECADES,

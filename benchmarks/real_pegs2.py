@@ -36,8 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import table, target, write_result  # noqa: E402
 from pegs2_compare import compare as compare_sides  # noqa: E402
 
-from granlab.plugins.force_solver import RESAMPLE_DEFAULT_PX  # noqa: E402
 from granlab.plugins.force_solver.frame import solve_frame  # noqa: E402
+from granlab.plugins.force_solver.options import RESAMPLE_DEFAULT_PX  # noqa: E402
 from granlab.plugins.reader.annulus_fit import fit_annulus  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "annulus-pegs2-synth"
