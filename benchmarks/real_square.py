@@ -207,7 +207,7 @@ def main(argv=None) -> None:
         rows, cpu = cli_rows(Path(tmp) / "default", a.frames, {})
         tables.append(table("granlab analyze --until forces, solver defaults", CLI_COLUMNS,
                             rows, f"that lab's centres, box walls fitted, angle test "
-                            f"at 0.01 (the default); ratios over the force-carrying sides "
+                            f"off (the default); ratios over the force-carrying sides "
                             f"of the contacts table (reconciled), at bound: "
                             f"|alpha| >= 0.99 x 1.2 rad; "
                             f"balance of the reconciled forces; CPU {cpu:.0f} s for the "

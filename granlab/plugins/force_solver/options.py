@@ -91,10 +91,10 @@ class PhotoelasticOptions(StageOptions):
     weak_fringes: float = option(0.3, "a loaded disk whose fringe fit failed and that "
                                  "shows fewer fringe orders takes its forces from the "
                                  "contact-spot G2 (method g2)", "")
-    angle_level: float = option(0.01, "significance level of the test that keeps a "
+    angle_level: float = option(0.0, "significance level of the test that keeps a "
                                 "contact's force angle only where the fringes reject "
-                                "alpha = 0 (likelihood ratio; 0: off, every angle as "
-                                "fitted)", "")
+                                "alpha = 0 (likelihood ratio, e.g. 0.01; 0: off, "
+                                "every angle as fitted)", "")
     force_level: float = option(0.0, "significance level of the test that keeps a "
                                 "contact's force only where the fringes reject f = 0 "
                                 "(likelihood ratio, e.g. 0.01; sides that fail: method "
