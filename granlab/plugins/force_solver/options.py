@@ -129,6 +129,15 @@ class PhotoelasticOptions(StageOptions):
         "about this many pixels per diameter (exact area averaging; forces in N as "
         "usual); None or 0: every disk at its recorded resolution", "px")
 
+    wall_outline: bool = option(True, "contacts with an annulus wall from its real "
+                                "outline (catalogue walls named by the experiment: "
+                                "innies, outies, leaves; rotation estimated per frame); "
+                                "off: plain circles with radial normals", "")
+    wall_tolerance: float = option(0.1, "gap tolerance of a wall-outline contact, "
+                                   "fraction of the mean disk radius", "")
+    figure_frame: int = option(0, "frame whose force-network figure is written to "
+                               "RUN_DIR/experiments/<name>/figures (-1: none)", "")
+
     @field_validator("blur_px")
     @classmethod
     def _blur(cls, v):
@@ -142,11 +151,3 @@ class PhotoelasticOptions(StageOptions):
         if v is not None and v != 0 and not v >= 8:
             raise ValueError("resample_diameter_px must be none, 0 (off) or >= 8 px")
         return v
-    wall_outline: bool = option(True, "contacts with an annulus wall from its real "
-                                "outline (catalogue walls named by the experiment: "
-                                "innies, outies, leaves; rotation estimated per frame); "
-                                "off: plain circles with radial normals", "")
-    wall_tolerance: float = option(0.1, "gap tolerance of a wall-outline contact, "
-                                   "fraction of the mean disk radius", "")
-    figure_frame: int = option(0, "frame whose force-network figure is written to "
-                               "RUN_DIR/experiments/<name>/figures (-1: none)", "")
