@@ -150,13 +150,12 @@ def test_one_blas_thread_pins_and_restores():
 
 
 def _set_blas_threads(counts: dict[str, int] | int) -> None:
-    from granlab.core.engine import threads
+    from threadpoolctl import ThreadpoolController
 
-    for p in threads._openblas_paths():
-        fns = threads._functions(p)
-        n = counts if isinstance(counts, int) else counts.get(os.path.basename(p))
-        if fns is not None and n:
-            fns[1](n)
+    for pool in ThreadpoolController().select(user_api="blas").lib_controllers:
+        n = counts if isinstance(counts, int) else counts.get(os.path.basename(pool.filepath))
+        if n:
+            pool.set_num_threads(n)
 
 
 def test_tables_do_not_depend_on_the_blas_thread_count(tmp_path):
