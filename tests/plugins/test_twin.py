@@ -212,3 +212,14 @@ def test_kinematic_velocity_from_registered_model(tmp_path):
     vt = (-p.vx * p.y + p.vy * p.x) / r
     assert np.allclose(vt, vfun(r - 0.05), rtol=0.01)
     assert vt.min() > 0 and vt.max() > 5 * vt.min() and np.corrcoef(r, vt)[0, 1] < 0
+
+
+@pytest.mark.parametrize("blur", [0.0, 0.8])
+def test_experiment_states_the_render_blur(blur):
+    """The optics blur the twin rendered with is the one its experiment.yaml states; an
+    unblurred render says 0 (not "unknown", which would make the force stage measure it)."""
+    from granlab.plugins.twin.writer import make_experiment
+
+    exp = make_experiment("e", make_cell("mini", "SI"), 1e-4, (10.0, 10.0), 0.1,
+                          RenderOptions(blur_sigma_px=blur), "ccw", "")
+    assert exp.optics.blur_px == blur

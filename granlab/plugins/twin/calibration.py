@@ -83,7 +83,7 @@ def synth_calibration(out_dir: str | Path, px_per_d: float = 50.0, seed: int = 0
         optics=Optics(pixel_size_m=pix, leak_red_into_green=opts.leak_red_into_green,
                       leak_green_into_red=opts.leak_green_into_red,
                       fringe_constant_n_per_m=opts.f_sigma_n_per_m, field=opts.field,
-                      blur_px=opts.blur_sigma_px or None),
+                      blur_px=float(opts.blur_sigma_px)),
         timing=Timing(frame_interval_s=1.0), frames=Frames(path="frames"),
         notes="digital-twin calibration set: one disk per frame under a known diametric "
               "load (truth/loads.parquet); j = -3 marks the loading platens",

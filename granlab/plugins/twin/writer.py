@@ -121,7 +121,7 @@ def make_experiment(name: str, cell: Cell, pix: float, centre: tuple, interval_s
                       leak_red_into_green=opts.leak_red_into_green,
                       leak_green_into_red=opts.leak_green_into_red,
                       fringe_constant_n_per_m=opts.f_sigma_n_per_m, field=opts.field,
-                      blur_px=opts.blur_sigma_px or None),
+                      blur_px=float(opts.blur_sigma_px)),
         timing=Timing(frame_interval_s=interval_s),
         drive=Drive(inner_wall_speed_m_s=cell.inner_wall_speed_m_s, sense=sense),
         frames=Frames(path="frames", reader="auto"),
