@@ -28,6 +28,11 @@ truth table holds an image MAE). ``--before`` adds the ratios and coverages of a
 estimator's records of the same seeds (a ``--partial`` file written by the block
 estimator) beside. Writes ``benchmarks/results/twin_sem.json``.
 
+The noise-debiased MAE (``mae_debiased``) is checked the same way, and both MAEs also
+against the MAE of the other seeds' mean profile (the wall's MAE without one run's
+noise). A within-run table compares block means of each run's own per-frame
+contributions (F_norm per ring, the MAE) with the reported errors.
+
     python benchmarks/bench_twin_sem.py --seeds 20 --frames 120 --data /tmp/twin_sem
 """
 
@@ -62,7 +67,8 @@ PROFILES = {
     "F": ("fluctuation_profile", "F", "F_sem"),
 }
 SCALARS = {"v_slip": ("kinematics", "v_slip_m_s", "v_slip_sem_m_s"),
-           "MAE": ("fluctuations", "mae", "mae_sem")}
+           "MAE": ("fluctuations", "mae", "mae_sem"),
+           "MAE_debiased": ("fluctuations", "mae_debiased", "mae_debiased_sem")}
 #: autocorrelation times (frames, medians over rings) recorded per seed
 KIN_KEYS = ("autocorrelation_time_frames", "autocorrelation_time_frames_gamma_dot",
             "autocorrelation_time_frames_dv2", "autocorrelation_time_frames_v_slip",
@@ -147,10 +153,59 @@ def analyse(run: Path, args: argparse.Namespace, seed: int) -> dict:
     out["fluctuation_blocks"] = {k: float(fp[k].iloc[0]) if k in fp else None for k in (
         "sem_autocorrelation_time_frames", "sem_group_frames", "sem_groups_used")}
     out["stress_blocks"]["force_share"] = _force_share(st)
+    out["mae_fit"] = {"deviations": fl.get("mae_deviations"),
+                      "deviation_sem": fl.get("mae_deviation_sem")}
+    out["series"] = _pseudo_series(fp, fl)
     truth = json.loads((run / "truth" / "truth.json").read_text())
     out["truth"] = {"v_slip_m_s": truth["figures"]["v_slip_m_s"],
                     "v_slip_rings_m_s": truth_slip(run, out["profiles"]["v"])}
     return out
+
+
+def _pseudo_series(fp: pd.DataFrame, fl: dict) -> dict:
+    """Time-ordered pseudo-value deviations (G − 1)(mean − replicate) of F_norm per ring
+    and of the MAE (line refitted on each replicate): the per-frame contributions whose
+    block means the within-run check compares with the reported errors."""
+    cols = [c for c in fp.columns if c.startswith("F_norm_jk")]
+    cols.sort(key=lambda c: int(c[len("F_norm_jk"):]))
+    if len(cols) < 3 or not fl.get("inner_region_d"):
+        return {}
+    reps = fp.sort_values("dr")[cols].to_numpy(float).T
+    x = np.sort(fp["dr"].to_numpy(float)) / fl["diameter_m"]
+    (a, b), (c, e) = fl["inner_region_d"], fl["outer_region_d"]
+    fit, exc = (x >= a) & (x <= b), (x >= c) & (x <= e)
+    maes = np.array([np.mean(np.abs(r[exc] - np.polyval(np.polyfit(x[fit], r[fit], 1),
+                                                        x[exc]))) for r in reps])
+    g = len(reps)
+    return {"F_norm": ((g - 1) * (reps.mean(axis=0) - reps)).tolist(),
+            "F_norm_sem": fp.sort_values("dr")["F_norm_sem"].tolist(),
+            "MAE": ((g - 1) * (maes.mean() - maes)).tolist()}
+
+
+def slip_series(run: Path, v_profile: dict, slip_bins: int = 3) -> list[float]:
+    """Pseudo-value deviations of v_slip per frame pair, in time order: the kinematics
+    stage's delete-one-frame replicates (default options) of the mean of the
+    ``slip_bins`` outermost finite rings of the measured profile."""
+    from granlab.core.experiment import load_experiment
+    from granlab.core.imaging.geometry import ring_edges
+    from granlab.core.kinematics import autocorr as AC
+    from granlab.core.kinematics.kernels import azimuthal_velocities, ring_block_replicates
+    from granlab.core.kinematics.profile import KinematicsOptions
+
+    exp = load_experiment(run / "experiment_bench.yaml")
+    t = pd.read_parquet(run / "bench_run" / "experiments" / "twin" / "trajectories.parquet")
+    opts = KinematicsOptions()
+    r_mid, v, f0 = azimuthal_velocities(
+        t["particle"].to_numpy(), t["frame"].to_numpy(), t["r"].to_numpy(),
+        t["theta"].to_numpy(), opts.frame_step, exp.timing.frame_interval_s)
+    geo = exp.geometry
+    edges = ring_edges(geo.inner_radius_m, geo.outer_radius_m,
+                       opts.ring_width_d * exp.mean_diameter_m)
+    group, n_groups, _ = AC.frame_groups(f0, opts.sem_max_groups)
+    mean = ring_block_replicates(r_mid, v * exp.drive_sign, edges, group, n_groups)["mean"]
+    ok = np.flatnonzero(np.isfinite(np.asarray(v_profile["value"], float)))[-slip_bins:]
+    slips = mean[:, ok].mean(axis=1)
+    return ((n_groups - 1) * (slips.mean() - slips)).tolist()
 
 
 def truth_slip(run: Path, v_profile: dict, slip_bins: int = 3) -> float:
@@ -212,6 +267,60 @@ def _slip_truth(record: dict, args: argparse.Namespace) -> float:
     return record["truth"]["v_slip_rings_m_s"]
 
 
+def _mae_ensemble(records: list[dict]) -> np.ndarray | None:
+    """Per seed, the MAE of the wall's ensemble-mean profile: the mean over the other
+    seeds of each excess ring's deviation from its line (deviations are linear in the
+    profile), noise-debiased with their error / √(n − 1); None without the deviations."""
+    from granlab.core.fluctuations.debias import debiased_abs
+
+    fits = [r.get("mae_fit") or {} for r in records]
+    if not all(f.get("deviations") for f in fits):
+        return None
+    dev = np.array([f["deviations"] for f in fits], float)
+    sem = np.array([f["deviation_sem"] for f in fits], float)
+    n = len(records)
+    out = []
+    for i in range(n):
+        o = np.arange(n) != i
+        out.append(np.mean(debiased_abs(dev[o].mean(axis=0),
+                                        np.sqrt((sem[o] ** 2).mean(axis=0) / (n - 1)))))
+    return np.array(out)
+
+
+#: block lengths (frames) of the within-run check
+BLOCKS = (8, 15, 30, 40)
+
+
+def _within_run(records: list[dict], args: argparse.Namespace) -> list[list]:
+    """[quantity, √(block-means variance / mean SEM²) per block length]: the variance of
+    a run's time mean measured from block means of its own pseudo-value series (pooled
+    over seeds, and over rings for F_norm) against the reported error."""
+    series = [r.get("series") or {} for r in records]
+    if not all(s.get("MAE") for s in series):
+        return []
+    for r, s in zip(records, series):
+        if "v_slip" not in s:
+            run = Path(args.data).resolve() / f"seed_{r['seed']:04d}"
+            s["v_slip"] = slip_series(run, r["profiles"]["v"])
+    rows = []
+    for name, sem_of in (("F_norm", lambda r, s: np.asarray(s["F_norm_sem"], float)),
+                         ("MAE", lambda r, s: np.asarray([r["scalars"]["MAE"]["sem"]])),
+                         ("v_slip",
+                          lambda r, s: np.asarray([r["scalars"]["v_slip"]["sem"]]))):
+        num = {b: 0.0 for b in BLOCKS}
+        den = 0.0
+        for r, s in zip(records, series):
+            x = np.asarray(s[name], float).reshape(len(s[name]), -1)
+            x = x - x.mean(axis=0)
+            den += float(np.sum(sem_of(r, s) ** 2))
+            for b in BLOCKS:
+                nb = len(x) // b
+                m = x[: nb * b].reshape(nb, b, -1).mean(axis=1)
+                num[b] += float(np.sum(m**2) / (nb - 1) / nb)
+        rows.append([name] + [round(float(np.sqrt(num[b] / den)), 2) for b in BLOCKS])
+    return rows
+
+
 def _leave_one_out(x: np.ndarray) -> np.ndarray:
     return (x.sum() - x) / (len(x) - 1)
 
@@ -238,12 +347,17 @@ def _scalar(records: list[dict], name: str) -> tuple[np.ndarray, np.ndarray]:
 def _coverages(records: list[dict], args: argparse.Namespace) -> list[tuple]:
     """(quantity, truth kind, coverage, value, truth, sem, |dev|/sem) per check."""
     out = []
+    ensemble = _mae_ensemble(records)
     for name in SCALARS:
         v, s = _scalar(records, name)
+        if not np.all(np.isfinite(v) & np.isfinite(s)):
+            continue
         truths = {"displacements" if name == "v_slip" else "other seeds": _leave_one_out(v)}
         if name == "v_slip":
             truths["instantaneous velocities"] = _leave_one_out(
                 np.array([_slip_truth(r, args) for r in records]))
+        elif ensemble is not None:
+            truths["ensemble profile"] = ensemble
         for kind, truth in truths.items():
             cov, z = coverage(v, s, truth)
             out.append((name, kind, cov, v, truth, s, z))
@@ -277,12 +391,14 @@ def summarise(records: list[dict], args: argparse.Namespace,
     old = {r[0]: r[1] for r in _ratios(before)} if before else {}
     old_cov = {(c[0], c[1]): c[2] for c in _coverages(before, args)} if before else {}
     for row in rows:
-        row.append(old.get(row[0]))
+        if before:
+            row.append(old.get(row[0]))
     cover_rows = []
     for name, kind, cov, v, truth, s, z in _coverages(records, args):
-        cover_rows.append([name, kind, round(cov, 3), old_cov.get((name, kind)),
-                           float(np.mean(v)), float(np.mean(truth)), float(np.mean(s)),
-                           float(np.std(v, ddof=1)), z])
+        cover_rows.append([name, kind, round(cov, 3)]
+                          + ([old_cov.get((name, kind))] if before else [])
+                          + [float(np.mean(v)), float(np.mean(truth)), float(np.mean(s)),
+                             float(np.std(v, ddof=1)), z])
         targets.append({"what": f"nominal 95 % interval of {name} covers the ensemble "
                                 f"truth from {kind} ({len(records)} twin seeds)",
                         "target": ">= 90 %", "measured": f"{100 * cov:.0f} %",
@@ -311,7 +427,7 @@ def summarise(records: list[dict], args: argparse.Namespace,
         "tables": [{
             "title": f"scatter across {len(records)} independent seeds / mean reported SEM",
             "columns": ["profile", "pooled ratio", "min ring ratio", "max ring ratio",
-                        "rings", "pooled ratio, blocks"],
+                        "rings"] + (["pooled ratio, blocks"] if before else []),
             "rows": rows,
             "notes": f"DEM twin, wall {args.wall}, mini cell, {args.frames} frames at "
                      f"0.2 d, seeds {min(seeds)}-{max(seeds)}; trajectories = truth "
@@ -323,18 +439,35 @@ def summarise(records: list[dict], args: argparse.Namespace,
                      f"{100 / np.sqrt(2 * (len(records) - 1)):.0f} %." + prev,
         }, {
             "title": "nominal 95 % intervals (±1.96 SEM) holding the truth",
-            "columns": ["quantity", "truth from", "coverage", "coverage, blocks",
-                        "mean value", "mean truth", "mean SEM", "scatter",
-                        "|value - truth|/SEM per seed"],
+            "columns": ["quantity", "truth from", "coverage"]
+                       + (["coverage, blocks"] if before else [])
+                       + ["mean value", "mean truth", "mean SEM", "scatter",
+                          "|value - truth|/SEM per seed"],
             "rows": cover_rows,
-            "notes": "The truth is the ensemble value one run estimates: the mean over "
-                     "the other seeds. v_slip from displacements: the truth positions' "
+            "notes": "The truth is the ensemble value one run estimates, from the other "
+                     "seeds. v_slip from displacements: the truth positions' "
                      "frame-to-frame displacements in the pipeline's 3 outermost rings "
                      "(the trajectories are the truth table, so this is the other seeds' "
                      "measured v_slip); from instantaneous velocities: the tangential "
                      "truth velocity (vx, vy of truth/particles.parquet) in the same "
-                     "rings. MAE: the other seeds' MAE (no truth table holds an image "
-                     "MAE), so its coverage tests the error bar's size, not a bias.",
+                     "rings. No truth table holds an image MAE. MAE and MAE_debiased "
+                     "(noise-debiased, mae_debiased) from other seeds: the mean of the "
+                     "other seeds' values of the same estimator (tests the error bar's "
+                     "size, not a bias); from the ensemble profile: the MAE of the other "
+                     "seeds' mean F_norm profile (their mean deviations from the line, "
+                     "debiased for their remaining noise), the wall's MAE without the "
+                     "noise of one run (tests bias and size).",
+        }, {
+            "title": "within-run check: √(block-means variance / mean reported SEM²)",
+            "columns": ["quantity"] + [f"blocks of {b} frames" for b in BLOCKS],
+            "rows": _within_run(records, args),
+            "notes": "The variance of each run's time mean measured from the block means "
+                     "of its own per-frame contributions (pseudo-values of the "
+                     "delete-one-frame replicates), pooled over seeds (and rings for "
+                     "F_norm; v_slip: the mean of the 3 outermost rings per frame pair), "
+                     "over the mean reported SEM²; 1 when the reported error "
+                     "sees all of the run's own correlation. Uncertain by about 10-15 % "
+                     "(blocks of 30-40 frames: 3-4 blocks per run).",
         }, {
             "title": "integrated autocorrelation time per profile (frames)",
             "columns": ["profile", "median over seeds", "min", "max"],

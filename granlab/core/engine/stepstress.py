@@ -16,7 +16,12 @@ from granlab.core.engine.stagerun import frames_of
 from granlab.core.engine.stepfigures import experiment_figures
 from granlab.core.engine.stepneeds import fluctuations_skip, stage_tables
 from granlab.core.engine.steprecord import call, record, result_cached, save_result
-from granlab.core.fluctuations.profile import FluctuationOptions, FluctuationStage, fluctuation_fit
+from granlab.core.fluctuations.profile import (
+    FIT_VERSION,
+    FluctuationOptions,
+    FluctuationStage,
+    fluctuation_fit,
+)
 
 if TYPE_CHECKING:
     from granlab.core.engine.runner import Engine, ExpState
@@ -106,7 +111,8 @@ def _fluctuations(eng: Engine, st: ExpState, fopts: Any) -> str:
             frames = frames[::step]
             eng.per_frame(st, "stress", stage, "fluctuation_profile", frames, tables, key)
     key = st.keys["fluctuation_profile"]
-    fkey = stage_key("fluctuation_fit", {"options": fopts.model_dump(mode="json")}, [key])
+    fkey = stage_key("fluctuation_fit", {"options": fopts.model_dump(mode="json"),
+                                         "version": FIT_VERSION}, [key])
     if not result_cached(eng, st.name, "fluctuations", fkey):
         profile = eng.table(st.name, "fluctuation_profile")
         info = call("stress", "fluctuation_fit", fluctuation_fit, profile, st.experiment, fopts)

@@ -32,6 +32,7 @@ import pandas as pd
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.experiment import Experiment
 from granlab.core.fluctuations import kernels as KF
+from granlab.core.fluctuations.debias import debiased_mae
 from granlab.core.imaging.geometry import cell_to_px, ring_edges
 from granlab.core.imaging.pointmode import raw_label_map
 from granlab.core.kinematics import autocorr as AC
@@ -40,6 +41,8 @@ from granlab.core.schemas import validate_table
 from granlab.core.stages import FrameData, PerFrameStage, StageContext
 
 _CH = {"red": 0, "green": 1, "blue": 2, "gray": -1}
+#: version of :func:`fluctuation_fit`'s result (part of its cache key)
+FIT_VERSION = 2
 _SUMS = ("count", "sum", "sumsq", "sum_fstd", "sum_fstd2", "n_frames")
 
 
@@ -243,7 +246,10 @@ def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
     Returns a JSON-able dict: ``slope`` (per m), ``intercept`` (at Δr = 0), ``slope_per_d``,
     ``mae``, ``excess_mean`` (signed <F − F′>), ``inner_region_d``/``outer_region_d``
     ([start, stop] in Δr/d), ``n_fit``, ``n_excess``, ``rmse_fit``, ``column``,
-    ``diameter_m``.
+    ``diameter_m``; with replicate columns also ``mae_sem``, ``mae_noise`` and the
+    noise-debiased ``mae_debiased``, ``mae_debiased_sem`` with the excess rings'
+    deviations from the line and their errors (``mae_deviations``,
+    ``mae_deviation_sem``; :mod:`granlab.core.fluctuations.debias`).
 
     Raises
     ------
@@ -275,7 +281,7 @@ def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
     pred = icpt + slope_d * x
     reps = [profile[c].to_numpy(float) for c in _jk_columns(profile, col)]
     mae_sem, mae_noise = _mae_uncertainty(x, y, reps, fit, exc)
-    return {
+    return {**_debiased(x, y, reps, fit, exc),
         "slope": float(slope_d / d), "slope_per_d": float(slope_d), "intercept": float(icpt),
         "mae": float(np.mean(np.abs(pred[exc] - y[exc]))),
         "mae_sem": mae_sem, "mae_noise": mae_noise,
@@ -286,6 +292,23 @@ def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
         "n_fit": int(fit.sum()), "n_excess": int(exc.sum()), "column": col,
         "diameter_m": float(d),
     }
+
+
+def _debiased(x: np.ndarray, y: np.ndarray, reps: list[np.ndarray], fit: np.ndarray,
+              exc: np.ndarray) -> dict[str, Any]:
+    """``mae_debiased``, its ``_sem`` and the excess rings' ``mae_deviations`` and
+    ``mae_deviation_sem`` (:func:`~granlab.core.fluctuations.debias.debiased_mae`; None
+    without 3 finite replicates)."""
+    r = np.asarray(reps, float)
+    if len(reps) < 3 or not np.all(np.isfinite(r[:, fit | exc])):
+        return {"mae_debiased": None, "mae_debiased_sem": None, "mae_deviations": None,
+                "mae_deviation_sem": None}
+    value, sem, dev_sem = debiased_mae(x, y, r, fit, exc)
+    slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
+    dev = y[exc] - (icpt + slope_d * x[exc])
+    return {"mae_debiased": value, "mae_debiased_sem": sem,
+            "mae_deviations": [float(v) for v in dev],
+            "mae_deviation_sem": [float(v) for v in dev_sem]}
 
 
 def _jk_columns(profile: pd.DataFrame, col: str) -> list[str]:
