@@ -13,12 +13,14 @@ can be matched one to one):
 * |f_t| / f_n quantiles and the fraction of angles at the solver's bound;
 * granlab's sides split by disk size (44 / 55 px) and by wall row (``edge``).
 
-It reads the runs that ``benchmarks/real_cli.py --work DIR`` leaves in ``DIR`` (one run
-per option set: ``--variant NAME KEY=VALUE ...`` runs the frames again with those force
-stage options, so a cause can be tested on the whole frames)::
+Each frame runs through ``granlab analyze`` in ``DIR`` with the default options and once
+per ``--variant NAME KEY=VALUE ...`` with those force stage options, so that a cause can
+be tested on the whole frames; runs already in ``DIR`` (those ``benchmarks/real_cli.py
+--work DIR`` leaves, or an earlier call's) are reused::
 
     python benchmarks/real_pegs2_sides.py --work DIR [--frames 6 7]
-        [--variant balance0 balance_weight=0] [--json benchmarks/results/real_pegs2_sides.json]
+        [--variant balance0 balance_weight=0 --variant rim004 rim_fraction=0.04 ...]
+        [--json benchmarks/results/real_pegs2_sides.json]
 """
 
 from __future__ import annotations
@@ -41,6 +43,11 @@ from _results import write_result  # noqa: E402
 from real_cli import analyze, score_pegs2  # noqa: E402
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
+
+SUMMARY = ("PeGS2's renders are not in force balance and its rows omit some rendered "
+           "contacts; granlab's balance rows raise its weak sides and its median "
+           "(without them the median comes close, the frame-6 total does not). "
+           "Explained in docs/real-data.md.")
 
 
 def pegs2_rows(frame: int) -> pd.DataFrame:
@@ -65,15 +72,33 @@ def disk_fit(c: pd.DataFrame) -> dict:
     """Per loaded disk of a contacts table (a disk with a one-sided force above fmin):
     the median relative residual of its fit and the quantiles (q25, q50, q75) of its
     one-sided imbalance ``|sum F| / sum |F|`` (all its sides, walls included)."""
+    d = per_disk(c)
+    d = d[d["f"] > PEGS2_FMIN_N]
+    return {"residual_q50": float(np.nanmedian(d["residual"])),
+            "imbalance_q": np.quantile(d["imbalance"], (0.25, 0.5, 0.75))}
+
+
+def per_disk(c: pd.DataFrame) -> pd.DataFrame:
+    """Per disk of a contacts table: its fit's relative residual, the sum of its one-sided
+    force magnitudes (N) and their imbalance ``|sum F| / sum |F|``."""
     ang = c["beta"].to_numpy() + np.pi + c["alpha_side"].to_numpy()
     f = c["f_side"].to_numpy()
     g = pd.DataFrame({"i": c["i"].to_numpy(), "fx": f * np.cos(ang), "fy": f * np.sin(ang),
                       "f": f, "res": c["residual"].to_numpy()}).groupby("i")
     s = g[["fx", "fy", "f"]].sum()
-    on = s["f"] > PEGS2_FMIN_N
-    imb = (np.hypot(s["fx"], s["fy"]) / s["f"])[on]
-    return {"residual_q50": float(np.nanmedian(g["res"].first()[on])),
-            "imbalance_q": np.quantile(imb, (0.25, 0.5, 0.75))}
+    return pd.DataFrame({"residual": g["res"].first(), "f": s["f"],
+                         "imbalance": np.hypot(s["fx"], s["fy"]) / s["f"].where(s["f"] > 0)})
+
+
+def split_by_free_imbalance(balanced: pd.DataFrame, free: pd.DataFrame) -> list:
+    """Median residual of the balanced fit (``balanced``) and of the free fit
+    (``free``, both :func:`per_disk`) for the loaded disks whose free fit's imbalance is
+    above / below its median: ``[n, above (balanced, free), below (balanced, free)]``."""
+    j = balanced.join(free.add_suffix("_free"), how="inner")
+    j = j[(j["f"] > PEGS2_FMIN_N) & (j["f_free"] > PEGS2_FMIN_N)]
+    hi = j["imbalance_free"] > j["imbalance_free"].median()
+    return [len(j), (float(j["residual"][hi].median()), float(j["residual_free"][hi].median())),
+            (float(j["residual"][~hi].median()), float(j["residual_free"][~hi].median()))]
 
 
 def pair_structure(i: np.ndarray, j: np.ndarray, fn: np.ndarray) -> dict:
@@ -87,7 +112,9 @@ def pair_structure(i: np.ndarray, j: np.ndarray, fn: np.ndarray) -> dict:
     ratio = np.array([max(v[:2]) / min(v[:2]) for v in two]) if two else np.array([np.nan])
     per_disk = np.bincount(np.unique(i, return_counts=True)[1], minlength=5)
     one = [v[0] for v in pairs.values() if len(v) == 1]
+    same = [v[0] + v[1] for v in two if abs(v[0] - v[1]) <= 1e-9 * max(v[:2])]
     return {"pairs": len(pairs), "both": len(two), "one": len(one),
+            "same": len(same), "same_total_N": float(np.sum(same)),
             "one_total_N": float(np.sum(one)), "ratio_q": np.quantile(ratio, QUANTILES),
             "per_disk": [int(per_disk[1]), int(per_disk[2]), int(per_disk[3]),
                          int(per_disk[4:].sum())]}
@@ -142,6 +169,19 @@ def _r(v, k=3):
     return round(float(v), k)
 
 
+def split_table(splits: dict) -> dict:
+    cols = ["frame", "variant (free fit)", "loaded disks",
+            "residual, free fit unbalanced: balanced / free fit",
+            "residual, free fit balanced: balanced / free fit"]
+    rows = [[f, v, s[0], f"{s[1][0]:.3f} / {s[1][1]:.3f}", f"{s[2][0]:.3f} / {s[2][1]:.3f}"]
+            for (f, v), s in splits.items()]
+    return {"title": "Fit residual of the default (balanced) fit, by the imbalance of the "
+                     "fit without balance rows", "columns": cols, "rows": rows,
+            "notes": "Loaded disks split at the median imbalance |sum F| / sum |F| of "
+                     "their one-sided forces fitted without balance rows; median relative "
+                     "residual of each disk's fit with (balanced) and without them."}
+
+
 def tables(rows: list[dict], scores: dict) -> list[dict]:
     qcols = ["frame", "variant", "sides granlab", "sides PeGS2"] + \
         [f"q{int(100 * q)} ratio" for q in QUANTILES] + ["total ratio",
@@ -157,7 +197,8 @@ def tables(rows: list[dict], scores: dict) -> list[dict]:
              for r in rows]
     pcols = ["frame", "variant", "code", "contacts with force", "both sides",
              "one side", "one-side total (N)", "side ratio q50", "side ratio q90",
-             "disks with 1 / 2 / 3 / >=4 force sides", "|f_t|/f_n q50 / q75 / q90"]
+             "disks with 1 / 2 / 3 / >=4 force sides", "|f_t|/f_n q50 / q75 / q90",
+             "pairs with identical sides", "their total (N)"]
     prows = []
     for r in rows:
         for code, s, t in (("granlab", r["s_gl"], r["tan_gl"]), ("PeGS2", r["s_pe"],
@@ -167,7 +208,8 @@ def tables(rows: list[dict], scores: dict) -> list[dict]:
             prows.append([r["frame"], r["variant"], code, s["pairs"], s["both"], s["one"],
                           _r(s["one_total_N"], 4), _r(s["ratio_q"][2]), _r(s["ratio_q"][4]),
                           " / ".join(str(v) for v in s["per_disk"]),
-                          " / ".join(f"{v:.3f}" for v in t)])
+                          " / ".join(f"{v:.3f}" for v in t), s["same"],
+                          _r(s["same_total_N"], 4)])
     gcols = ["frame", "variant", "group", "granlab sides", "median f_n (mN)",
              "total f_n (N)"]
     grows = [[r["frame"], r["variant"], g, n, _r(1e3 * m, 4), _r(t, 4)]
@@ -183,7 +225,9 @@ def tables(rows: list[dict], scores: dict) -> list[dict]:
         {"title": "Contact structure of the force-carrying sides", "columns": pcols,
          "rows": prows, "notes": "A contact is an unordered pair; 'one side': only one "
                                  "of its two disks carries force there. Side ratio: "
-                                 "larger / smaller of the two sides."},
+                                 "larger / smaller of the two sides. Identical sides "
+                                 "(to 1e-9): PeGS2 copies a neighbour's side onto the "
+                                 "wall-row disks and the disks it re-solves."},
         {"title": "granlab's force-carrying sides by disk size and wall row",
          "columns": gcols, "rows": grows,
          "notes": "PeGS2's ids do not index its centres, so its rows cannot be split "
@@ -209,22 +253,29 @@ def main(argv: list[str] | None = None) -> dict:
                     "real_pegs2_sides.json")
     a = ap.parse_args(argv)
     variants = [("default", {})] + [parse_variant(v) for v in a.variant]
-    rows, scores = [], {}
+    rows, scores, splits = [], {}, {}
     for name, opts in variants:
         for frame in a.frames:
             d = run_variant(a.work, frame, name, opts)
             centres = np.loadtxt(PEGS2 / f"Img000{frame}_centers.txt", delimiter=",")
             rows.append(frame_rows(frame, contacts_of(d, frame),
                                    pegs2_rows(frame), centres, name))
+            if opts.get("balance_weight") == 0:
+                splits[(frame, name)] = split_by_free_imbalance(
+                    per_disk(contacts_of(a.work / f"pegs2-{frame}", frame)),
+                    per_disk(contacts_of(d, frame)))
             score = d / "score.json"
+            if not score.is_file() and name == "default":  # a real_cli.py run
+                score = a.work / f"part-pegs2-{frame}.json"
             scores[(frame, name)] = json.loads(score.read_text()) if score.is_file() \
                 else {"converged": np.nan}
     cmd = "python benchmarks/real_pegs2_sides.py --work DIR" + "".join(
         " --variant " + " ".join([n] + [f"{k}={v}" for k, v in o.items()])
         for n, o in variants[1:])
     path = write_result("real_pegs2_sides", "Real PeGS2 frames: granlab's and PeGS2's "
-                        "force-carrying sides compared", cmd, tables(rows, scores),
-                        data="real: annulus-pegs2-synth", path=a.json)
+                        "force-carrying sides compared", cmd,
+                        tables(rows, scores) + ([split_table(splits)] if splits else []),
+                        data="real: annulus-pegs2-synth", path=a.json, summary=SUMMARY)
     print(path)
     return {"rows": rows}
 
