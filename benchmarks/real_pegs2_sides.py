@@ -44,10 +44,10 @@ from real_cli import analyze, score_pegs2  # noqa: E402
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 
-SUMMARY = ("PeGS2's renders are not in force balance and its rows omit some rendered "
-           "contacts; granlab's balance rows raise its weak sides and its median "
-           "(without them the median comes close, the frame-6 total does not). "
-           "Explained in docs/real-data.md.")
+SUMMARY = ("PeGS2's listed forces are not in force balance (single-row disks; granlab's "
+           "free fits of the same images unbalanced too) and some of its rows are copies; "
+           "granlab's balance rows raise its weak sides and its median (without them the "
+           "median comes close, the frame-6 total does not). Explained in docs/real-data.md.")
 
 
 def pegs2_rows(frame: int) -> pd.DataFrame:
@@ -225,9 +225,9 @@ def tables(rows: list[dict], scores: dict) -> list[dict]:
         {"title": "Contact structure of the force-carrying sides", "columns": pcols,
          "rows": prows, "notes": "A contact is an unordered pair; 'one side': only one "
                                  "of its two disks carries force there. Side ratio: "
-                                 "larger / smaller of the two sides. Identical sides "
-                                 "(to 1e-9): PeGS2 copies a neighbour's side onto the "
-                                 "wall-row disks and the disks it re-solves."},
+                                 "larger / smaller of the two sides. Identical sides: "
+                                 "both sides of a contact equal to 1e-9 (copies; two "
+                                 "independent fits would not agree so)."},
         {"title": "granlab's force-carrying sides by disk size and wall row",
          "columns": gcols, "rows": grows,
          "notes": "PeGS2's ids do not index its centres, so its rows cannot be split "
