@@ -399,14 +399,21 @@ def summarise(records: list[dict], args: argparse.Namespace,
                           + ([old_cov.get((name, kind))] if before else [])
                           + [float(np.mean(v)), float(np.mean(truth)), float(np.mean(s)),
                              float(np.std(v, ddof=1)), z])
-        targets.append({"what": f"nominal 95 % interval of {name} covers the ensemble "
-                                f"truth from {kind} ({len(records)} twin seeds)",
-                        "target": ">= 90 %", "measured": f"{100 * cov:.0f} %",
-                        "met": bool(cov >= 0.9)})
-    for row in rows:
-        targets.append({"what": f"scatter across {len(records)} twin seeds / reported SEM "
-                                f"of {row[0]}", "target": "0.75-1.25",
-                        "measured": f"{row[1]:.2f}", "met": bool(0.75 <= row[1] <= 1.25)})
+    n = len(records)
+    covs = [(f"{name} ({kind})", cov) for name, kind, cov, *_ in _coverages(records, args)]
+    for name in dict.fromkeys(c[0].split(" (")[0] for c in covs):
+        mine = [(k, c) for k, c in covs if k.startswith(name + " (")]
+        targets.append({"what": f"nominal 95 % interval of {name} covers the ensemble truth "
+                                f"({n} twin seeds; truth from "
+                                + ", ".join(k.split(" (")[1][:-1] for k, _ in mine) + ")",
+                        "target": ">= 90 %",
+                        "measured": " / ".join(f"{100 * c:.0f} %" for _, c in mine),
+                        "met": all(c >= 0.9 for _, c in mine)})
+    ok = [0.75 <= row[1] <= 1.25 for row in rows]
+    targets.append({"what": f"scatter across {n} twin seeds / reported SEM, every profile",
+                    "target": "0.75-1.25",
+                    "measured": ", ".join(f"{row[0]} {row[1]:.2f}" for row in rows)
+                    + f" ({sum(ok)} of {len(ok)} within)", "met": all(ok)})
     seeds = [r["seed"] for r in records]
     prev = (" 'blocks': a block estimator (blocks of 2τ, τ summed to the first zero "
             "crossing of ρ, pooled over rings, times a neighbour-block factor; force errors "
