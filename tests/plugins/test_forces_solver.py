@@ -6,7 +6,7 @@ import pytest
 
 from granlab.plugins.force_solver.gsq import g2_initial_guess
 from granlab.plugins.force_solver.reconcile import reconcile, side_vectors, third_law_mismatch
-from granlab.plugins.force_solver.solver import SolverSettings, pack_batch, solve_batch
+from granlab.plugins.force_solver.solver import SolverSettings, jit_kernels, pack_batch, solve_batch
 from granlab.plugins.force_solver.synthetic import balance_residual, synthetic_disks
 
 S, FS = 2e-4, 250.0
@@ -190,12 +190,39 @@ def test_every_solver_kernel_compiles_for_one_signature():
     res = subprocess.run([sys.executable, "-c", _SIGNATURES], capture_output=True,
                          text=True, env=env, check=True)
     sigs = json.loads(res.stdout.strip().splitlines()[-1])
-    assert sigs["batch_kernels.solve_packed"] == 1
+    assert sigs["batch_kernels.fit_packed"] == 1
     assert sigs["blur_rescue.rescue_batch"] == 1  # the blurred pass ran (blur_px > 0)
-    # called only from inside solve_packed: its dispatcher records the signature when
-    # the caller is compiled here, not when the caller comes from numba's on-disk cache
-    assert sigs["batch_kernels._model_aware_restarts"] <= 1
+    assert sigs["batch_kernels._model_aware_restarts"] == 1  # restart_model_factor > 0
     assert {k: v for k, v in sigs.items() if v > 1} == {}
+
+
+_DEFAULTS = '''
+import json
+from granlab.plugins.force_solver import batch_kernels, disk_solve, solver
+s = solver.SolverSettings()
+solver.warm_up(s)
+print(json.dumps({"deferred": len(batch_kernels._model_aware_restarts.signatures),
+                  "resume": len(disk_solve.resume.signatures),
+                  "fit": len(batch_kernels.fit_packed.signatures),
+                  "listed": [k.__name__ for k in solver.jit_kernels(s)]}))
+'''
+
+
+def test_deferred_restarts_compile_only_when_on():
+    """With the default settings (restart_model_factor 0) the solve never compiles (or
+    loads) the deferred restarts, and the stage's kernel list leaves them out."""
+    import json
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _DEFAULTS], capture_output=True, text=True,
+                         check=True)
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    assert got["fit"] == 1
+    assert got["deferred"] == 0 and got["resume"] == 0
+    assert "_model_aware_restarts" not in got["listed"] and "fit_packed" in got["listed"]
+    on = SolverSettings(restart_model_factor=2.0)
+    assert "_model_aware_restarts" in [k.__name__ for k in jit_kernels(on)]
 
 
 def test_model_floor_is_the_median_noise_ratio_of_the_fits_below_the_plain_threshold():

@@ -62,7 +62,12 @@ def _multistart_per_disk(offsets, data, ncontact, n_multi):
     return out
 
 
-@nb.njit(cache=True)
+def deferred_on(cfg) -> bool:
+    """Whether the solve with kernel settings ``cfg`` defers restarts to the batch's model
+    floor (:func:`_model_aware_restarts`, compiled only then)."""
+    return bool(cfg.restart_model_factor > 0.0 and cfg.restart_noise_factor > 0.0)
+
+
 def solve_packed(b, cfg):
     """Fit every disk of the packed batch ``b`` with the settings ``cfg``
     (:func:`granlab.plugins.force_solver.disk_solve.solve_disk`). Returns (ft (n, kmax),
@@ -77,7 +82,22 @@ def solve_packed(b, cfg):
     (what a right fit reaches on these images: noise and model error, e.g. blur or
     compression the model leaves out); a disk restarts further only when its residual is
     above ``max(restart_noise_factor, restart_model_factor * floor)`` times its noise
-    residual (:func:`_model_aware_restarts`)."""
+    residual (:func:`_model_aware_restarts`).
+
+    The loop over the disks is :func:`fit_packed`; the deferred restarts are a second
+    compiled call made (and compiled) only when they are on (:func:`deferred_on`)."""
+    out, noise, multi, kept, slot = fit_packed(b, cfg)
+    if deferred_on(cfg):
+        _model_aware_restarts(cfg, noise, multi, kept, slot, out)
+    return out
+
+
+@nb.njit(cache=True)
+def fit_packed(b, cfg):
+    """The first fit of every disk of :func:`solve_packed`. Returns (the result arrays,
+    each disk's noise residual, multi-start sizes, the kept first starts and their slot
+    per disk) for :func:`_model_aware_restarts` (the last four unused with deferred
+    restarts off)."""
     n = b.radius.size
     kmax = b.beta.shape[1]
     ft_out = np.zeros((n, kmax))
@@ -112,9 +132,7 @@ def solve_packed(b, cfg):
         if deferred and first[2].size > 0:  # (order empty: a good warm fit, no restarts)
             slot[i] = len(kept)
             kept.append((d, first, w_fit))
-    if deferred:
-        _model_aware_restarts(cfg, noise, multi, kept, slot, out)
-    return out
+    return out, noise, multi, kept, slot
 
 
 @nb.njit(cache=True)

@@ -118,7 +118,7 @@ def restart_threshold(data, grid, restart_res, noise_factor):
     return min(restart_res, max(noise_factor * rel, NOISE_FLOOR))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # inlined into its callers: see docs/cluster.md
 def polish(d, ft, alpha, cfg, nyquist):
     """Two LM passes on the pixels of ``d`` resolved at fringe density ``nyquist``: on
     every 4th of them with the intensity fixed, then on all (new mask) with the intensity
@@ -142,7 +142,7 @@ def polish(d, ft, alpha, cfg, nyquist):
                total_it, fit.converged)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # inlined into its callers: see docs/cluster.md
 def final_pass(res, d, cfg, nyquist):
     """With the optics blur (``d.grid.taps`` not empty): refit a polished :class:`Fit`
     ``res`` with the blurred model on the pixels resolved at ``nyquist``; else ``res``."""
@@ -241,7 +241,7 @@ def restart_guess(s, k, beta, base, totals, order, best_ft, best_al):
     return f_try * (tot / f_try.sum()), np.random.uniform(-0.4, 0.4, k)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # inlined into its callers: see docs/cluster.md
 def first_start(d, ft0, alpha0, cfg):
     """The first start of :func:`solve_disk`: :func:`scale_scan`, the per-contact scans
     from its best total, :func:`polish`. Returns (base split, scanned totals, their cost
@@ -253,7 +253,7 @@ def first_start(d, ft0, alpha0, cfg):
     return base, totals, order, ub, final_pass(ub, d, cfg, NYQUIST)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # inlined into its callers: see docs/cluster.md
 def solve_disk(d, ft0, alpha0, warm, n_multi, cfg, restart_res):
     """Fit disk ``d``: (warm start from ``ft0, alpha0``,) first start, restarts, then
     the ``n_multi`` cheap multi-start design (module docstring), until the relative

@@ -188,7 +188,7 @@ def problem(xs, ys, d, data, fit_int, cfg):
                    fit_int, cfg.alpha_max, cfg.tol, d.scale, d.offset)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # inlined into its callers: see docs/cluster.md
 def lm_cartesian(d, ft, alpha, fit_int, max_iter, cfg):
     """Levenberg–Marquardt on disk ``d`` (:class:`Disk`) from (ft, alpha), the intensity
     refitted when ``fit_int``; returns a :class:`Fit` (cost and pixel ss absolute)."""
