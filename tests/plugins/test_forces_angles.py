@@ -129,3 +129,47 @@ def test_reconcile_nt_weighted_mean_of_a_pair_and_loose_tangents_follow_the_part
     assert abs(a2[0]) < 1e-3 and abs(a2[1]) < 1e-3
     fn1 = 1.2 * np.cos(0.3)
     assert f2[0] == pytest.approx((1.0 + 2.0 * fn1) / 3.0, rel=1e-3)
+
+
+@pytest.mark.parametrize("order,alpha_max,seed", [(0.05, 0.0, 0), (0.05, 0.0, 2),
+                                                  (1.5, 0.35, 3), (1.5, 0.35, 4),
+                                                  (0.4, 0.35, 5)])
+def test_screened_test_decides_as_the_full_one(order, alpha_max, seed):
+    """The quadratic screen (settings' 5th entry) refits fewer hypotheses, never others:
+    a pure normal load has every angle zeroed, a tangential load keeps its angles, and
+    the screened and the full test zero the same contacts with the same forces."""
+    px, grid, beta, alpha, ft = render(order, alpha_max, seed)
+    wrong = 0.6 * (-1.0) ** np.arange(beta.size) if alpha_max == 0 else alpha
+    start = refit(px, ft, wrong, (1.0, 0.0, False), np.zeros(beta.size, bool), 1.2)
+    wald, _ = _wald(px, start.ft, start.alpha, 0.01)
+    full = angle_test(px, start.ft, start.alpha, (1.0, 0.0, False), grid,
+                      (0.01, 1.2, 0.01, wald, 0.0))
+    cheap = angle_test(px, start.ft, start.alpha, (1.0, 0.0, False), grid,
+                       (0.01, 1.2, 0.01, wald, 4.0))
+    np.testing.assert_array_equal(cheap.zeroed, full.zeroed)
+    np.testing.assert_allclose(cheap.fit.ft, full.fit.ft, rtol=1e-3, atol=1e-6 * ft.max())
+    if alpha_max == 0:
+        assert cheap.zeroed.all()
+    else:
+        assert not cheap.zeroed[np.abs(alpha) > 0.1].any()
+
+
+def test_blur_matrix_is_the_two_gaussian_passes():
+    from scipy.ndimage import gaussian_filter1d
+
+    from granlab.plugins.force_solver.angle_screen import blur_matrix
+
+    rng = np.random.default_rng(1)
+    n = 31
+    inside = (np.add.outer((np.arange(n) - 15.0) ** 2, (np.arange(n) - 15.0) ** 2) <= 14**2)
+    er, ec = np.nonzero(inside)
+    fit = inside & (rng.random((n, n)) < 0.7)
+    fr, fc = np.nonzero(fit)
+    for sigma in (0.6, 1.3):
+        vals = rng.normal(size=(er.size, 3))
+        grid = np.zeros((n, n, 3))
+        grid[er, ec] = vals
+        for axis in (1, 0):
+            grid = gaussian_filter1d(grid, sigma, axis=axis, mode="constant", truncate=3.0)
+        b = blur_matrix((sigma, n, (er, ec), (fr, fc), None))
+        np.testing.assert_allclose(b @ vals, grid[fr, fc], atol=1e-12)

@@ -18,6 +18,10 @@ from granlab.core.imaging.photoelastic import disk_pixel_grid
 from .tangential import DiskPixels, angle_test
 from .uncertainty import contact_sem
 
+#: a hypothesis whose quadratic statistic (:mod:`.angle_screen`) exceeds this many times
+#: its threshold is rejected without a refit
+SCREEN_FACTOR = 4.0
+
 #: fringe density (orders per px) above which a point load's fringes are unresolved:
 #: those pixels are left out, as in the solver's fit
 RESOLVED_FRINGES_PER_PX = 0.5
@@ -71,7 +75,7 @@ def pass_angles(st, s) -> None:
                                px.balance_weight, floor, px.dark)
         wald = np.abs(ft * np.sin(al)) / np.maximum(sem_t, 1e-300)
         out = angle_test(px, ft, al, inten, grid,
-                          (s.angle_level, s.solver.alpha_max, floor, wald))
+                          (s.angle_level, s.solver.alpha_max, floor, wald, SCREEN_FACTOR))
         n_test += k
         if not out.zeroed.any():
             continue

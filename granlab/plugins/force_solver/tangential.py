@@ -30,10 +30,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 from scipy.stats import chi2
 
 from granlab.core.imaging.photoelastic import flamant_geometry
+
+from .angle_screen import QuadraticCost, blur_matrix
+
+#: with the screen, a refit stops once an iteration lowers its cost by less than this
+#: fraction of the residual variance per pixel (the test statistic by less than this
+#: over the correlation area)
+TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
@@ -72,19 +78,6 @@ class Fit:
     residual: np.ndarray
 
 
-def _blur_op(blur: tuple):
-    sigma, ngrid, (erow, ecol), (frow, fcol), _ = blur
-
-    def op(vals: np.ndarray) -> np.ndarray:
-        grid = np.zeros((ngrid, ngrid) + vals.shape[1:])
-        grid[erow, ecol] = vals
-        grid = gaussian_filter1d(grid, sigma, axis=1, mode="constant", truncate=3.0)
-        grid = gaussian_filter1d(grid, sigma, axis=0, mode="constant", truncate=3.0)
-        return grid[frow, fcol]
-
-    return op
-
-
 def _balance(beta: np.ndarray, w: float) -> np.ndarray:
     k = beta.size
     bal = np.zeros((3, 2 * k))
@@ -94,15 +87,16 @@ def _balance(beta: np.ndarray, w: float) -> np.ndarray:
     return bal
 
 
-def _basis(beta: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+def _basis(beta: np.ndarray, held: np.ndarray) -> np.ndarray:
     """(2k, q) map from the parameters to p = (u_1..u_k, v_1..v_k): two Cartesian
-    components per free contact, one inward-normal magnitude per fixed one."""
+    components per free contact (``held`` NaN), one magnitude per contact whose angle is
+    held at ``held`` (rad; 0: along the inward normal)."""
     k = beta.size
     cols = []
     for m in range(k):
-        if fixed[m]:
+        if np.isfinite(held[m]):
             c = np.zeros(2 * k)
-            c[m], c[k + m] = -np.cos(beta[m]), -np.sin(beta[m])
+            c[m], c[k + m] = np.cos(beta[m] + np.pi + held[m]), np.sin(beta[m] + np.pi + held[m])
             cols.append(c)
         else:
             for j in (m, k + m):
@@ -110,6 +104,19 @@ def _basis(beta: np.ndarray, fixed: np.ndarray) -> np.ndarray:
                 c[j] = 1.0
                 cols.append(c)
     return np.array(cols).T
+
+
+def _held_angles(beta, fixed, pv, grad, alpha_max) -> np.ndarray:
+    """(k,) the angle each contact is held at in the next step (NaN: free): 0 for the
+    ``fixed`` ones, the bound for those at it whose cost gradient ``grad`` (2k,) points
+    past it (the bound is active), so that the step does not zig-zag along it."""
+    f, al = _polar(beta, pv)
+    held = np.where(fixed, 0.0, np.nan)
+    ang = beta + np.pi + al
+    outward = np.sign(al) * (-np.sin(ang) * grad[:beta.size] + np.cos(ang) * grad[beta.size:])
+    active = ~fixed & (f > 0) & (np.abs(al) >= alpha_max - 1e-9) & (outward < 0)
+    held[active] = np.sign(al[active]) * alpha_max
+    return held
 
 
 def _polar(beta: np.ndarray, pv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -126,30 +133,41 @@ def _cartesian(beta: np.ndarray, f: np.ndarray, alpha: np.ndarray) -> np.ndarray
 
 
 class _Model:
-    """offset + scale * fringe(p) at the fitted pixels, blurred where the optics are."""
+    """offset + scale * fringe(p) at the fitted pixels, blurred where the optics are;
+    ``tol``: a refit with this model also stops when an iteration lowers the cost by
+    less than this (0: only on a relative change below 1e-6)."""
 
-    def __init__(self, px: DiskPixels):
+    def __init__(self, px: DiskPixels, tol: float = 0.0):
         self.px = px
+        self.tol = float(tol)
         if px.blur is None:
             ex, ey = px.xs, px.ys
             self.op = None
         else:
             ex, ey = px.blur[4]
-            self.op = _blur_op(px.blur)
+            self.op = blur_matrix(px.blur)
         self.ma, self.mb = flamant_geometry(ex, ey, float(px.radius_px), px.beta,
                                             float(px.radius_px) / 200.0)
 
-    def __call__(self, pv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _phase(self, pv: np.ndarray):
         a_s, b_s = self.ma @ pv, self.mb @ pv
-        ds = np.maximum(np.hypot(a_s, b_s), 1e-12)
-        s = np.sin(np.pi * ds)
+        return a_s, b_s, np.maximum(np.hypot(a_s, b_s), 1e-12)
+
+    def value(self, pv: np.ndarray) -> np.ndarray:
+        """The fringe model (P,) at the fitted pixels (intensity scale 1, offset 0)."""
+        s = np.sin(np.pi * self._phase(pv)[2])
         fr = s * s if self.px.dark else 1.0 - s * s
+        return fr if self.op is None else self.op @ fr
+
+    def jacobian(self, pv: np.ndarray) -> np.ndarray:
+        """Its Jacobian (P, 2k) with respect to the Cartesian forces ``pv``."""
+        a_s, b_s, ds = self._phase(pv)
         d = np.pi * np.sin(2.0 * np.pi * ds) / ds * (1.0 if self.px.dark else -1.0)
         jac = d[:, None] * (a_s[:, None] * self.ma + b_s[:, None] * self.mb)
-        if self.op is not None:
-            both = self.op(np.c_[fr, jac])
-            fr, jac = both[:, 0], both[:, 1:]
-        return fr, jac
+        return jac if self.op is None else self.op @ jac
+
+    def __call__(self, pv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.value(pv), self.jacobian(pv)
 
 
 def _project(beta, fixed, pv, alpha_max):
@@ -164,57 +182,59 @@ def _project(beta, fixed, pv, alpha_max):
 
 
 def refit(px: DiskPixels, ft: np.ndarray, alpha: np.ndarray, intensity: tuple,
-          fixed: np.ndarray, alpha_max: float, max_iter: int = 30) -> Fit:
+          fixed: np.ndarray, alpha_max: float, max_iter: int = 30,
+          model: _Model | None = None) -> Fit:
     """Levenberg-Marquardt fit of one disk's contact forces from (``ft``, ``alpha``)
     with the angles of the contacts in ``fixed`` (k,) bool held at 0.
 
     ``intensity`` = (scale, offset, fitted): the model's intensity, refitted only where
-    ``fitted``. Returns the :class:`Fit` (forces in reduced units, RSS over the pixels
-    only; the balance rows enter the cost as in the solver)."""
-    model = _Model(px)
+    ``fitted``; ``model``: the disk's :class:`_Model` where the caller has it (built from
+    ``px`` otherwise). Returns the :class:`Fit` (forces in reduced units, RSS over the
+    pixels only; the balance rows enter the cost as in the solver)."""
+    model = model if model is not None else _Model(px)
     beta = px.beta
     fixed = np.asarray(fixed, bool)
     scale, offset, own = float(intensity[0]), float(intensity[1]), bool(intensity[2])
     pv = _project(beta, fixed, _cartesian(beta, ft, np.where(fixed, 0.0, alpha)), alpha_max)
-    t = _basis(beta, fixed)
-    bal = _balance(beta, px.balance_weight) @ t
-    q = np.linalg.lstsq(t, pv, rcond=None)[0]
+    bal_p = _balance(beta, px.balance_weight)
+    npix = px.data.size
 
-    def evaluate(q, scale, offset):
-        fr, jac = model(t @ q)
-        r = np.r_[offset + scale * fr - px.data, bal @ q]
-        return r, fr, jac
+    def residual(pv, scale, offset):
+        fr = model.value(pv)
+        return np.r_[offset + scale * fr - px.data, bal_p @ pv], fr
 
-    r, fr, jac = evaluate(q, scale, offset)
+    r, fr = residual(pv, scale, offset)
     cost, lam = float(r @ r), 1e-3
     for _ in range(max_iter):
-        jq = np.r_[scale * jac @ t, bal]
+        jp = scale * model.jacobian(pv)
+        grad = jp.T @ r[:npix] + bal_p.T @ r[npix:]
+        t = _basis(beta, _held_angles(beta, fixed, pv, grad, alpha_max))
+        nq = t.shape[1]
+        jq = np.zeros((r.size, nq + (2 if own else 0)))
+        jq[:npix, :nq] = jp @ t
+        jq[npix:, :nq] = bal_p @ t
         if own:
-            extra = np.zeros((jq.shape[0], 2))
-            extra[:fr.size, 0], extra[:fr.size, 1] = fr, 1.0
-            jq = np.c_[jq, extra]
+            jq[:npix, nq], jq[:npix, nq + 1] = fr, 1.0
         h, g = jq.T @ jq, jq.T @ r
         improved = False
         for _ in range(8):
             step = -np.linalg.solve(h + lam * np.diag(np.diag(h) + 1e-12), g)
-            q_new = q + step[:q.size]
-            pv_new = _project(beta, fixed, t @ q_new, alpha_max)
-            q_new = np.linalg.lstsq(t, pv_new, rcond=None)[0]
-            s_new, o_new = (scale + step[q.size], offset + step[q.size + 1]) if own else \
+            pv_new = _project(beta, fixed, pv + t @ step[:nq], alpha_max)
+            s_new, o_new = (scale + step[nq], offset + step[nq + 1]) if own else \
                 (scale, offset)
-            r_new, fr_new, jac_new = evaluate(q_new, s_new, o_new)
+            r_new, fr_new = residual(pv_new, s_new, o_new)
             c_new = float(r_new @ r_new)
             if c_new < cost:
                 rel = (cost - c_new) / max(cost, 1e-300)
-                q, scale, offset, r, fr, jac, cost = q_new, s_new, o_new, r_new, fr_new, \
-                    jac_new, c_new
+                rel = 0.0 if cost - c_new < model.tol else rel
+                pv, scale, offset, r, fr, cost = pv_new, s_new, o_new, r_new, fr_new, c_new
                 lam = max(lam / 3.0, 1e-9)
                 improved = True
                 break
             lam *= 4.0
         if not improved or rel < 1e-6:
             break
-    f, al = _polar(beta, t @ q)
+    f, al = _polar(beta, pv)
     res = r[:px.data.size]
     return Fit(f, np.where(fixed, 0.0, al), scale, offset, float(res @ res), cost, res)
 
@@ -260,20 +280,51 @@ class AngleTest:
     threshold: float
 
 
+def _quadratic(px: DiskPixels, model: _Model, free: Fit, own: bool) -> QuadraticCost:
+    """The :class:`~.angle_screen.QuadraticCost` of the disk at its free fit."""
+    pv = _cartesian(px.beta, free.ft, free.alpha)
+    fr = model.value(pv)
+    extra = np.c_[fr, np.ones_like(fr)] if own else None
+    return QuadraticCost(pv, free.scale * model.jacobian(pv), extra,
+                         _balance(px.beta, px.balance_weight), px.beta)
+
+
+def _start(free: Fit, quad: QuadraticCost | None, held: np.ndarray, fallback: Fit,
+           intensity: tuple) -> tuple:
+    """(ft, alpha, intensity) to start the refit with the angles of ``held`` at 0: the
+    quadratic model's minimiser where screened, else ``fallback``'s solution."""
+    if quad is None:
+        return fallback.ft, fallback.alpha, intensity
+    step = quad.increase(held)[1]
+    k = free.ft.size
+    ft, al = _polar(quad.beta, _cartesian(quad.beta, free.ft, free.alpha) + step[:2 * k])
+    if intensity[2]:
+        intensity = (free.scale + step[2 * k], free.offset + step[2 * k + 1], True)
+    return ft, al, intensity
+
+
 def angle_test(px: DiskPixels, ft: np.ndarray, alpha: np.ndarray, intensity: tuple,
                 grid: tuple, settings: tuple) -> AngleTest:
     """The likelihood-ratio test of ``alpha = 0`` for the contacts of one fitted disk.
 
     ``ft``, ``alpha`` (k,): the solver's fit; ``intensity`` (scale, offset, fitted);
     ``grid`` = (rows, cols) of the fitted pixels on the disk's grid (for
-    :func:`correlation_area`); ``settings`` = (level, alpha_max, noise, wald_t):
-    significance level, the angle bound, the pixel noise floor and the Wald statistics
-    ``|f_t| / sem(f_t)`` (k,) that order the contacts.
+    :func:`correlation_area`); ``settings`` = (level, alpha_max, noise, wald_t[, screen]):
+    significance level, the angle bound, the pixel noise floor, the Wald statistics
+    ``|f_t| / sem(f_t)`` (k,) that order the contacts, and the screen factor
+    (:mod:`.angle_screen`; default 0: every hypothesis refitted): a hypothesis whose
+    quadratic statistic exceeds ``screen`` x its threshold is rejected without a refit,
+    and the others' refits start from the quadratic model's minimiser.
     """
-    level, alpha_max, noise, wald = settings
+    level, alpha_max, noise, wald = settings[:4]
+    screen = float(settings[4]) if len(settings) > 4 else 0.0
     k = px.beta.size
-    free = refit(px, ft, alpha, intensity, np.zeros(k, bool), alpha_max)
+    model = _Model(px)
     dof = max(px.data.size - 2 * k - (2 if intensity[2] else 0), 1)
+    if screen > 0:  # the free refit's tolerance from the solver's residual variance
+        start = refit(px, ft, alpha, intensity, np.zeros(k, bool), alpha_max, 0, model)
+        model.tol = TOLERANCE * max(start.rss / dof, float(noise) ** 2)
+    free = refit(px, ft, alpha, intensity, np.zeros(k, bool), alpha_max, model=model)
     sigma2 = max(free.rss / dof, float(noise) ** 2, 1e-18)
     c = correlation_area(free.residual, *grid)
     fixed = free.ft <= 0  # no force: no angle to test
@@ -281,30 +332,60 @@ def angle_test(px: DiskPixels, ft: np.ndarray, alpha: np.ndarray, intensity: tup
     n_test = int((~fixed).sum())
     if n_test == 0:
         return best
+    quad = _quadratic(px, model, free, intensity[2]) if screen > 0 else None
+    model.tol = TOLERANCE * sigma2 if screen > 0 else 0.0
+    noforce = fixed.copy()
+
+    def approx(held: np.ndarray) -> float:  # the quadratic statistic (0: no screen)
+        return 0.0 if quad is None else quad.increase(held & ~noforce)[0] / (sigma2 * c)
+
+    def held_fit(held: np.ndarray, fallback: Fit) -> Fit:
+        f0, a0, inten = _start(free, quad, held & ~noforce, fallback, intensity)
+        return refit(px, f0, a0, inten, held, alpha_max, model=model)
+
     # every angle at once first: where none is determined, one refit decides
-    fit = refit(px, free.ft, free.alpha, intensity, np.ones(k, bool), alpha_max)
-    stat = max(fit.cost - free.cost, 0.0) / (sigma2 * c)
     thr = float(chi2.ppf(1.0 - level, n_test))
-    if stat <= thr:
-        return AngleTest(fit, free, np.ones(k, bool), sigma2, c, stat, thr)
+    if screen <= 0 or approx(np.ones(k, bool)) <= screen * thr:
+        fit = held_fit(np.ones(k, bool), free)
+        stat = max(fit.cost - free.cost, 0.0) / (sigma2 * c)
+        if stat <= thr:
+            return AngleTest(fit, free, np.ones(k, bool), sigma2, c, stat, thr)
     # backward elimination: each step holds at 0 the angle whose hold costs least
     tested = 0
     while True:
-        trials = []
-        for m in np.argsort(np.nan_to_num(np.asarray(wald, float), nan=0.0)):
-            if fixed[m]:
-                continue
-            trial = fixed.copy()
-            trial[m] = True
-            start = best.fit
-            trials.append((refit(px, start.ft, start.alpha, intensity, trial, alpha_max),
-                           trial))
-        if not trials:
-            return best
-        fit, trial = min(trials, key=lambda t: t[0].cost)
-        stat = max(fit.cost - free.cost, 0.0) / (sigma2 * c)
         thr = float(chi2.ppf(1.0 - level, tested + 1))
+        fit, trial = _cheapest_hold(fixed, wald, approx, held_fit,
+                                    (best.fit, free.cost, sigma2 * c, screen, thr))
+        if fit is None:
+            return best
+        stat = max(fit.cost - free.cost, 0.0) / (sigma2 * c)
         if stat > thr:
             return best
         fixed, tested = trial, tested + 1
         best = AngleTest(fit, free, fixed.copy(), sigma2, c, stat, thr)
+
+
+def _cheapest_hold(fixed, wald, approx, held_fit, ctx) -> tuple:
+    """One step of the backward elimination: the refit (and its held set) of the
+    contact not yet ``fixed`` whose angle held at 0 costs least, (None, None) where none
+    is left. ``ctx`` = (current fit, free cost, cost per unit of statistic, screen,
+    threshold): with a screen only the contacts whose quadratic statistic ``approx`` is
+    at most ``screen`` x the threshold are refitted, in its order, until it exceeds
+    ``screen`` x the least refitted statistic."""
+    current, free_cost, unit, screen, thr = ctx
+    trials = []
+    for m in np.argsort(np.nan_to_num(np.asarray(wald, float), nan=0.0)):
+        if not fixed[m]:
+            trial = fixed.copy()
+            trial[m] = True
+            trials.append((approx(trial) if screen > 0 else 0.0, trial))
+    if screen > 0:
+        trials = sorted((t for t in trials if t[0] <= screen * thr), key=lambda t: t[0])
+    best, best_trial = None, None
+    for a, trial in trials:
+        if screen > 0 and best is not None and a > screen * (best.cost - free_cost) / unit:
+            break
+        fit = held_fit(trial, current)
+        if best is None or fit.cost < best.cost:
+            best, best_trial = fit, trial
+    return best, best_trial
