@@ -22,7 +22,11 @@ statistic is below the chi-square quantile at ``1 - level``.
 The set ``C`` is first every contact (one refit decides where no angle is determined);
 if that is rejected, ``C`` is grown by backward elimination: at each step the contact
 whose angle held at 0 raises the cost least is added, while the joint hypothesis for
-the whole set is not rejected.
+the whole set is not rejected. With a screen (:mod:`.angle_screen`) the hypotheses whose
+quadratic statistic is far above their threshold are rejected without a refit.
+
+The refits hold an angle at its bound ``alpha_max`` while the cost's gradient points
+past it (an active bound), so they converge instead of zig-zagging along the bound.
 """
 
 from __future__ import annotations
