@@ -206,21 +206,24 @@ def tables(pegs: list[dict], sq: dict, window: int | None) -> list[dict]:
 
 def targets(pegs: list[dict], sq: dict) -> list[dict]:
     out = []
-    for p in pegs:
-        r = p["side_median_ratio"]
-        crop = " (crop vs PeGS2's whole frame)" if p.get("window") else ""
-        out.append({"what": f"PeGS2 frame {p['frame']}: median f_n of the force-carrying "
-                    f"sides vs PeGS2{crop}", "target": "within 10 %", "measured": f"x{r:.3f}",
-                    "met": bool(abs(r - 1) <= 0.1)})
-        t = p["side_total_ratio"]
-        out.append({"what": f"PeGS2 frame {p['frame']}: total f_n vs PeGS2",
-                    "target": "within 10 %",
-                    "measured": "not measured: a crop (needs the whole frame)"
-                    if p.get("window") else f"x{t:.3f}",
-                    "met": bool(not p.get("window") and abs(t - 1) <= 0.1)})
-        out.append({"what": f"PeGS2 frame {p['frame']}: no force on disks without fringes",
-                    "target": "0", "measured": f"{p['dark_with_force']} of {p['dark_disks']}",
-                    "met": p["dark_with_force"] == 0})
+    if pegs:
+        fr = " / ".join(str(p["frame"]) for p in pegs)
+        crop = " (crop vs PeGS2's whole frame)" if any(p.get("window") for p in pegs) else ""
+        med = [p["side_median_ratio"] for p in pegs]
+        out.append({"what": f"PeGS2 frames {fr}: median f_n of the force-carrying sides vs "
+                    f"PeGS2{crop}", "target": "within 10 %",
+                    "measured": " / ".join(f"x{r:.3f}" for r in med),
+                    "met": all(abs(r - 1) <= 0.1 for r in med)})
+        whole = [p for p in pegs if not p.get("window")]
+        tot = [p["side_total_ratio"] for p in whole]
+        out.append({"what": f"PeGS2 frames {fr}: total f_n vs PeGS2", "target": "within 10 %",
+                    "measured": " / ".join(f"x{t:.3f}" for t in tot) if whole
+                    else "not measured: a crop (needs the whole frame)",
+                    "met": bool(whole) and all(abs(t - 1) <= 0.1 for t in tot)})
+        out.append({"what": f"PeGS2 frames {fr}: no force on disks without fringes",
+                    "target": "0", "measured": " / ".join(
+                        f"{p['dark_with_force']} of {p['dark_disks']}" for p in pegs),
+                    "met": all(p["dark_with_force"] == 0 for p in pegs)})
     f = sq["frames"]
     for what, key, target, ok in () if not f else (
             ("square: disks converged", "converged", ">= 0.90", lambda v: v >= 0.9),

@@ -139,17 +139,21 @@ def row(s: dict) -> list:
             round(s["converged"], 3), round(s["cpu_s"], 1)]
 
 
-def targets(s: dict, window: bool) -> list:
-    n = s["frame"]
-    med, tot = s["side_median_ratio"], s["side_total_ratio"]
-    where = f"frame {n}" + (" window (vs PeGS2's whole frame)" if window else "")
+def targets(stats: list[dict], window: bool) -> list:
+    """One target line per measure, the frames side by side."""
+    fr = " / ".join(str(s["frame"]) for s in stats)
+    where = f"frames {fr}" + (" window (vs PeGS2's whole frame)" if window else "")
+    med = [s["side_median_ratio"] for s in stats]
+    dark = [s["dark_disks_with_force"] for s in stats]
     out = [target(f"{where}: median f_n of the force-carrying sides / PeGS2's", "0.9-1.1",
-                  f"{med:.3f}", bool(abs(med - 1) <= 0.1))]
+                  " / ".join(f"{m:.3f}" for m in med), all(abs(m - 1) <= 0.1 for m in med))]
     if not window:
-        out.append(target(f"{where}: total f_n / PeGS2's", "0.9-1.1", f"{tot:.3f}",
-                          bool(abs(tot - 1) <= 0.1)))
+        tot = [s["side_total_ratio"] for s in stats]
+        out.append(target(f"{where}: total f_n / PeGS2's", "0.9-1.1",
+                          " / ".join(f"{t:.3f}" for t in tot),
+                          all(abs(t - 1) <= 0.1 for t in tot)))
     out.append(target(f"{where}: disks without fringe given a force", "0",
-                      str(s["dark_disks_with_force"]), s["dark_disks_with_force"] == 0))
+                      " / ".join(str(d) for d in dark), not any(dark)))
     return out
 
 
@@ -191,7 +195,7 @@ def main() -> None:
                  [table(f"granlab vs PeGS2, their centres, annulus from their wall rows "
                         f"({what})", COLUMNS, [row(s) for s in stats], notes)],
                  data="real: annulus-pegs2-synth (PeGS2 renders of its own solutions)",
-                 targets=[t for s in stats for t in targets(s, bool(a.disks))],
+                 targets=targets(stats, bool(a.disks)),
                  path=a.json)
 
 
