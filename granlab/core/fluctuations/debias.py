@@ -67,7 +67,7 @@ def debiased_abs(dev: np.ndarray, sem: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(s) & (s > 0), out, d)
 
 
-def _line_dev(x: np.ndarray, ys: np.ndarray, fit: np.ndarray, exc: np.ndarray) -> np.ndarray:
+def line_deviations(x: np.ndarray, ys: np.ndarray, fit: np.ndarray, exc: np.ndarray) -> np.ndarray:
     """Deviations (m, n_exc) of each row of ``ys`` (m, n) from its own line over ``fit``."""
     xf = x[fit]
     xm = xf.mean()
@@ -100,11 +100,11 @@ def debiased_mae(x: np.ndarray, y: np.ndarray, reps: np.ndarray, fit: np.ndarray
         excess ring's deviation from the line (replicate errors, line refitted).
     """
     r = np.asarray(reps, float)
-    dev = _line_dev(x, np.asarray(y, float)[None, :], fit, exc)[0]
-    rdev = _line_dev(x, r, fit, exc)
+    dev = line_deviations(x, np.asarray(y, float)[None, :], fit, exc)[0]
+    rdev = line_deviations(x, r, fit, exc)
     dev_sem = np.asarray(AC.replicate_sem(rdev)[0], float)
     value = float(np.mean(debiased_abs(dev, dev_sem)))
     _, tau, _ = AC.replicate_sem(r)
     draws = np.asarray(y, float)[None, :] + AC.scaled_deviations(r, np.nan_to_num(tau, nan=1.0))
-    vals = debiased_abs(_line_dev(x, draws, fit, exc), dev_sem[None, :]).mean(axis=1)
+    vals = debiased_abs(line_deviations(x, draws, fit, exc), dev_sem[None, :]).mean(axis=1)
     return value, float(np.std(vals, ddof=1)), dev_sem

@@ -32,7 +32,7 @@ import pandas as pd
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.experiment import Experiment
 from granlab.core.fluctuations import kernels as KF
-from granlab.core.fluctuations.debias import debiased_mae
+from granlab.core.fluctuations.debias import debiased_mae, line_deviations
 from granlab.core.imaging.geometry import cell_to_px, ring_edges
 from granlab.core.imaging.pointmode import raw_label_map
 from granlab.core.kinematics import autocorr as AC
@@ -321,12 +321,7 @@ def _jk_columns(profile: pd.DataFrame, col: str) -> list[str]:
 
 def _line_mae(x: np.ndarray, ys: np.ndarray, fit: np.ndarray, exc: np.ndarray) -> np.ndarray:
     """MAE of each row of ``ys`` (m, n) about its own line fitted over ``fit``."""
-    xf = x[fit]
-    xm = xf.mean()
-    yf = ys[:, fit]
-    c = ((xf - xm) * (yf - yf.mean(axis=1, keepdims=True))).sum(axis=1) / ((xf - xm) ** 2).sum()
-    a = yf.mean(axis=1) - c * xm
-    return np.abs(ys[:, exc] - (a[:, None] + c[:, None] * x[None, exc])).mean(axis=1)
+    return np.abs(line_deviations(x, ys, fit, exc)).mean(axis=1)
 
 
 def _mae_uncertainty(x: np.ndarray, y: np.ndarray, reps: list[np.ndarray], fit: np.ndarray,
