@@ -130,6 +130,8 @@ def make_run(run_dir: Path, n_walls: int = 6, seed: int = 3, with_model: bool = 
         v_slip_meas = float(vel["v_theta"].iloc[-3:].mean())
         res = {"kinematics": {"v_slip_m_s": v_slip_meas, "v_slip_sem_m_s": 0.03 * v_slip_meas},
                "fluctuations": {"slope": -0.02, "intercept": 0.5, "mae": float(MAE[k]),
+                                "mae_debiased": 0.8 * float(MAE[k]),
+                                "mae_debiased_sem": 0.1 * float(MAE[k]),
                                 "inner_region_d": [0.0, 8.5], "outer_region_d": [8.5, 13.0]}}
         (d / "results.json").write_text(json.dumps(res))
         exps.append({"name": wall, "path": str(d)})

@@ -157,6 +157,18 @@ def test_fluctuation_line_reproduces_mae(built):
         assert "Δr in d" in e["line_source"]
 
 
+def test_fluctuations_show_the_noise_debiased_mae(built):
+    run_dir, out, _ = built
+    sec = json.loads((out / "report.json").read_text())["sections"]["fluctuations"]
+    results = {p.parent.name: json.loads(p.read_text())["fluctuations"]
+               for p in (run_dir / "experiments").glob("*/results.json")}
+    assert results
+    for e in sec["data"]["experiments"]:
+        assert e["mae_debiased"] == results[e["name"]]["mae_debiased"]
+        assert e["mae_debiased_sem"] == results[e["name"]]["mae_debiased_sem"]
+    assert "| noise-debiased | ± sem |" in (out / "report.md").read_text()
+
+
 def test_no_clock_in_report(built):
     _, out, _ = built
     text = (out / "report.json").read_text()

@@ -85,7 +85,9 @@ class FluctuationsSection(ReportSection):
                          [float(v) for v in line], "line_source": source,
                          "inner_region_d": inner, "outer_region_d": outer,
                          "mae": fl.get("mae"), "mae_from_line": mae_check,
-                         "mae_sem": fl.get("mae_sem"), "mae_noise": fl.get("mae_noise")})
+                         "mae_sem": fl.get("mae_sem"), "mae_noise": fl.get("mae_noise"),
+                         "mae_debiased": fl.get("mae_debiased"),
+                         "mae_debiased_sem": fl.get("mae_debiased_sem")})
         if not exps:
             return None
         return {"experiments": exps, "summary": {"mae": {e["name"]: e["mae"] for e in exps}}}
@@ -122,16 +124,20 @@ class FluctuationsSection(ReportSection):
 
     def markdown(self, data: Mapping[str, Any]) -> str:
         rows = [(e["name"], e["mae"], e.get("mae_sem"), _ratio(e["mae"], e.get("mae_noise")),
-                 e["mae_from_line"], _rng(e["inner_region_d"]), _rng(e["outer_region_d"]),
-                 e["line_source"]) for e in data["experiments"]]
+                 e.get("mae_debiased"), e.get("mae_debiased_sem"), e["mae_from_line"],
+                 _rng(e["inner_region_d"]), _rng(e["outer_region_d"]), e["line_source"])
+                for e in data["experiments"]]
         return ("F: normalised standard deviation of the fringe intensity in rings; "
                 "MAE = ⟨|F′ − F|⟩ over the shaded outer region, F′ the inner linear fit. "
                 "± sem: its standard error (frame replicates and their autocorrelation); MAE / "
                 "noise: the "
                 "MAE over the MAE that noise of the measured size alone gives around the "
-                "line (near 1: the excess is not resolved).\n\n"
-                + md_table(["experiment", "MAE", "± sem", "MAE / noise", "MAE (redrawn line)",
-                            "inner region (d)", "outer region (d)", "line"], rows))
+                "line (near 1: the excess is not resolved); noise-debiased: the MAE with "
+                "the part that this run's noise adds to each ring's |F′ − F| taken out "
+                "(docs/uncertainties.md), and its standard error.\n\n"
+                + md_table(["experiment", "MAE", "± sem", "MAE / noise", "noise-debiased",
+                            "± sem", "MAE (redrawn line)", "inner region (d)",
+                            "outer region (d)", "line"], rows))
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
