@@ -18,17 +18,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse import csr_matrix
 
-#: Gaussian kernel truncation (standard deviations), as the solver's blur
-TRUNCATE = 3.0
-
-
-def gaussian_weights(sigma_px: float) -> np.ndarray:
-    """The normalised 1-D Gaussian kernel (2R+1,) of ``scipy.ndimage.gaussian_filter1d``
-    at ``truncate`` :data:`TRUNCATE` (R = int(3 sigma + 0.5))."""
-    radius = int(TRUNCATE * float(sigma_px) + 0.5)
-    x = np.arange(-radius, radius + 1, dtype=float)
-    w = np.exp(-0.5 / (float(sigma_px) ** 2) * x * x)
-    return w / w.sum()
+from .linear_lm import gauss_taps
 
 
 def blur_matrix(blur: tuple) -> csr_matrix:
@@ -37,7 +27,7 @@ def blur_matrix(blur: tuple) -> csr_matrix:
     (zero elsewhere on the ngrid x ngrid grid) to their blurred values at the P fitted
     pixels; the same as two ``gaussian_filter1d`` passes (``mode="constant"``)."""
     sigma, ngrid, (erow, ecol), (frow, fcol), _ = blur
-    w = gaussian_weights(sigma)
+    w = gauss_taps(float(sigma))  # the solver's taps (truncated at 3 sigma)
     rad = (w.size - 1) // 2
     index = np.full((ngrid + 2 * rad, ngrid + 2 * rad), -1)
     index[np.asarray(erow) + rad, np.asarray(ecol) + rad] = np.arange(len(erow))

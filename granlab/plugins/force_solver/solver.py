@@ -35,6 +35,7 @@ import numpy as np
 from granlab.plugins.force_solver.batch_kernels import (  # noqa: F401  (_multistart_per_disk)
     _model_aware_restarts,
     _multistart_per_disk,
+    deferred_on,
     fit_packed,
     multistart_per_disk,
     solve_packed,
@@ -214,7 +215,7 @@ def jit_kernels(settings: SolverSettings) -> list:
     """The numba kernels a solve with ``settings`` calls from Python (the optional pass's
     only when it is on)."""
     out = [fit_packed, gauss_taps]
-    if settings.restart_model_factor > 0 and settings.restart_noise_factor > 0:
+    if deferred_on(settings):
         out.append(_model_aware_restarts)  # the deferred restarts (batch_kernels)
     if rescue_on(settings):
         out += [multistart_per_disk, rescue_batch]
