@@ -304,8 +304,7 @@ def _debiased(x: np.ndarray, y: np.ndarray, reps: list[np.ndarray], fit: np.ndar
         return {"mae_debiased": None, "mae_debiased_sem": None, "mae_deviations": None,
                 "mae_deviation_sem": None}
     value, sem, dev_sem = debiased_mae(x, y, r, fit, exc)
-    slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
-    dev = y[exc] - (icpt + slope_d * x[exc])
+    dev = line_deviations(x, np.asarray(y, float)[None, :], fit, exc)[0]
     return {"mae_debiased": value, "mae_debiased_sem": sem,
             "mae_deviations": [float(v) for v in dev],
             "mae_deviation_sem": [float(v) for v in dev_sem]}
