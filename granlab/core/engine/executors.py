@@ -16,7 +16,7 @@ dies (``os._exit``, a segfault, the OOM killer) takes the chunks it and its sibl
 were running with it: the process pool runs those chunks again, each alone in a fresh
 one-worker pool, keeps every one that finishes and raises a :class:`StageError` naming
 the stage, plugin, experiment and frames of the chunk that kills its worker again
-(under dask, ``KilledWorker`` is reported the same way). Pool workers exit when the
+(dask does the same with the chunks a ``KilledWorker`` fails). Pool workers exit when the
 parent dies (``PR_SET_PDEATHSIG`` on Linux, and a watchdog on the parent's pid).
 """
 
@@ -195,19 +195,32 @@ class DaskExecutor(Executor):
         futures = [self.client.submit(run_chunk, t, pure=False) for t in tasks]
         by_key = {f.key: t for f, t in zip(futures, tasks)}
         error: BaseException | None = None
+        killed: list[ChunkTask] = []  # a dead worker fails every chunk it held
         for fut in as_completed(futures):
             if fut.status == "cancelled":
                 continue
             if fut.status == "error":
-                if error is None:
-                    error = fut.exception()
-                    if type(error).__name__ == "KilledWorker":
-                        error = worker_died(by_key[fut.key], f"dask: {error}")
+                exc = fut.exception()
+                if type(exc).__name__ == "KilledWorker":
+                    killed.append(by_key[fut.key])
+                elif error is None:
+                    error = exc
                     self.client.cancel([f for f in futures if not f.done()])
                 continue
             on_result(by_key[fut.key], fut.result())
         if error is not None:
             raise error
+        for task in sorted(killed, key=lambda t: min(t.frames)):
+            on_result(task, self._run_alone(task))  # the chunk that kills again is named
+
+    def _run_alone(self, task: ChunkTask) -> ChunkResult:
+        fut = self.client.submit(run_chunk, task, pure=False)
+        try:
+            return fut.result()
+        except Exception as exc:
+            if type(exc).__name__ == "KilledWorker":
+                raise worker_died(task, f"dask: {exc}") from None
+            raise
 
     def close(self) -> None:
         self.client.close()
