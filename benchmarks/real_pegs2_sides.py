@@ -19,7 +19,8 @@ be tested on the whole frames; runs already in ``DIR`` (those ``benchmarks/real_
 --work DIR`` leaves, or an earlier call's) are reused::
 
     python benchmarks/real_pegs2_sides.py --work DIR [--frames 6 7]
-        [--variant balance0 balance_weight=0 --variant rim004 rim_fraction=0.04 ...]
+        [--variant balance0 balance_weight=0 --variant rim004 rim_fraction=0.04
+         --variant nowall geometry=none ...]
         [--json benchmarks/results/real_pegs2_sides.json]
 """
 
@@ -151,10 +152,18 @@ def frame_rows(frame: int, c: pd.DataFrame, pe: pd.DataFrame, centres: np.ndarra
 
 def run_variant(work: Path, frame: int, variant: str, options: dict) -> Path:
     """``granlab analyze`` of frame ``frame`` with force options ``options`` in
-    ``work/variant-frame``; the experiment directory (kept: a rerun reuses it)."""
+    ``work/variant-frame``; the experiment directory (kept: a rerun reuses it). The key
+    ``geometry`` sets the experiment's geometry kind instead (``geometry=none``: the same
+    frame without walls, hence without wall contacts, as PeGS2's rows have none)."""
     d = work / (f"pegs2-{frame}" if variant == "default" else f"{variant}-{frame}")
     if not (d / "run").is_dir():
+        options = dict(options)
+        geometry = options.pop("geometry", None)  # 'none': no walls, so no wall contacts
         cfg = pegs2_experiment(d, frame, solver_options=options)
+        if geometry is not None:
+            exp = yaml.safe_load((d / "experiment.yaml").read_text())
+            exp["geometry"] = {"kind": geometry}
+            (d / "experiment.yaml").write_text(yaml.safe_dump(exp, sort_keys=False))
         res = analyze(cfg, d / "run")
         (d / "score.json").write_text(json.dumps(score_pegs2(d, frame, res)))
     return d
