@@ -90,3 +90,36 @@ def test_a_stage_registered_under_another_name_runs_on_worker_processes(tmp_path
     ref = granlab.analyze(cfg | {"run": {"chunk_size": 3}}, tmp_path / "serial",
                           until="forces", registry=reg)
     pd.testing.assert_frame_equal(run.table("e1", "contacts"), ref.table("e1", "contacts"))
+
+
+class _ReapedElsewhere:
+    """A pool process that another thread has reaped but whose code is not stored yet:
+    its ``exitcode`` reads None for a few reads (``waitpid`` finds no child), then 3."""
+
+    def __init__(self, code: int, none_reads: int) -> None:
+        self.code, self.none_reads = code, none_reads
+
+    def join(self, timeout=None) -> None:
+        pass
+
+    @property
+    def exitcode(self):
+        if self.none_reads:
+            self.none_reads -= 1
+            return None
+        return self.code
+
+
+def test_exit_status_waits_for_a_code_another_thread_is_storing():
+    from granlab.core.engine.workers import exit_status
+
+    assert exit_status([_ReapedElsewhere(3, none_reads=5)], timeout_s=5.0) == "exit code 3"
+    assert exit_status([_ReapedElsewhere(-11, none_reads=5)], timeout_s=5.0) == \
+        "killed by SIGSEGV"
+
+
+def test_exit_status_of_a_process_that_never_reports_gives_up():
+    from granlab.core.engine.workers import exit_status
+
+    assert exit_status([_ReapedElsewhere(3, none_reads=10**9)], timeout_s=0.1) == \
+        "it ended abruptly"

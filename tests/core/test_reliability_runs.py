@@ -112,9 +112,6 @@ def test_dead_worker_names_stage_plugin_experiment_frames(tmp_path, how):
     assert "chunk_000006_000009.parquet" not in chunks
 
 
-@pytest.mark.xfail(strict=False, reason="the exit code of the dead worker is read from the "
-                   "pool's process objects after BrokenProcessPool; in about 1 run of 5 "
-                   "they hold none yet and the error says 'it ended abruptly'")
 @pytest.mark.parametrize("how, says", [("exit", "exit code 3"), ("segv", "SIGSEGV")])
 def test_dead_worker_error_names_the_exit_code_or_signal(tmp_path, how, says):
     assert says in str(_crashed_run(tmp_path, how))

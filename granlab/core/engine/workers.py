@@ -66,14 +66,22 @@ def run_marked(task: ChunkTask, marker: str) -> ChunkResult:
         os.unlink(marker)
 
 
+def _exit_code(proc: Any, timeout_s: float) -> int | None:
+    """The exit code of a pool process, waiting for it. The pool's own thread reaps its
+    processes too: when it has reaped one but not yet stored the code, our wait finds no
+    child and reads None for a moment, so read again until the code is there."""
+    deadline = time.monotonic() + timeout_s
+    proc.join(timeout_s)
+    while proc.exitcode is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return proc.exitcode
+
+
 def exit_status(procs: list[Any], timeout_s: float = 30.0) -> str:
     """Why a pool's worker died, from the exit codes of its processes: a signal other
     than the SIGTERM the pool sends the survivors first, then a non-zero exit code.
     Waits up to ``timeout_s`` for each process (a loaded machine reaps slowly)."""
-    codes = []
-    for p in procs:
-        p.join(timeout_s)
-        codes.append(p.exitcode)
+    codes = [_exit_code(p, timeout_s) for p in procs]
 
     def killed(code: int) -> str:
         try:
