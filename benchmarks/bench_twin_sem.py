@@ -20,7 +20,8 @@ theirs, appending one JSON line per seed to ``--partial`` (a crash loses nothing
 rerun skips the seeds already there). The summary compares, per profile, the scatter of
 the value across seeds with the mean reported standard error (ratio = scatter / SEM,
 pooled over rings: √(Σ var / Σ mean SEM²)), and the coverage of the nominal 95 %
-intervals of v_slip and the MAE against the ensemble value a run estimates, the mean
+intervals of v_slip and the MAE (± t₀.₉₇₅(dof) SEM, dof as each run records it; ± 1.96
+SEM beside) against the ensemble value a run estimates, the mean
 over the *other* seeds: for v_slip from the truth positions' displacements (the other
 seeds' measured v_slip, since the trajectories are the truth table) and from the truth
 table's instantaneous velocities in the same rings; for the MAE the other seeds' MAE (no
@@ -66,13 +67,15 @@ PROFILES = {
     "theta": ("rheology_measured", "theta_T", "theta_T_sem"),
     "F": ("fluctuation_profile", "F", "F_sem"),
 }
-SCALARS = {"v_slip": ("kinematics", "v_slip_m_s", "v_slip_sem_m_s"),
-           "MAE": ("fluctuations", "mae", "mae_sem"),
-           "MAE_debiased": ("fluctuations", "mae_debiased", "mae_debiased_sem")}
+SCALARS = {"v_slip": ("kinematics", "v_slip_m_s", "v_slip_sem_m_s", "v_slip_sem_dof"),
+           "MAE": ("fluctuations", "mae", "mae_sem", "mae_sem_dof"),
+           "MAE_debiased": ("fluctuations", "mae_debiased", "mae_debiased_sem",
+                            "mae_sem_dof")}
 #: autocorrelation times (frames, medians over rings) recorded per seed
 KIN_KEYS = ("autocorrelation_time_frames", "autocorrelation_time_frames_gamma_dot",
             "autocorrelation_time_frames_dv2", "autocorrelation_time_frames_v_slip",
-            "sem_window_frames", "sem_window_frames_v_slip", "sem_groups")
+            "sem_window_frames", "sem_window_frames_v_slip", "sem_groups",
+            "v_slip_sem_dof")
 STRESS_KEYS = ("autocorrelation_time_frames", "autocorrelation_time_frames_pressure",
                "autocorrelation_time_frames_mu", "sem_window_frames",
                "sem_window_frames_pressure")
@@ -141,12 +144,15 @@ def analyse(run: Path, args: argparse.Namespace, seed: int) -> dict:
         out["profiles"][name] = {"r": df["r"].tolist(), "value": df[col].tolist(),
                                  "sem": df[err].tolist() if err in df else None}
     results = res.results("twin")
-    for name, (section, col, err) in SCALARS.items():
+    for name, (section, col, err, dof) in SCALARS.items():
         sec = results.get(section, {})
-        out["scalars"][name] = {"value": sec.get(col), "sem": sec.get(err)}
+        out["scalars"][name] = {"value": sec.get(col), "sem": sec.get(err),
+                                "dof": sec.get(dof)}
     kin, fl = results.get("kinematics", {}), results.get("fluctuations", {})
     out["blocks"] = {k: kin.get(k) for k in KIN_KEYS}
     out["blocks"]["mae_noise"] = fl.get("mae_noise")
+    out["blocks"]["mae_sem_autocorrelation_time_frames"] = fl.get(
+        "mae_sem_autocorrelation_time_frames")
     st = res.table("twin", "stress_profile")
     out["stress_blocks"] = {k: float(st[k].iloc[0]) if k in st else None for k in STRESS_KEYS}
     fp = res.table("twin", "fluctuation_profile")
@@ -252,10 +258,17 @@ def _stack(records: list[dict], name: str, key: str) -> np.ndarray:
     return np.array(rows)
 
 
-def coverage(values: np.ndarray, sems: np.ndarray, truth: np.ndarray) -> tuple[float, list]:
-    """Fraction of seeds whose value ± 1.96 SEM holds the truth; |dev|/SEM per seed."""
+def coverage(values: np.ndarray, sems: np.ndarray, truth: np.ndarray,
+             dof: np.ndarray | None = None) -> tuple[float, list]:
+    """Fraction of seeds whose value ± q SEM holds the truth, q the Student-t 97.5 %
+    quantile of each seed's recorded degrees of freedom (1.96 where none is recorded);
+    |dev|/SEM per seed."""
+    from scipy.stats import t as t_dist
+
     z = np.abs(values - truth) / sems
-    return float(np.mean(z <= Z95)), [round(float(x), 2) for x in z]
+    nu = np.full(len(z), np.nan) if dof is None else np.asarray(dof, float)
+    q = np.where(np.isfinite(nu), t_dist.ppf(0.975, np.where(np.isfinite(nu), nu, 1.0)), Z95)
+    return float(np.mean(z <= q)), [round(float(x), 2) for x in z]
 
 
 def _slip_truth(record: dict, args: argparse.Namespace) -> float:
@@ -344,6 +357,11 @@ def _scalar(records: list[dict], name: str) -> tuple[np.ndarray, np.ndarray]:
             np.array([r["scalars"][name]["sem"] for r in records], float))
 
 
+def _dof(records: list[dict], name: str) -> np.ndarray:
+    """Each seed's recorded degrees of freedom of the SEM (NaN where none)."""
+    return np.array([r["scalars"][name].get("dof") or np.nan for r in records], float)
+
+
 def _coverages(records: list[dict], args: argparse.Namespace) -> list[tuple]:
     """(quantity, truth kind, coverage, value, truth, sem, |dev|/sem) per check."""
     out = []
@@ -359,7 +377,7 @@ def _coverages(records: list[dict], args: argparse.Namespace) -> list[tuple]:
         elif ensemble is not None:
             truths["ensemble profile"] = ensemble
         for kind, truth in truths.items():
-            cov, z = coverage(v, s, truth)
+            cov, z = coverage(v, s, truth, _dof(records, name))
             out.append((name, kind, cov, v, truth, s, z))
     return out
 
@@ -395,7 +413,8 @@ def summarise(records: list[dict], args: argparse.Namespace,
             row.append(old.get(row[0]))
     cover_rows = []
     for name, kind, cov, v, truth, s, z in _coverages(records, args):
-        cover_rows.append([name, kind, round(cov, 3)]
+        cover_rows.append([name, kind, round(cov, 3), round(float(np.mean(
+                              np.asarray(z) <= Z95)), 3)]
                           + ([old_cov.get((name, kind))] if before else [])
                           + [float(np.mean(v)), float(np.mean(truth)), float(np.mean(s)),
                              float(np.std(v, ddof=1)), z])
@@ -415,10 +434,8 @@ def summarise(records: list[dict], args: argparse.Namespace,
                     "measured": ", ".join(f"{row[0]} {row[1]:.2f}" for row in rows)
                     + f" ({sum(ok)} of {len(ok)} within)", "met": all(ok)})
     seeds = [r["seed"] for r in records]
-    prev = (" 'blocks': a block estimator (blocks of 2τ, τ summed to the first zero "
-            "crossing of ρ, pooled over rings, times a neighbour-block factor; force errors "
-            "added in quadrature; F from 8 jackknife groups) on the same runs and force "
-            "draws.") if before else ""
+    prev = f" 'before': {args.before_label}, on the same runs and force draws." \
+        if before else ""
     return {
         "benchmark": "twin_sem",
         "title": "Standard errors of all profiles against the scatter of independent "
@@ -434,7 +451,7 @@ def summarise(records: list[dict], args: argparse.Namespace,
         "tables": [{
             "title": f"scatter across {len(records)} independent seeds / mean reported SEM",
             "columns": ["profile", "pooled ratio", "min ring ratio", "max ring ratio",
-                        "rings"] + (["pooled ratio, blocks"] if before else []),
+                        "rings"] + (["pooled ratio, before"] if before else []),
             "rows": rows,
             "notes": f"DEM twin, wall {args.wall}, mini cell, {args.frames} frames at "
                      f"0.2 d, seeds {min(seeds)}-{max(seeds)}; trajectories = truth "
@@ -442,16 +459,21 @@ def summarise(records: list[dict], args: argparse.Namespace,
                      f"{args.force_floor} N)²) errors, reported as f_n_sem/f_t_sem. "
                      f"Errors: delete-one-frame replicates, each profile's and ring's own "
                      f"integrated autocorrelation time (flat-top window, automatic "
-                     f"bandwidth). A ratio from {len(records)} seeds is uncertain by about "
+                     f"bandwidth); v_slip's from the slip rings' series together, the "
+                     f"MAEs' from the excess rings' series together (initial monotone "
+                     f"sequence). A ratio from {len(records)} seeds is uncertain by about "
                      f"{100 / np.sqrt(2 * (len(records) - 1)):.0f} %." + prev,
         }, {
-            "title": "nominal 95 % intervals (±1.96 SEM) holding the truth",
-            "columns": ["quantity", "truth from", "coverage"]
-                       + (["coverage, blocks"] if before else [])
+            "title": "nominal 95 % intervals (± t₀.₉₇₅(dof) SEM) holding the truth",
+            "columns": ["quantity", "truth from", "coverage", "coverage, ±1.96 SEM"]
+                       + (["coverage, before"] if before else [])
                        + ["mean value", "mean truth", "mean SEM", "scatter",
                           "|value - truth|/SEM per seed"],
             "rows": cover_rows,
-            "notes": "The truth is the ensemble value one run estimates, from the other "
+            "notes": "Intervals ± t SEM, t the Student-t 97.5 % quantile of the degrees "
+                     "of freedom each run records with its error (v_slip_sem_dof, "
+                     "mae_sem_dof; 1.96 for records without). "
+                     "The truth is the ensemble value one run estimates, from the other "
                      "seeds. v_slip from displacements: the truth positions' "
                      "frame-to-frame displacements in the pipeline's 3 outermost rings "
                      "(the trajectories are the truth table, so this is the other seeds' "
@@ -504,6 +526,9 @@ def main() -> None:
     ap.add_argument("--before", default=None,
                     help="JSON lines of records of the same seeds from another estimator "
                          "(a --partial file of the block estimator), shown beside")
+    ap.add_argument("--before-label", default="the same errors with v_slip's and the "
+                    "MAEs' correlation from their own series (flat-top window) and "
+                    "± 1.96 SEM intervals", help="what the --before records used")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "twin_sem.json"))
     a = ap.parse_args()
     data = Path(a.data).resolve()

@@ -14,8 +14,11 @@ from scipy.signal import lfilter
 
 from granlab.core.fluctuations.profile import FluctuationStage
 from granlab.core.kinematics.autocorr import (
+    effective_dof,
     frame_groups,
+    initial_sequence_time,
     integrated_time,
+    pooled_replicate_sem,
     replicate_sem,
     scaled_deviations,
     series_sem,
@@ -141,3 +144,81 @@ def test_fluctuation_sem_sees_a_slow_brightness_drift():
     assert ratio == pytest.approx(1.0, abs=0.25)
     assert np.sqrt(scatter2 / np.mean(np.array(naive) ** 2)) > 2.0
     assert prof["sem_autocorrelation_time_frames"].iloc[0] > 2.0
+
+
+def _mean_replicates(x: np.ndarray) -> np.ndarray:
+    """(T, ...) delete-one-frame replicates of the time mean of (T, ...) values."""
+    return (x.sum(axis=0) - x) / (x.shape[0] - 1)
+
+
+@pytest.mark.parametrize("phi", [0.0, 0.8])
+def test_initial_sequence_gives_the_exact_variance_of_the_mean(phi):
+    """White noise and AR(1) with φ = 0.8 (τ = 9), T = 1000: the mean of the estimated
+    SEM² over 300 draws is the exact variance of the mean (its known bias, from keeping
+    only positive pair sums, stays below +6 % at this length)."""
+    rng = np.random.default_rng(10)
+    t = 1000
+    x = _ar1(rng, 300, t, phi)
+    exact = _exact_var_of_mean(phi ** np.arange(t), t)
+    est = np.array([series_sem(row, rule="initial-sequence")[0] ** 2 for row in x])
+    mc = est.std() / np.sqrt(len(est)) / exact  # Monte Carlo error of the mean ratio
+    assert est.mean() / exact == pytest.approx(1.0, abs=0.06 + 3 * mc)
+    taus = [initial_sequence_time(row).tau for row in x[:40]]
+    assert np.mean(taus) == pytest.approx((1 + phi) / (1 - phi), rel=0.1)
+
+
+def test_initial_sequence_sees_a_weak_correlation_in_a_short_series():
+    """AR(1) with φ = 0.2 (τ = 1.5), T = 120: every ρ(l) lies inside the noise band
+    ±2/√T = ±0.18, so the flat-top rule mostly stops at M = 0 and its SEM² is low on
+    average; the initial monotone sequence keeps the correlation (within 10 %)."""
+    rng = np.random.default_rng(11)
+    t, phi = 120, 0.2
+    x = _ar1(rng, 800, t, phi)
+    exact = _exact_var_of_mean(phi ** np.arange(t), t)
+    ims = np.mean([series_sem(row, rule="initial-sequence")[0] ** 2 for row in x]) / exact
+    flat = np.mean([series_sem(row)[0] ** 2 for row in x]) / exact
+    assert ims == pytest.approx(1.0, abs=0.1)
+    assert flat < 0.92 and flat < ims - 0.1
+
+
+def test_t_interval_with_the_effective_dof_covers_at_the_nominal_rate():
+    """AR(1) φ = 0.8, T = 120 (13 correlation times): mean ± t₀.₉₇₅(ν) SEM holds the
+    true mean in 95 % of 1500 draws, ± 1.96 SEM in fewer (the SEM is uncertain by far
+    more than a normal quantile allows); white noise: ν near T − 1 over a short window."""
+    from scipy.stats import t as t_dist
+
+    rng = np.random.default_rng(12)
+    x = _ar1(rng, 1500, 120, 0.8)
+    z, q = [], []
+    for row in x:
+        sem, at, dof = pooled_replicate_sem(_mean_replicates(row), _mean_replicates(row))
+        z.append(abs(row.mean()) / sem)
+        q.append(t_dist.ppf(0.975, dof))
+    z, q = np.array(z), np.array(q)
+    assert np.mean(z <= q) == pytest.approx(0.95, abs=0.02)  # 3 binomial sd: 0.017
+    assert np.mean(z <= 1.96) < np.mean(z <= q) - 0.03
+    white = integrated_time(np.zeros(5))  # no variance: no window
+    assert effective_dof(white) == 4.0
+    at = initial_sequence_time(rng.standard_normal(120))
+    assert effective_dof(at, "initial-sequence") == pytest.approx(119 / (1 + 2 * at.window))
+
+
+def test_pooled_replicate_sem_of_a_ring_average():
+    """A statistic that averages three independent rings of the same AR(1) correlation
+    (φ = 0.3): its correlation measured on the rings together gives the exact variance
+    of its mean, with a less noisy τ than its own single series."""
+    rng = np.random.default_rng(13)
+    t, phi, n = 120, 0.3, 400
+    rings = np.stack([_ar1(rng, n, t, phi) for _ in range(3)], axis=-1)  # (n, T, 3)
+    exact = _exact_var_of_mean(phi ** np.arange(t), t) / 3
+    pooled, own = [], []
+    for x in rings:
+        reps = _mean_replicates(x)
+        sem, at, _ = pooled_replicate_sem(reps.mean(axis=1), reps)
+        pooled.append((sem**2, at.tau))
+        own.append(initial_sequence_time(x.mean(axis=1)).tau)
+    pooled = np.array(pooled)
+    assert pooled[:, 0].mean() / exact == pytest.approx(1.0, abs=0.1)
+    assert np.std(pooled[:, 1]) < 0.8 * np.std(own)
+    with pytest.raises(ValueError, match="window rule"):
+        series_sem(rings[0], rule="sokal")

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pandas as pd
+import pytest
 from test_fluctuations import experiment
 
 from granlab.core.fluctuations.debias import debiased_abs, debiased_mae, folded_mean
@@ -100,3 +101,46 @@ def test_fluctuation_fit_reports_the_debiased_mae():
     assert 0 < fit["mae_debiased"] <= fit["mae"] and fit["mae_debiased_sem"] > 0
     bare = fluctuation_fit(prof[["dr", "F", "F_norm", "n_pixels"]], exp, opt)
     assert bare["mae_debiased"] is None and bare["mae_deviations"] is None
+
+
+def _correlated_profile(rng, t=120, phi=0.5):
+    """A profile of T frames whose rings carry independent AR(1) noise in time (φ, sd
+    0.02; τ = (1 + φ)/(1 − φ) frames), with its delete-one-frame replicate columns."""
+    x = (np.arange(17) + 0.5) * 0.57
+    e = np.empty((t, x.size))
+    e[0] = rng.standard_normal(x.size)
+    for k in range(1, t):
+        e[k] = phi * e[k - 1] + np.sqrt(1 - phi**2) * rng.standard_normal(x.size)
+    fr = 0.8 - 0.01 * x + 0.03 * (x > 7) + 0.02 * e
+    reps = (fr.sum(axis=0) - fr) / (t - 1)
+    y = fr.mean(axis=0)
+    return pd.DataFrame({"dr": x * 0.005, "F_norm": y, "F": y, "n_pixels": 100,
+                         "sem_group_frames": 1.0,
+                         **{f"F_norm_jk{g}": reps[g] for g in range(t)}})
+
+
+def test_mae_sem_from_the_excess_rings_correlation():
+    """Rings correlated in time (τ = 3 frames), T = 120: the MAE's standard error, with
+    the autocorrelation of the excess rings' series together, matches the scatter of the
+    MAE over independent runs; τ, the window and the degrees of freedom are recorded,
+    and ± t₀.₉₇₅(dof) sem holds the mean MAE in about 95 % of the runs."""
+    from scipy.stats import t as t_dist
+
+    exp = experiment()
+    opt = FluctuationOptions(fit_start_d=1.0, excess_from_outer_d=3.0)
+    rng = np.random.default_rng(21)
+    fits = [fluctuation_fit(_correlated_profile(rng), exp, opt) for _ in range(60)]
+    mae = np.array([f["mae"] for f in fits])
+    sem = np.array([f["mae_sem"] for f in fits])
+    assert np.std(mae, ddof=1) / np.sqrt(np.mean(sem**2)) == pytest.approx(1.0, abs=0.2)
+    tau = np.array([f["mae_sem_autocorrelation_time_frames"] for f in fits])
+    assert np.median(tau) == pytest.approx(3.0, rel=0.3)
+    dof = np.array([f["mae_sem_dof"] for f in fits])
+    assert np.all((dof > 3) & (dof < 119))
+    assert all(f["mae_sem_window_frames"] >= 1 for f in fits)
+    inside = np.abs(mae - mae.mean()) <= t_dist.ppf(0.975, dof) * sem
+    assert inside.mean() >= 0.85
+    # the noise-debiased MAE's error uses the same correlation time
+    dsem = np.array([f["mae_debiased_sem"] for f in fits])
+    assert np.std([f["mae_debiased"] for f in fits], ddof=1) / np.sqrt(np.mean(dsem**2)) \
+        == pytest.approx(1.0, abs=0.25)

@@ -51,7 +51,7 @@ def test_block_sem_follows_run_to_run_scatter():
     standard error predicts the scatter of v_slip between independent runs."""
     exp = _experiment()
     rng = np.random.default_rng(5)
-    slips, block_sems, sample_sems, jack_sems = [], [], [], []
+    slips, block_sems, sample_sems, jack_sems, taus, dofs = [], [], [], [], [], []
     for _ in range(24):
         df, _ = _run(rng)
         traj = truth_trajectories(df, exp)
@@ -63,10 +63,20 @@ def test_block_sem_follows_run_to_run_scatter():
         _, jack = velocity_profile(traj, exp, KinematicsOptions())  # sem: blocks
         assert jack["v_slip_m_s"] == summ["v_slip_m_s"]
         jack_sems.append(jack["v_slip_sem_m_s"])
+        taus.append(jack["autocorrelation_time_frames_v_slip"])
+        dofs.append(jack["v_slip_sem_dof"])
+        assert jack["sem_window_frames_v_slip"] >= 1
+        assert jack["v_slip_sem_method"].startswith("initial monotone sequence")
     scatter = np.std(slips, ddof=1)
     assert 0.6 < np.mean(block_sems) / scatter < 1.5
     # the default block jackknife (block length from the autocorrelation) does too
     assert 0.6 < np.mean(jack_sems) / scatter < 1.5
+    # v_slip's correlation from the slip rings together: τ of the common AR(1) speed
+    # fluctuation, (1 + φ)/(1 − φ) with φ = exp(−1/3), about 6 frames
+    phi = np.exp(-1 / 3)
+    assert np.median(taus) == pytest.approx((1 + phi) / (1 - phi), rel=0.35)
+    assert all(3 < d < 119 for d in dofs)
+    assert summ["v_slip_sem_dof"] == summ["v_slip_sem_blocks"] - 1  # sem: samples
     # the particle-speed standard error ignores the correlation: far too small
     assert np.mean(sample_sems) < 0.2 * scatter
 

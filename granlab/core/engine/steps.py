@@ -24,7 +24,11 @@ from granlab.core.engine.stepfigures import experiment_figures, model_figures
 from granlab.core.engine.stepneeds import kinematics_skip, stage_tables, tracking_skip
 from granlab.core.engine.steprecord import call, done, record, result_cached, save_result
 from granlab.core.engine.stepstress import step_stress
-from granlab.core.kinematics.profile import KinematicsOptions, velocity_profile
+from granlab.core.kinematics.profile import (
+    KINEMATICS_VERSION,
+    KinematicsOptions,
+    velocity_profile,
+)
 from granlab.core.rheology.fitting import FitOptions, fit_models
 from granlab.core.rheology.measure import RheologyOptions, experiment_profiles, measure_rheology
 from granlab.core.schemas import validate_table
@@ -104,7 +108,8 @@ def step_kinematics(eng: Engine, rec: dict) -> None:
             if note:
                 r["status"] = note
                 continue
-            token = {"plugin": "kinematics", "options": opts.model_dump(mode="json")}
+            token = {"plugin": "kinematics", "version": KINEMATICS_VERSION,
+                     "options": opts.model_dump(mode="json")}
             key = stage_key("kinematics", token, [st.keys["trajectories"]])
             cached = (eng.cached(st.name, "velocity_profile", key)
                       and result_cached(eng, st.name, "kinematics", key))

@@ -11,8 +11,9 @@ alone gives on average). Its mean bias is below 0.1 s for μ ≥ 1.5 s and 0.5 s
 
 :func:`debiased_mae` applies it to the excess rings with s from the profile's
 delete-one-frame replicates (the line refitted on each replicate, so the line's own
-error and the correlation between rings are in s) and gives its standard error from
-noise draws: the replicates' deviations scaled to each ring's standard error
+error and the correlation between rings are in s; the autocorrelation time from the
+excess rings' series together, :func:`excess_time`) and gives its standard error from
+noise draws: the replicates' deviations scaled to that standard error
 (:func:`~granlab.core.kinematics.autocorr.scaled_deviations`) added to the profile,
 the statistic recomputed on each draw. A linearised (jackknife) error would hold the
 signs of the deviations fixed and have an infinite slope at the threshold; the draws
@@ -102,9 +103,21 @@ def debiased_mae(x: np.ndarray, y: np.ndarray, reps: np.ndarray, fit: np.ndarray
     r = np.asarray(reps, float)
     dev = line_deviations(x, np.asarray(y, float)[None, :], fit, exc)[0]
     rdev = line_deviations(x, r, fit, exc)
-    dev_sem = np.asarray(AC.replicate_sem(rdev)[0], float)
+    tau = excess_time(r, exc).tau
+    g = r.shape[0]
+    dev_sem = np.sqrt(np.mean(((g - 1) * (rdev.mean(axis=0) - rdev)) ** 2, axis=0) * tau / g)
     value = float(np.mean(debiased_abs(dev, dev_sem)))
-    _, tau, _ = AC.replicate_sem(r)
-    draws = np.asarray(y, float)[None, :] + AC.scaled_deviations(r, np.nan_to_num(tau, nan=1.0))
+    draws = np.asarray(y, float)[None, :] + AC.scaled_deviations(r, tau)
     vals = debiased_abs(line_deviations(x, draws, fit, exc), dev_sem[None, :]).mean(axis=1)
     return value, float(np.std(vals, ddof=1)), dev_sem
+
+
+def excess_time(reps: np.ndarray, exc: np.ndarray) -> AC.AutocorrTime:
+    """Autocorrelation time (in replicate groups) of the excess rings' per-frame series
+    together: ρ pooled over the deviations of their (G, n) replicates ``reps[:, exc]``,
+    initial monotone sequence rule. The MAE and its noise-debiased form are sums over
+    these rings; one ring's or the MAE's own series alone is too short to show a weak
+    correlation."""
+    r = np.asarray(reps, float)[:, np.asarray(exc, bool)]
+    dev = (r.shape[0] - 1) * (np.nanmean(r, axis=0) - r)
+    return AC.initial_sequence_time(dev)

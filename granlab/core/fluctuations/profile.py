@@ -23,6 +23,7 @@ around the line.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -32,7 +33,7 @@ import pandas as pd
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.experiment import Experiment
 from granlab.core.fluctuations import kernels as KF
-from granlab.core.fluctuations.debias import debiased_mae, line_deviations
+from granlab.core.fluctuations.debias import debiased_mae, excess_time, line_deviations
 from granlab.core.imaging.geometry import cell_to_px, ring_edges
 from granlab.core.imaging.pointmode import raw_label_map
 from granlab.core.kinematics import autocorr as AC
@@ -42,7 +43,7 @@ from granlab.core.stages import FrameData, PerFrameStage, StageContext
 
 _CH = {"red": 0, "green": 1, "blue": 2, "gray": -1}
 #: version of :func:`fluctuation_fit`'s result (part of its cache key)
-FIT_VERSION = 2
+FIT_VERSION = 3
 _SUMS = ("count", "sum", "sumsq", "sum_fstd", "sum_fstd2", "n_frames")
 
 
@@ -246,10 +247,13 @@ def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
     Returns a JSON-able dict: ``slope`` (per m), ``intercept`` (at Δr = 0), ``slope_per_d``,
     ``mae``, ``excess_mean`` (signed <F − F′>), ``inner_region_d``/``outer_region_d``
     ([start, stop] in Δr/d), ``n_fit``, ``n_excess``, ``rmse_fit``, ``column``,
-    ``diameter_m``; with replicate columns also ``mae_sem``, ``mae_noise`` and the
-    noise-debiased ``mae_debiased``, ``mae_debiased_sem`` with the excess rings'
-    deviations from the line and their errors (``mae_deviations``,
-    ``mae_deviation_sem``; :mod:`granlab.core.fluctuations.debias`).
+    ``diameter_m``; with replicate columns also ``mae_sem``, ``mae_noise``, the
+    autocorrelation time, window (frames) and equivalent degrees of freedom behind both
+    standard errors (``mae_sem_autocorrelation_time_frames``, ``mae_sem_window_frames``,
+    ``mae_sem_dof``; a 95 % interval is ± t₀.₉₇₅(dof) sem) and the noise-debiased
+    ``mae_debiased``, ``mae_debiased_sem`` with the excess rings' deviations from the
+    line and their errors (``mae_deviations``, ``mae_deviation_sem``;
+    :mod:`granlab.core.fluctuations.debias`).
 
     Raises
     ------
@@ -280,11 +284,10 @@ def fluctuation_fit(profile: pd.DataFrame, experiment: Experiment,
     slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
     pred = icpt + slope_d * x
     reps = [profile[c].to_numpy(float) for c in _jk_columns(profile, col)]
-    mae_sem, mae_noise = _mae_uncertainty(x, y, reps, fit, exc)
-    return {**_debiased(x, y, reps, fit, exc),
+    frames = float(profile["sem_group_frames"].iloc[0]) if "sem_group_frames" in profile else 1.0
+    return {**_debiased(x, y, reps, fit, exc), **_mae_uncertainty(x, y, reps, fit, exc, frames),
         "slope": float(slope_d / d), "slope_per_d": float(slope_d), "intercept": float(icpt),
         "mae": float(np.mean(np.abs(pred[exc] - y[exc]))),
-        "mae_sem": mae_sem, "mae_noise": mae_noise,
         "excess_mean": float(np.mean(y[exc] - pred[exc])),
         "rmse_fit": float(np.sqrt(np.mean((pred[fit] - y[fit]) ** 2))),
         "inner_region_d": [float(inner[0]), float(inner[1])],
@@ -324,23 +327,32 @@ def _line_mae(x: np.ndarray, ys: np.ndarray, fit: np.ndarray, exc: np.ndarray) -
 
 
 def _mae_uncertainty(x: np.ndarray, y: np.ndarray, reps: list[np.ndarray], fit: np.ndarray,
-                     exc: np.ndarray) -> tuple[float | None, float | None]:
-    """(standard error of the MAE from its own time-ordered replicate series, MAE of the
-    fitted line plus the replicates' noise alone); None without 3 replicates. The noise
-    draws are the replicates' deviations scaled to each ring's standard error
-    (:func:`~granlab.core.kinematics.autocorr.scaled_deviations`), which keep the
-    replicates' covariance between rings."""
+                     exc: np.ndarray, group_frames: float = 1.0) -> dict[str, Any]:
+    """``mae_sem``: the standard error of the MAE from its own time-ordered replicate
+    series, with the autocorrelation time of the excess rings' series together
+    (:func:`~granlab.core.fluctuations.debias.excess_time`; recorded in frames with
+    the last lag summed and the equivalent degrees of freedom ``mae_sem_dof``);
+    ``mae_noise``: the MAE of the fitted line plus the replicates' noise alone, the
+    noise draws being the replicates' deviations scaled to that standard error
+    (:func:`~granlab.core.kinematics.autocorr.scaled_deviations`, which keep the
+    replicates' covariance between rings). None without 3 finite replicates."""
+    none = {"mae_sem": None, "mae_noise": None, "mae_sem_dof": None,
+            "mae_sem_autocorrelation_time_frames": None, "mae_sem_window_frames": None}
     if len(reps) < 3:
-        return None, None
+        return none
     r = np.asarray(reps, float)
     use = fit | exc
     if not np.all(np.isfinite(r[:, use])):
-        return None, None
+        return none
     maes = _line_mae(x, r, fit, exc)
-    mae_sem = float(AC.replicate_sem(maes)[0])
+    tau = excess_time(r, exc)
+    dev = (len(maes) - 1) * (maes.mean() - maes)
+    mae_sem = math.sqrt(float(np.mean(dev**2)) * tau.tau / len(maes))
     slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
     line = icpt + slope_d * x
-    _, tau, _ = AC.replicate_sem(r)
-    dev = AC.scaled_deviations(r, np.nan_to_num(tau, nan=1.0))
-    noise = float(np.mean(_line_mae(x, line[None, :] + dev, fit, exc)))
-    return mae_sem, noise
+    noise = float(np.mean(_line_mae(x, line[None, :] + AC.scaled_deviations(r, tau.tau),
+                                    fit, exc)))
+    return {"mae_sem": mae_sem, "mae_noise": noise,
+            "mae_sem_dof": AC.effective_dof(tau, "initial-sequence"),
+            "mae_sem_autocorrelation_time_frames": tau.tau * group_frames,
+            "mae_sem_window_frames": tau.window * group_frames}

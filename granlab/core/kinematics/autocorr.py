@@ -44,6 +44,8 @@ import numpy as np
 WINDOW_C = 2.0
 #: smallest τ̂ accepted (a strongly anticorrelated or noisy estimate stays positive)
 MIN_TAU = 0.1
+#: window rules of :func:`series_sem`: :func:`integrated_time`, :func:`initial_sequence_time`
+RULES = ("flat-top", "initial-sequence")
 
 
 @dataclass(frozen=True)
@@ -145,8 +147,62 @@ def integrated_time(series: np.ndarray, c: float = WINDOW_C,
     return AutocorrTime(float(tau), bandwidth, r, t)
 
 
-def series_sem(series: np.ndarray, c: float = WINDOW_C, pooled: bool = False
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def initial_sequence_time(series: np.ndarray, max_lag: int | None = None) -> AutocorrTime:
+    """Integrated autocorrelation time by Geyer's initial monotone sequence estimator.
+
+    The sums of neighbouring autocorrelations Γ_k = ρ(2k) + ρ(2k + 1) of a reversible
+    (or any positively correlated) stationary series are positive and decreasing; their
+    estimates are summed while positive, each clipped to the one before (Geyer 1992,
+    the standard effective-sample-size rule of Markov-chain Monte Carlo):
+    τ̂ = −1 + 2 Σ_{k=0}^{K−1} Γ̂_k. Unlike a window that stops where ρ̂ first enters the
+    noise band, it keeps correlations too weak to stand out at any single lag
+    (ρ = 0.1 at T = 120, where the band is ±0.18) as long as they add up. Without a
+    correction for the estimated mean: the mean's negative bias of ρ̂ and the positive
+    one of keeping only positive Γ̂_k nearly cancel (T = 120: mean τ̂ within +10 % of
+    the truth for AR(1) series with τ ≤ 3, −12 % at τ = 9).
+
+    Parameters
+    ----------
+    series : (T, C) or (T,) array
+        Time-ordered values, columns pooled (as in :func:`integrated_time`); NaN where
+        missing.
+    max_lag : int, optional
+        Largest lag summed; default T // 2.
+
+    Returns
+    -------
+    AutocorrTime
+        ``tau`` = τ̂ (at least ``MIN_TAU``), ``window`` the last lag summed (2K − 1;
+        0 when Γ̂_0 ≤ 0), ``rho`` ρ(0..window), ``groups`` T.
+    """
+    t = int(np.asarray(series).shape[0])
+    max_lag = max(1, t // 2) if max_lag is None else int(max(1, max_lag))
+    lags = _Lags(series)
+    if t < 3 or not lags.var > 0:
+        return AutocorrTime(1.0, 0, np.array([1.0]), t)
+    rho, total, prev, k = [1.0], 0.0, math.inf, 0
+    while 2 * k + 1 <= min(max_lag, t - 1):
+        rho.extend([lags.rho(2 * k + 1)] if k == 0 else [lags.rho(2 * k), lags.rho(2 * k + 1)])
+        pair = min(float(np.nan_to_num(rho[2 * k] + rho[2 * k + 1], nan=0.0)), prev)
+        if not pair > 0:
+            break
+        total, prev, k = total + pair, pair, k + 1
+    window = 2 * k - 1 if k else 0
+    r = np.nan_to_num(np.array(rho[: window + 1]), nan=0.0)
+    return AutocorrTime(float(max(2.0 * total - 1.0, MIN_TAU)), window, r, t)
+
+
+def _time(series: np.ndarray, c: float, rule: str) -> AutocorrTime:
+    if rule == "flat-top":
+        return integrated_time(series, c)
+    if rule == "initial-sequence":
+        return initial_sequence_time(series)
+    raise ValueError(f"unknown autocorrelation window rule {rule!r} "
+                     f"(one of {', '.join(RULES)})")
+
+
+def series_sem(series: np.ndarray, c: float = WINDOW_C, pooled: bool = False,
+               rule: str = "flat-top") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Standard error of the time mean of each column of (T, C) series.
 
     Parameters
@@ -158,6 +214,8 @@ def series_sem(series: np.ndarray, c: float = WINDOW_C, pooled: bool = False
     pooled : bool
         False (default): each column its own τ_eff and window; True: one τ_eff from ρ
         pooled over the columns.
+    rule : {"flat-top", "initial-sequence"}
+        Window rule: :func:`integrated_time` (default) or :func:`initial_sequence_time`.
 
     Returns
     -------
@@ -171,11 +229,11 @@ def series_sem(series: np.ndarray, c: float = WINDOW_C, pooled: bool = False
     dev, ok = _centred(x2)
     n = ok.sum(axis=0)
     if pooled:
-        at = integrated_time(x2, c)
+        at = _time(x2, c, rule)
         tau = np.full(x2.shape[1], at.tau)
         win = np.full(x2.shape[1], at.window)
     else:
-        times = [integrated_time(x2[ok[:, k], k], c) if n[k] >= 3 else None
+        times = [_time(x2[ok[:, k], k], c, rule) if n[k] >= 3 else None
                  for k in range(x2.shape[1])]
         tau = np.array([t.tau if t else np.nan for t in times])
         win = np.array([t.window if t else 0 for t in times])
@@ -187,8 +245,8 @@ def series_sem(series: np.ndarray, c: float = WINDOW_C, pooled: bool = False
     return sem, tau, win
 
 
-def replicate_sem(replicates, c: float = WINDOW_C, pooled: bool = False
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def replicate_sem(replicates, c: float = WINDOW_C, pooled: bool = False,
+                  rule: str = "flat-top") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Standard error of a statistic from its time-ordered delete-one-group replicates.
 
     Parameters
@@ -196,8 +254,8 @@ def replicate_sem(replicates, c: float = WINDOW_C, pooled: bool = False
     replicates : (G, ...) array
         The statistic recomputed with group g of consecutive frames left out, g in time
         order (G ≥ 3).
-    c, pooled
-        As in :func:`series_sem` (each column its own τ by default).
+    c, pooled, rule
+        As in :func:`series_sem` (each column its own τ, flat-top window by default).
 
     Returns
     -------
@@ -217,8 +275,68 @@ def replicate_sem(replicates, c: float = WINDOW_C, pooled: bool = False
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(ok, flat, 0.0).sum(axis=0) / ok.sum(axis=0)
     dev = np.where(ok, (g - 1) * (mean - flat), np.nan)
-    sem, tau, win = series_sem(dev, c, pooled)
+    sem, tau, win = series_sem(dev, c, pooled, rule)
     return sem.reshape(shape), tau.reshape(shape), win.reshape(shape)
+
+
+def _pseudo(replicates) -> np.ndarray:
+    """(G, C) deviations (G − 1)(θ̄ − θ_(g)) of time-ordered replicates (NaN kept)."""
+    flat = np.asarray(replicates, float)
+    flat = flat.reshape(flat.shape[0], -1)
+    ok = np.isfinite(flat)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(ok, flat, 0.0).sum(axis=0) / ok.sum(axis=0)
+        return (flat.shape[0] - 1) * (mean - flat)
+
+
+def effective_dof(at: AutocorrTime, rule: str = "flat-top") -> float:
+    """Equivalent degrees of freedom of a SEM² estimated with lag window λ over G rows:
+    (G − 1) / (1 + 2 Σ_{l=1}^{W} λ(l)²) (Bartlett's variance of a lag-window estimate
+    at frequency zero; G − 1 without a window). λ = 1 for ``initial-sequence``, the
+    flat-top trapezoid for ``flat-top``. The 95 % interval of the mean is ± t₀.₉₇₅(ν)
+    SEM."""
+    g, w = at.groups, int(at.window)
+    if w <= 0:
+        return float(max(g - 1, 1))
+    lag = np.arange(1, w + 1)
+    lam = np.ones(w) if rule == "initial-sequence" else _flat_top(lag, w)
+    return float(max((g - 1) / (1.0 + 2.0 * float(np.sum(lam**2))), 1.0))
+
+
+def pooled_replicate_sem(replicates, sources, rule: str = "initial-sequence"
+                         ) -> tuple[float, AutocorrTime, float]:
+    """Standard error of one statistic with its correlation measured on the per-frame
+    series it is computed from.
+
+    A scalar made of a few rings (the wall slip from the rings next to the wall, an
+    excess summed over rings) has a single time series; its autocorrelation is
+    measured on the replicate series of those rings together (pooled over them), and
+    its own deviations give the variance.
+
+    Parameters
+    ----------
+    replicates : (G,) array
+        The statistic's delete-one-group replicates, in time order.
+    sources : (G, C) array
+        The same replicates of the C quantities it is computed from (e.g. ring means).
+    rule : {"initial-sequence", "flat-top"}
+        Window rule (:func:`initial_sequence_time` by default).
+
+    Returns
+    -------
+    sem, time, dof
+        √(σ̂² τ / G) with σ̂² the mean squared deviation (G − 1)(θ̄ − θ_(g)) of the
+        statistic (NaN below 3 finite replicates); the pooled :class:`AutocorrTime` of
+        the sources' deviations (τ and window in groups); :func:`effective_dof`.
+    """
+    dev = _pseudo(replicates)[:, 0]
+    ok = np.isfinite(dev)
+    if ok.sum() < 3:
+        return float("nan"), AutocorrTime(float("nan"), 0, np.array([1.0]),
+                                          int(ok.sum())), float("nan")
+    at = _time(_pseudo(sources)[ok], WINDOW_C, rule)
+    sem = math.sqrt(float(np.mean(dev[ok] ** 2)) * at.tau / ok.sum())
+    return sem, at, effective_dof(at, rule)
 
 
 def scaled_deviations(replicates, tau) -> np.ndarray:

@@ -18,7 +18,9 @@ Method (docs/stages/kinematics.md, the paper's "flow profile" paragraph):
    (:mod:`granlab.core.kinematics.autocorr`; medians over rings recorded as
    ``autocorrelation_time_frames``, ``sem_window_frames`` and, per profile,
    ``autocorrelation_time_frames_dv2`` ...); γ̇ and v_slip are recomputed on each
-   replicate, so their errors include the correlation between rings. ``sem: samples``
+   replicate, so their errors include the correlation between rings. v_slip's
+   correlation is measured on the slip rings' series together (initial monotone
+   sequence rule), with its equivalent degrees of freedom ``v_slip_sem_dof``. ``sem: samples``
    gives the scatter of the particle speeds instead (the paper's error bars, far too
    small: docs/twin.md), with γ̇'s error propagated linearly and v_slip's from
    ``slip_sem_blocks`` blocks.
@@ -48,7 +50,10 @@ from granlab.core.kinematics.kernels import (
 from granlab.core.options import StageOptions, option
 from granlab.core.schemas import validate_table
 
-__all__ = ["KinematicsOptions", "velocity_profile", "apply_geometry_fit",
+#: version of :func:`velocity_profile`'s results (part of the kinematics cache key)
+KINEMATICS_VERSION = 2
+
+__all__ = ["KINEMATICS_VERSION", "KinematicsOptions", "velocity_profile", "apply_geometry_fit",
            "plot_velocity_profile"]
 
 
@@ -213,18 +218,28 @@ def _block_errors(r_mid, v, f0, edges, prof: pd.DataFrame, opts: KinematicsOptio
     info["v_slip_sem_samples_m_s"] = float(np.sqrt(np.nansum(
         prof["v_sem"].to_numpy(float)[ok] ** 2)) / max(len(ok), 1))
     sems = {}
-    for name, reps in (("v", mean), ("gamma_dot", gd), ("dv2", rep["var"]),
-                       ("v_slip", slips)):
+    for name, reps in (("v", mean), ("gamma_dot", gd), ("dv2", rep["var"])):
         sem, tau, win = AC.replicate_sem(reps)
         sems[name] = sem
         suffix = "" if name == "v" else f"_{name}"
         info[f"autocorrelation_time_frames{suffix}"] = _median(tau) * length
         info[f"sem_window_frames{suffix}"] = _median(win) * length
-    info["v_slip_sem_m_s"] = float(sems["v_slip"])
+    info.update(_slip_sem(slips, mean[:, ok], length))
     info["v_slip_sem_blocks"] = n_groups
     out = prof.assign(v_sem=sems["v"], gamma_dot_sem=sems["gamma_dot"],
                       dv2_sem=np.where(empty, np.nan, sems["dv2"]))
     return out, info
+
+
+def _slip_sem(slips: np.ndarray, rings: np.ndarray, length: int) -> dict[str, Any]:
+    """v_slip's standard error from its replicates, with the autocorrelation pooled over
+    the replicate series of the slip rings (initial monotone sequence rule; a single
+    series of a weakly correlated quantity hides correlations that the rings together
+    show); τ and the last lag summed in frames, and the equivalent degrees of freedom."""
+    sem, at, dof = AC.pooled_replicate_sem(slips, rings)
+    return {"v_slip_sem_m_s": float(sem), "autocorrelation_time_frames_v_slip": at.tau * length,
+            "sem_window_frames_v_slip": float(at.window * length), "v_slip_sem_dof": dof,
+            "v_slip_sem_method": "initial monotone sequence, pooled over the slip rings"}
 
 
 def _median(a) -> float:
@@ -256,7 +271,7 @@ def _slip_sem_blocks(r_mid, v, f0, edges, prof: pd.DataFrame, opts: KinematicsOp
         return out
     sem = float(np.std(slips, ddof=1) / np.sqrt(len(slips)))
     return {"v_slip_sem_samples_m_s": sem_samples, "v_slip_sem_m_s": sem,
-            "v_slip_sem_blocks": len(slips)}
+            "v_slip_sem_blocks": len(slips), "v_slip_sem_dof": float(len(slips) - 1)}
 
 
 def _summary(prof: pd.DataFrame, opts: KinematicsOptions, exp: Experiment, width: float,

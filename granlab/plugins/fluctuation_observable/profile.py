@@ -111,7 +111,7 @@ class MaeObservable(FluctuationObservable):
     """The MAE ⟨|F′ − F|⟩ of F/⟨I⟩ over the near-wall region (the paper's observable)."""
 
     name = "mae"
-    version = "2"
+    version = "3"  # 3: the error's correlation time from the excess rings together
     description = "MAE of F/<I> about the inner linear fit, near-wall region (unsigned)"
 
     def compute(self, tables, experiment, windows) -> dict[str, Any]:
