@@ -23,7 +23,6 @@ from granlab.core.kinematics.autocorr import (
     scaled_deviations,
     series_sem,
 )
-from granlab.core.kinematics.blocks import autocorrelation_time
 
 
 def _exact_var_of_mean(acov: np.ndarray, t: int) -> float:
@@ -72,8 +71,6 @@ def test_negative_lobe_after_the_first_zero_crossing_is_counted():
     tau_true = b.sum() ** 2 / acov[0]
     taus = [integrated_time(row).tau for row in x[:50]]
     assert np.mean(taus) == pytest.approx(tau_true, rel=0.25)
-    old = [autocorrelation_time(row)[0] for row in x[:50]]
-    assert np.mean(old) > 3.0 * tau_true
 
 
 def test_slow_drift_on_top_of_fast_noise():

@@ -1,4 +1,4 @@
-"""Block standard errors: autocorrelation time, block jackknife, kinematics profiles."""
+"""Block standard errors of the profiles: kinematics, stresses, fluctuations."""
 
 from __future__ import annotations
 
@@ -7,13 +7,6 @@ import pandas as pd
 import pytest
 
 from granlab.core.experiment import Experiment
-from granlab.core.kinematics.blocks import (
-    autocorrelation_time,
-    block_bias_factor,
-    block_length,
-    frame_blocks,
-    jackknife_sem,
-)
 from granlab.core.kinematics.kernels import ring_block_replicates, ring_profile
 from granlab.core.kinematics.profile import KinematicsOptions, velocity_profile
 
@@ -24,28 +17,6 @@ def _ar1(rng, t, cols, phi):
     for k in range(1, t):
         x[k] = phi * x[k - 1] + np.sqrt(1 - phi**2) * rng.standard_normal(cols)
     return x
-
-
-def test_autocorrelation_time_of_ar1_and_white_noise():
-    rng = np.random.default_rng(0)
-    tau, rho = autocorrelation_time(_ar1(rng, 3000, 8, 0.9))
-    assert tau == pytest.approx(19.0, rel=0.2)  # (1 + φ)/(1 − φ)
-    assert rho[0] == pytest.approx(1.0) and rho[1] == pytest.approx(0.9, abs=0.03)
-    tau_w, _ = autocorrelation_time(rng.standard_normal((3000, 8)))
-    assert tau_w == pytest.approx(1.0, abs=0.15)
-    assert block_length(19.0, 3000) == 38 and block_length(19.0, 100) == 10
-    assert block_length(0.5, 100) == 2
-
-
-def test_frame_blocks_and_jackknife_of_a_mean():
-    frames = np.repeat(np.arange(20), 3)
-    block, n = frame_blocks(frames, 4)
-    assert n == 5 and np.all(np.diff(block) >= 0) and np.bincount(block).tolist() == [12] * 5
-    # for a mean, the delete-one-block jackknife equals the SEM of the block means
-    rng = np.random.default_rng(1)
-    means = rng.normal(size=10)
-    reps = np.array([np.delete(means, g).mean() for g in range(10)])
-    assert jackknife_sem(reps) == pytest.approx(means.std(ddof=1) / np.sqrt(10))
 
 
 def test_ring_block_replicates_match_direct_recomputation():
@@ -110,43 +81,6 @@ def _ar1_sem(phi: float, t: int) -> float:
     """Exact standard error of the mean of t samples of a unit-variance AR(1)."""
     var = (1 + phi) / (1 - phi) - 2 * phi * (1 - phi**t) / (t * (1 - phi) ** 2)
     return float(np.sqrt(var / t))
-
-
-def test_block_bias_factor_of_an_exponential_correlation():
-    """ρ(l) = φ^l, blocks of 2τ: the jackknife variance is 3/4 of the true one (to
-    O(1/τ)), so the factor is ≈ 1/√0.75; no correlation: 1."""
-    phi = 0.95
-    rho = phi ** np.arange(2000)
-    tau = (1 + phi) / (1 - phi)
-    gamma = phi / (1 - phi) ** 2
-    assert block_bias_factor(rho, 78) == pytest.approx(
-        1 / np.sqrt(1 - 2 * gamma / (tau * 78)), rel=1e-6)
-    assert block_bias_factor(rho, 78) == pytest.approx(1 / np.sqrt(0.75), rel=0.02)
-    assert block_bias_factor(np.r_[1.0, -0.2, 0.1], 5) == 1.0
-    assert block_bias_factor(rho, 2) == 2.0  # capped
-
-
-def _block_sem_of_columns(x: np.ndarray, corrected: bool = True) -> np.ndarray:
-    tau, rho = autocorrelation_time(x)
-    length = block_length(tau, x.shape[0])
-    block, n = frame_blocks(np.arange(x.shape[0]), length)
-    sem = jackknife_sem(np.array([x[block != g].mean(axis=0) for g in range(n)]))
-    return sem * (block_bias_factor(rho, length) if corrected else 1.0)
-
-
-@pytest.mark.parametrize("phi", [0.8, 0.9])
-def test_block_sem_of_an_ar1_series_is_the_analytic_sem(phi):
-    """32 AR(1) series: the corrected block SEM is the exact SEM of the mean within
-    6 %, without the correction 12-15 % low, the naive SEM (independent frames) 3-4x
-    too small."""
-    x = _ar1(np.random.default_rng(11), 2000, 32, phi)
-    exact = _ar1_sem(phi, 2000)
-    block = np.sqrt(np.mean(_block_sem_of_columns(x) ** 2)) / exact
-    plain = np.sqrt(np.mean(_block_sem_of_columns(x, corrected=False) ** 2)) / exact
-    naive = np.mean(x.std(axis=0, ddof=1) / np.sqrt(2000)) / exact
-    assert block == pytest.approx(1.0, abs=0.06)
-    assert plain < 0.92
-    assert naive < 0.5
 
 
 def test_stress_block_sems_of_ar1_frames_are_the_analytic_sem():
