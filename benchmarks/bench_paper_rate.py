@@ -40,6 +40,8 @@ from _results import table, target, write_result  # noqa: E402
 from bench_twin_sem import noisy_contacts  # noqa: E402
 
 DRIVES_M_S = (0.011, 0.0055)
+#: rings of the shear band: v/V at least this at either drive (the rest creep)
+BAND_V = 0.01
 
 
 def run_dir(data: Path, wall: str, drive: float) -> Path:
@@ -122,13 +124,15 @@ def _f(x: float | None, nd: int = 3) -> float | None:
 def compare(wall: str, full: dict, half: dict) -> tuple[dict, dict]:
     """The per-wall table and its counts of rings within 1 and 2 combined errors."""
     n = min(len(full["v_over_V"]), len(half["v_over_V"]))
-    rows, z_rings = [], []
+    rows, z_rings, z_band = [], [], []
     for k in range(n):
         v1, v2 = full["v_over_V"][k], half["v_over_V"][k]
         e = float(np.hypot(full["v_sem_over_V"][k], half["v_sem_over_V"][k]))
         z = abs(v1 - v2) / e if e > 0 and np.isfinite(v1 - v2) else np.nan
         if np.isfinite(z):
             z_rings.append(z)
+            if max(v1, v2) >= BAND_V:
+                z_band.append(z)
         rows.append([f"ring {k + 1} (Δr {full['dr_d'][k]:.2f} d)", _f(v1), _f(v2),
                      _f(v1 - v2), _f(e), _f(z, 2)])
 
@@ -152,18 +156,24 @@ def compare(wall: str, full: dict, half: dict) -> tuple[dict, dict]:
              ["CPU s (DEM + render / analysis)",
               f"{full['gen_cpu_s']:.0f} / {full['analysis_cpu_s']:.0f}",
               f"{half['gen_cpu_s']:.0f} / {half['analysis_cpu_s']:.0f}", None, None, None]]
-    z = np.asarray(z_rings)
+    z, zb = np.asarray(z_rings), np.asarray(z_band)
     z_mae = abs(full["mae"] - half["mae"]) / np.hypot(full["mae_sem"], half["mae_sem"])
     counts = {"rings": int(z.size), "within1": int((z < 1).sum()),
-              "within2": int((z < 2).sum()), "z_mae": float(z_mae),
+              "within2": int((z < 2).sum()), "band": int(zb.size),
+              "band1": int((zb < 1).sum()), "band2": int((zb < 2).sum()), "z_mae": float(z_mae),
               "z_slip": float(abs(full["v_slip_over_V"] - half["v_slip_over_V"]) / np.hypot(
                   full["v_slip_sem_over_V"], half["v_slip_sem_over_V"]))}
     note = (f"Twin-only. Wall {wall}, paper set, seed/settling as in the command; "
             f"|diff|/error = |full − half| / sqrt(sem_full² + sem_half²), the pipeline's "
-            f"block errors (v: per ring, τ_v median {full['tau_v_frames']} / "
-            f"{half['tau_v_frames']} frames; MAE: dof {full['mae_sem_dof']} / "
-            f"{half['mae_sem_dof']}). Rings within 1 combined error: {counts['within1']} "
-            f"of {counts['rings']}, within 2: {counts['within2']}. V = the inner wall's "
+            f"block errors (v: per ring, τ_v median {full['tau_v_frames']:.1f} / "
+            f"{half['tau_v_frames']:.1f} frames; MAE: dof {full['mae_sem_dof']:.1f} / "
+            f"{half['mae_sem_dof']:.1f}). Rings within 1 combined error: {counts['within1']} "
+            f"of {counts['rings']}, within 2: {counts['within2']}; of the "
+            f"{counts['band']} rings of the "
+            f"band (v/V >= {BAND_V} at either drive): {counts['band1']} and "
+            f"{counts['band2']}; |Δ|/error of v_slip {counts['z_slip']:.2f}. Equal drives "
+            f"would put 68 % of rings within 1 error and 95 % within 2 (the target). "
+            f"V = the inner wall's "
             f"speed of each run (times of the half-drive run are in the paper's drive).")
     tab = table(f"{wall}: drive 1.1 cm/s (the paper's) against 0.55 cm/s",
                 ["quantity", "1.1 cm/s", "0.55 cm/s", "difference", "combined error",
@@ -177,20 +187,19 @@ def summarise(data: Path, walls: list[str], a: argparse.Namespace) -> None:
         recs = [analyse(run_dir(data, wall, d), a) for d in DRIVES_M_S]
         tab, c = compare(wall, *recs)
         tables.append(tab)
-        met = c["within1"] == c["rings"] and c["z_mae"] < 1
         targets.append(target(
-            f"rate independence on {wall}: |Δ| < combined error (v/V per ring and MAE)",
-            "every ring and the MAE within 1 combined error",
-            f"rings within 1 error: {c['within1']}/{c['rings']} "
-            f"({100 * c['within1'] / c['rings']:.0f} %), within 2: {c['within2']}/"
-            f"{c['rings']} ({100 * c['within2'] / c['rings']:.0f} %); MAE |Δ|/error "
-            f"{c['z_mae']:.2f}; v_slip |Δ|/error {c['z_slip']:.2f}", bool(met)))
+            f"{wall} rate independence: |Δ| < combined error (v/V per ring, MAE)",
+            "rings ≥ 68 % / 95 % within 1 / 2 errors, MAE within 1",
+            f"{c['within1']}/{c['rings']}, {c['within2']}/{c['rings']}; MAE "
+            f"{c['z_mae']:.2f}",
+            bool(c["within1"] >= 0.68 * c["rings"] and c["within2"] >= 0.95 * c["rings"]
+                 and c["z_mae"] < 1)))
     cmd = ("python benchmarks/bench_paper_rate.py --walls " + " ".join(walls)
            + f" --frames {a.frames} --step-d {a.step_d} --settle-d {a.settle_d}"
            + f" --seed {a.seed}")
-    write_result("paper_rate", "Rate independence on the paper set: half the drive "
-                 "(twin-only)", cmd, tables, data="twin (granlab-generated DEM runs, "
-                 "truth tables + rendered frames)", targets=targets)
+    write_result("paper_rate", "Paper set at half the drive (twin-only)", cmd, tables,
+                 data="twin (granlab-generated DEM runs, truth tables + rendered frames)",
+                 targets=targets)
 
 
 def main() -> None:
