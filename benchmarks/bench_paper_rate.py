@@ -188,8 +188,8 @@ def summarise(data: Path, walls: list[str], a: argparse.Namespace) -> None:
         tab, c = compare(wall, *recs)
         tables.append(tab)
         targets.append(target(
-            f"{wall} rate independence: |Δ| < combined error (v/V per ring, MAE)",
-            "rings ≥ 68 % / 95 % within 1 / 2 errors, MAE within 1",
+            f"{wall}: v/V per ring and MAE at half the drive",
+            "≥ 68 % / 95 % of rings within 1 / 2 errors, MAE within 1",
             f"{c['within1']}/{c['rings']}, {c['within2']}/{c['rings']}; MAE "
             f"{c['z_mae']:.2f}",
             bool(c["within1"] >= 0.68 * c["rings"] and c["within2"] >= 0.95 * c["rings"]

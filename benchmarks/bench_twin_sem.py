@@ -422,14 +422,13 @@ def summarise(records: list[dict], args: argparse.Namespace,
     covs = [(f"{name} ({kind})", cov) for name, kind, cov, *_ in _coverages(records, args)]
     for name in dict.fromkeys(c[0].split(" (")[0] for c in covs):
         mine = [(k, c) for k, c in covs if k.startswith(name + " (")]
-        targets.append({"what": f"nominal 95 % interval of {name} covers the ensemble truth "
-                                f"({n} twin seeds; truth from "
-                                + ", ".join(k.split(" (")[1][:-1] for k, _ in mine) + ")",
+        targets.append({"what": f"{name}: 95 % intervals cover the truth ("
+                                + " / ".join(k.split(" (")[1][:-1] for k, _ in mine) + ")",
                         "target": ">= 90 %",
                         "measured": " / ".join(f"{100 * c:.0f} %" for _, c in mine),
                         "met": all(c >= 0.9 for _, c in mine)})
     ok = [0.75 <= row[1] <= 1.25 for row in rows]
-    targets.append({"what": f"scatter across {n} twin seeds / reported SEM, every profile",
+    targets.append({"what": f"scatter over {n} seeds / mean SEM, every profile",
                     "target": "0.75-1.25",
                     "measured": ", ".join(f"{row[0]} {row[1]:.2f}" for row in rows)
                     + f" ({sum(ok)} of {len(ok)} within)", "met": all(ok)})

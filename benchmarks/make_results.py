@@ -123,8 +123,7 @@ def render_section(doc: Mapping[str, Any], headline_only: bool = False,
     if headline_only:
         more = len(doc["tables"]) - len(tables)
         what = f"{more} table(s)" + (", figures" if doc.get("figures") else "")
-        lines += [f"Numbers ({what}): [docs/results/{doc['benchmark']}.md]"
-                  f"(../docs/results/{doc['benchmark']}.md).", ""]
+        lines += [f"Numbers: [{what}](../docs/results/{doc['benchmark']}.md).", ""]
         return lines
     for fig in doc.get("figures") or []:
         lines += [f"![{Path(fig).stem}]({figure_prefix}{fig})", ""]

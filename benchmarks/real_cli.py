@@ -210,26 +210,25 @@ def targets(pegs: list[dict], sq: dict) -> list[dict]:
         fr = " / ".join(str(p["frame"]) for p in pegs)
         crop = " (crop vs PeGS2's whole frame)" if any(p.get("window") for p in pegs) else ""
         med = [p["side_median_ratio"] for p in pegs]
-        out.append({"what": f"PeGS2 frames {fr}: median f_n of the force-carrying sides vs "
-                    f"PeGS2{crop}", "target": "within 10 %",
+        out.append({"what": f"PeGS2 {fr}: median side f_n / PeGS2's{crop}", "target": "within 10 %",
                     "measured": " / ".join(f"x{r:.3f}" for r in med),
                     "met": all(abs(r - 1) <= 0.1 for r in med)})
         whole = [p for p in pegs if not p.get("window")]
         tot = [p["side_total_ratio"] for p in whole]
-        out.append({"what": f"PeGS2 frames {fr}: total f_n vs PeGS2", "target": "within 10 %",
+        out.append({"what": f"PeGS2 {fr}: total f_n / PeGS2's", "target": "within 10 %",
                     "measured": " / ".join(f"x{t:.3f}" for t in tot) if whole
                     else "not measured: a crop (needs the whole frame)",
                     "met": bool(whole) and all(abs(t - 1) <= 0.1 for t in tot)})
-        out.append({"what": f"PeGS2 frames {fr}: no force on disks without fringes",
+        out.append({"what": f"PeGS2 {fr}: fringe-free disks given force",
                     "target": "0", "measured": " / ".join(
                         f"{p['dark_with_force']} of {p['dark_disks']}" for p in pegs),
                     "met": all(p["dark_with_force"] == 0 for p in pegs)})
     f = sq["frames"]
     for what, key, target, ok in () if not f else (
-            ("square: disks converged", "converged", ">= 0.90", lambda v: v >= 0.9),
+            ("square: converged", "converged", ">= 0.90", lambda v: v >= 0.9),
             ("square: median |f_t|/f_n", "median_ft_over_fn", "<= 0.3", lambda v: v <= 0.3),
-            ("square: angles at the bound", "at_bound", "<= 0.02", lambda v: v <= 0.02),
-            ("square: median per-disk balance", "median_balance", "<= 0.05",
+            ("square: at the angle bound", "at_bound", "<= 0.02", lambda v: v <= 0.02),
+            ("square: median balance", "median_balance", "<= 0.05",
              lambda v: v <= 0.05)):
         vals = [r[key] for r in f]
         out.append({"what": what, "target": target,
