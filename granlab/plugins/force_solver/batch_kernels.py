@@ -23,6 +23,7 @@ from granlab.plugins.force_solver.disk_solve import (
     resume,
     solve_disk,
 )
+from granlab.plugins.force_solver.lean_numpy import median
 from granlab.plugins.force_solver.scans import intensity_guess
 
 # no multi-start for a disk whose fringe contrast is below this fraction of the batch median
@@ -55,7 +56,7 @@ def _multistart_per_disk(offsets, data, ncontact, n_multi):
     loaded = contrast[contrast > 0]
     if loaded.size == 0:
         return out
-    cut = _MULTI_MIN_CONTRAST * np.median(loaded)
+    cut = _MULTI_MIN_CONTRAST * median(loaded)
     for i in range(n):
         if contrast[i] >= cut:
             out[i] = n_multi
@@ -157,7 +158,7 @@ def model_floor(resid, noise, plain_res):
     ok = np.isfinite(resid) & (noise > 0.0) & (resid < plain_res)
     if ok.sum() < _MIN_FLOOR_DISKS:
         return 0.0
-    return np.median(resid[ok] / noise[ok])
+    return median(resid[ok] / noise[ok])
 
 
 @nb.njit(cache=True)

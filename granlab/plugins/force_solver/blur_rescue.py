@@ -26,6 +26,7 @@ from granlab.plugins.force_solver.disk_solve import (
     scale_scan,
 )
 from granlab.plugins.force_solver.kernel_types import Fit
+from granlab.plugins.force_solver.lean_numpy import argsort
 from granlab.plugins.force_solver.linear_lm import geometry, to_cartesian
 from granlab.plugins.force_solver.multistart import SPARSE_NYQ, blurred_rel_cost, blurred_starts
 
@@ -56,7 +57,7 @@ def blurred_design(best, d, base, lo, hi, cfg, n_starts, restart_res):
         pol_a[j] = res.alpha
         pol_c[j] = blurred_rel_cost(ema, emb, d, to_cartesian(d.beta, res.ft, res.alpha),
                                     cfg.dark, one)
-    order = np.argsort(pol_c)
+    order = argsort(pol_c)
     n_fin = min(n, _N_FINAL)
     for j in range(n_fin):
         q = order[j]

@@ -25,6 +25,7 @@ import numba as nb
 import numpy as np
 
 from granlab.plugins.force_solver.kernel_types import Blur, Disk, Fit, Grid
+from granlab.plugins.force_solver.lean_numpy import argsort
 from granlab.plugins.force_solver.linear_lm import (
     fringe,
     geometry,
@@ -216,7 +217,7 @@ def scale_scan(d, ft0, alpha0, cfg):
     for q in range(npts):
         totals[q] = lo * (hi / lo) ** (q / max(npts - 1, 1))
         costs[q] = scaled_cost(ds1, sd, totals[q], d.scale, d.offset, cfg.dark)
-    return base, totals, np.argsort(costs), a_scan
+    return base, totals, argsort(costs), a_scan
 
 
 @nb.njit(cache=True)

@@ -25,6 +25,7 @@ import numpy as np
 
 from granlab.core.imaging.photoelastic import flamant_geometry, sin_pi
 from granlab.plugins.force_solver.kernel_types import Blur, Fit, Problem, State
+from granlab.plugins.force_solver.lean_numpy import solve
 
 
 @nb.njit(cache=True)
@@ -172,10 +173,22 @@ def _normal_equations(prob, pv, a, b):
         jt[k2 + 1, p] = 1.0 if fit_int else 0.0
     h = jt @ jt.T
     g = jt @ res
-    rb = prob.bal @ pv
-    h[:k2, :k2] += prob.bal.T @ prob.bal
-    g[:k2] += prob.bal.T @ rb
+    _add_balance(h, g, prob.bal, pv)
     return h, g
+
+
+@nb.njit(cache=True)
+def _add_balance(h, g, bal, pv):
+    """Add the balance rows' Gauss–Newton terms ``bal.T @ bal`` and ``bal.T @ (bal @
+    pv)`` to the leading (2k, 2k) block of ``h`` and the first 2k entries of ``g`` (in
+    place; loops rather than slice arithmetic, which costs numba more to compile)."""
+    k2 = pv.size
+    bb = bal.T @ bal
+    gb = bal.T @ (bal @ pv)
+    for i in range(k2):
+        g[i] += gb[i]
+        for j in range(k2):
+            h[i, j] += bb[i, j]
 
 
 @nb.njit(cache=True)
@@ -341,7 +354,7 @@ def _damped_step(prob, h, g, st, lam):
         hd = h.copy()
         for c in range(k2 + 2):
             hd[c, c] += lam * (h[c, c] + 1e-9)
-        step = np.linalg.solve(hd, -g)
+        step = solve(hd, -g)
         npv = st.pv + step[:k2]
         project(prob.beta, npv, prob.amax)
         if blurred:
@@ -379,15 +392,14 @@ def lm_blurred(grid, blur, data, d, ft, alpha, cfg):
         fr, jf = _blurred_model(ma, mb, st.pv, prob.dark, blur)
         jt = np.empty((k2 + 2, n))
         res = st.offset + st.scale * fr - data
-        for c in range(k2):
-            jt[c] = st.scale * jf[:, c]
-        jt[k2] = fr if prob.fit_int else np.zeros(n)
-        jt[k2 + 1] = 1.0 if prob.fit_int else 0.0
+        for p in range(n):
+            for c in range(k2):
+                jt[c, p] = st.scale * jf[p, c]
+            jt[k2, p] = fr[p] if prob.fit_int else 0.0
+            jt[k2 + 1, p] = 1.0 if prob.fit_int else 0.0
         h = jt @ jt.T
         g = jt @ res
-        rb = prob.bal @ st.pv
-        h[:k2, :k2] += prob.bal.T @ prob.bal
-        g[:k2] += prob.bal.T @ rb
+        _add_balance(h, g, prob.bal, st.pv)
         st, lam, improved, conv = _damped_step(prob, h, g, st, lam)
         if not improved:
             conv = True

@@ -13,6 +13,7 @@ import numba as nb
 import numpy as np
 
 from granlab.plugins.force_solver.kernel_types import Blur, Disk, Problem
+from granlab.plugins.force_solver.lean_numpy import argsort
 from granlab.plugins.force_solver.linear_lm import (
     _lm_loop,
     balance_rows,
@@ -130,7 +131,7 @@ def best_starts(beta, pvs, costs, n_keep):
     """The ``n_keep`` lowest-cost of the Cartesian starts ``pvs`` (n, 2k) as (ft, alpha),
     each (n_keep, k), best first."""
     k = beta.size
-    order = np.argsort(costs)
+    order = argsort(costs)
     n_out = min(n_keep, costs.size)
     f_out = np.empty((n_out, k))
     a_out = np.empty((n_out, k))

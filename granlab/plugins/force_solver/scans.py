@@ -11,6 +11,7 @@ import numba as nb
 import numpy as np
 
 from granlab.core.imaging.photoelastic import grid_model, sin_pi
+from granlab.plugins.force_solver.lean_numpy import median, order_statistic
 from granlab.plugins.force_solver.linear_lm import blur_gather
 
 
@@ -40,10 +41,9 @@ def balanced_guess(beta, w, k):
 @nb.njit(cache=True)
 def intensity_guess(data):
     """Scale and offset from the data: offset ~ 2nd percentile, scale ~ 98th - 2nd."""
-    srt = np.sort(data)
-    n = srt.size
-    lo = srt[int(0.02 * (n - 1))]
-    hi = srt[int(0.98 * (n - 1))]
+    n = data.size
+    lo = order_statistic(data, int(0.02 * (n - 1)))
+    hi = order_statistic(data, int(0.98 * (n - 1)))
     return max(hi - lo, 1e-3), lo
 
 
@@ -306,4 +306,4 @@ def grid_noise(vals, row, col, ngrid):
             cnt += 1
     if cnt < 16:
         return 0.0
-    return 1.4826 * np.median(dev[:cnt]) / 6.0
+    return 1.4826 * median(dev[:cnt]) / 6.0
