@@ -39,7 +39,7 @@ def multistart_per_disk(b, n_multi):
     return _multistart_per_disk(b.offsets, b.data, b.ncontact, n_multi)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def _multistart_per_disk(offsets, data, ncontact, n_multi):
     """Multi-start budget per disk: ``n_multi``, or 0 for a disk whose fringe contrast
     (98th - 2nd percentile of its pixels) is below ``_MULTI_MIN_CONTRAST`` of the batch's

@@ -33,7 +33,7 @@ from granlab.plugins.force_solver.multistart import SPARSE_NYQ, blurred_rel_cost
 _N_FINAL = 3  # polished starts refitted with the blur (the best by the blurred cost)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def blurred_design(best, d, base, lo, hi, cfg, n_starts, restart_res):
     """The ``cfg.blur_multistart_keep`` best of ``n_starts`` blurred-ranked design starts
     of disk ``d`` (totals ``lo``-``hi`` along the split ``base``), polished on the

@@ -159,7 +159,7 @@ def final_pass(res, d, cfg, nyquist):
                res.iterations + fit.iterations, fit.converged)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def g2_total(d, ft0, dark):
     """Total reduced force of disk ``d`` from G^2 matched with its own contact geometry:
     radial forces split as ``ft0`` (balanced), the model's G^2 (blurred with the optics
@@ -297,7 +297,7 @@ def resume(d, first, warm_fit, n_multi, restart_res, cfg):
     return best, n_it, n_pol
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def restarts(d, first, n_multi, restart_res, cfg):
     """Restarts of disk ``d`` after its ``first`` start ((base, totals, order, polished,
     best) of :func:`first_start`): ``cfg.n_restarts`` guesses of :func:`restart_guess`,

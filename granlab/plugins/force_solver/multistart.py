@@ -68,7 +68,7 @@ def design_start(index, beta, base, lo, hi, share_spread, alpha_half):
     return f * (t / f.sum()), al
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def lm_geometry(prob, pv, max_iter):
     """A few Levenberg–Marquardt steps on the precomputed :class:`Problem` ``prob``
     (intensity fixed: ``prob.fit_int`` False) from ``pv`` (projected first). For many
@@ -78,7 +78,7 @@ def lm_geometry(prob, pv, max_iter):
     return st.pv, st.cost, st.ss
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def cheap_starts(d, base, lo, hi, cfg, n_starts, n_keep):
     """``n_starts`` design starts (:func:`design_start`, totals ``lo``-``hi`` along the
     split ``base``), each ``cfg.multistart_iter`` LM steps with the intensity fixed on the
@@ -97,7 +97,7 @@ def cheap_starts(d, base, lo, hi, cfg, n_starts, n_keep):
     return best_starts(d.beta, pvs, costs, n_keep)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def blurred_starts(d, base, lo, hi, cfg, n_starts, n_keep):
     """The design of :func:`cheap_starts` for disk ``d`` fitted with the optics blur
     (``d.grid.taps`` not empty).

@@ -234,7 +234,7 @@ def grid_g2(vals, row, col, ngrid):
     return s / max(cnt, 1)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def _unit_fringe_g2(ds, t, dark, grid):
     """G^2 of the unit-scale model fringe at phase ``t * ds`` on the fitted pixels of
     ``grid`` (a :class:`~granlab.plugins.force_solver.kernel_types.Grid`); with blur taps,
@@ -252,7 +252,7 @@ def _unit_fringe_g2(ds, t, dark, grid):
     return grid_g2(fr, frow, fcol, ngrid)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def g2_matched_total(ds, g2_data, dark, lo, hi, n, grid):
     """The total ``t`` of a force pattern (unit-total phase ``ds``) whose model G^2 first
     reaches the data's ``g2_data`` (per unit intensity scale^2), on a log grid of ``n``
@@ -279,7 +279,7 @@ def g2_matched_total(ds, g2_data, dark, lo, hi, n, grid):
     return best_t
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def grid_noise(vals, row, col, ngrid):
     """Pixel noise (standard deviation) of values given at grid pixels (``row``, ``col``)
     of a square grid of side ``ngrid``: the median absolute value of the mixed fourth
