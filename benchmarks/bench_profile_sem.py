@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.stats import t as student_t
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -130,7 +131,7 @@ def measure(seeds, frames, n_disks, tau_g, tau_d, sem: str):
         slip_sem.append(summ["v_slip_sem_m_s"])
         info.append({k: summ.get(k) for k in ("sem_window_frames", "sem_groups",
                                               "autocorrelation_time_frames", "v_slip_true",
-                                              "v_true")})
+                                              "v_true", "v_slip_sem_dof")})
     return ({q: np.array(v) for q, v in vals.items()},
             {q: np.array(v) for q, v in sems.items()}, np.array(slip), np.array(slip_sem),
             info)
@@ -156,13 +157,19 @@ def ratios(vals, sems, slip, slip_sem) -> dict[str, dict[str, float]]:
 
 
 def coverage(vals, sems, slip, slip_sem, info) -> dict[str, float]:
-    """Fraction of seeds (and seed x ring) whose ±1.96 SEM interval holds the truth."""
+    """Fraction of seeds (and seed x ring) whose nominal 95 % interval holds the truth:
+    v_slip ± t₀.₉₇₅(dof) SEM with the dof the run records (as docs/uncertainties.md
+    states the interval; ± 1.96 where none is recorded), and ± 1.96 SEM beside it."""
     z = 1.959964
+    dof = np.array([i.get("v_slip_sem_dof") or np.nan for i in info], float)
+    z_slip = np.where(np.isfinite(dof) & (dof > 0), student_t.ppf(0.975, dof), z)
     truth_slip = np.array([i["v_slip_true"] for i in info])
     v_true = np.array([i["v_true"] for i in info])
     v, s = vals["v_theta"], sems["v_theta"]
     ok = np.isfinite(v) & np.isfinite(s) & np.isfinite(v_true)
-    return {"v_slip": float(np.mean(np.abs(slip - truth_slip) <= z * slip_sem)),
+    off = np.abs(slip - truth_slip)
+    return {"v_slip": float(np.mean(off <= z_slip * slip_sem)),
+            "v_slip (±1.96)": float(np.mean(off <= z * slip_sem)),
             "v_theta": float(np.mean(np.abs(v - v_true)[ok] <= z * s[ok]))}
 
 
@@ -184,16 +191,15 @@ def main() -> None:
         cov = coverage(vals, sems, slip, slip_sem, info)
         cover_rows += [[sem, q, round(c, 3)] for q, c in cov.items()]
         if sem == "blocks":
-            targets.append({"what": f"nominal 95 % interval of v_slip covers the twin's "
-                                    f"truth ({a.seeds} seeds)", "target": ">= 90 %",
+            targets.append({"what": f"v_slip: 95 % intervals cover the truth ({a.seeds} "
+                                    "seeds)", "target": ">= 90 %",
                             "measured": f"{100 * cov['v_slip']:.0f} %",
                             "met": bool(cov["v_slip"] >= 0.9)})
         for q, r in ratios(vals, sems, slip, slip_sem).items():
             rows.append([sem, q, round(r["pooled"], 3), round(r["median"], 3),
                          round(r["min"], 3), round(r["max"], 3), r["rings"]])
             if sem == "blocks":
-                targets.append({"what": f"scatter across {a.seeds} twin seeds / reported SEM "
-                                        f"of {q} (pooled over rings)",
+                targets.append({"what": f"{q}: scatter over {a.seeds} seeds / mean SEM",
                                 "target": "0.75-1.25", "measured": f"{r['pooled']:.2f}",
                                 "met": bool(0.75 <= r["pooled"] <= 1.25)})
     lengths = [i["sem_window_frames"] for i in infos]
@@ -223,7 +229,8 @@ def main() -> None:
                      f"from {a.seeds} seeds is itself uncertain by about "
                      f"{100 / np.sqrt(2 * (a.seeds - 1)):.0f} % per ring.",
         }, {
-            "title": "nominal 95 % intervals (±1.96 SEM) holding the twin's truth",
+            "title": "nominal 95 % intervals holding the twin's truth (v_slip: ± t(dof) "
+                     "SEM; ± 1.96 SEM beside it and for v_theta)",
             "columns": ["sem method", "quantity", "coverage"],
             "rows": cover_rows,
             "notes": "Truth: the prescribed mean speed averaged over each ring's samples; "
