@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import table, target, write_result  # noqa: E402
-from bench_twin_sem import noisy_contacts  # noqa: E402
+from bench_twin_sem import noisy_contacts, truth_experiment  # noqa: E402
 
 DRIVES_M_S = (0.011, 0.0055)
 #: rings of the shear band: v/V at least this at either drive (the rest creep)
@@ -74,8 +74,6 @@ def generate(data: Path, wall: str, drive: float, a: argparse.Namespace) -> Path
 def analyse(run: Path, a: argparse.Namespace) -> dict:
     """The pipeline up to the stress step (fluctuations included) on one run; per-ring
     v/V and the scalars with their errors (cached in ``rate_record.json``)."""
-    import yaml
-
     import granlab
     from granlab.plugins.twin.paperset import wall_figures
 
@@ -84,14 +82,7 @@ def analyse(run: Path, a: argparse.Namespace) -> dict:
         return json.loads(rec_path.read_text())
     t0 = time.process_time()
     contacts = noisy_contacts(run, a.force_rel, a.force_floor, a.seed + 7)
-    exp = yaml.safe_load((run / "experiment.yaml").read_text())
-    exp["tables"] = {
-        "trajectories": {"path": "truth/particles.parquet", "format": "granlab-truth"},
-        "contacts": {"path": str(contacts.relative_to(run)),
-                     "format": "granlab-truth-contacts"}}
-    exp["frames"] = {"path": "frames", "reader": "auto"}
-    (run / "experiment_bench.yaml").write_text(yaml.safe_dump(exp, sort_keys=False))
-    cfg = {"experiments": [{"name": "twin", "path": str(run / "experiment_bench.yaml")}],
+    cfg = {"experiments": [{"name": "twin", "path": str(truth_experiment(run, contacts))}],
            "models": []}
     shutil.rmtree(run / "bench_run", ignore_errors=True)
     res = granlab.analyze(cfg, run / "bench_run", until="stress")

@@ -122,19 +122,27 @@ def noisy_contacts(run: Path, rel: float, floor_n: float, seed: int) -> Path:
     return path
 
 
-def analyse(run: Path, args: argparse.Namespace, seed: int) -> dict:
-    """The pipeline on one twin run; per-ring profiles and scalars with their errors."""
-    import granlab
-
-    contacts = noisy_contacts(run, args.force_rel, args.force_floor, seed + 7)
+def truth_experiment(run: Path, contacts: Path) -> Path:
+    """``run/experiment_bench.yaml``: the twin run's experiment with its truth particle
+    table as the trajectories, ``contacts`` (a truth-contacts table) as the contacts and
+    its rendered frames; returns the file."""
     exp = yaml.safe_load((run / "experiment.yaml").read_text())
     exp["tables"] = {
         "trajectories": {"path": "truth/particles.parquet", "format": "granlab-truth"},
         "contacts": {"path": str(contacts.relative_to(run)),
                      "format": "granlab-truth-contacts"}}
     exp["frames"] = {"path": "frames", "reader": "auto"}
-    (run / "experiment_bench.yaml").write_text(yaml.safe_dump(exp, sort_keys=False))
-    cfg = {"experiments": [{"name": "twin", "path": str(run / "experiment_bench.yaml")}],
+    path = run / "experiment_bench.yaml"
+    path.write_text(yaml.safe_dump(exp, sort_keys=False))
+    return path
+
+
+def analyse(run: Path, args: argparse.Namespace, seed: int) -> dict:
+    """The pipeline on one twin run; per-ring profiles and scalars with their errors."""
+    import granlab
+
+    contacts = noisy_contacts(run, args.force_rel, args.force_floor, seed + 7)
+    cfg = {"experiments": [{"name": "twin", "path": str(truth_experiment(run, contacts))}],
            "stages": {"fluctuations": {"options": dict(FLUCTUATIONS)}}, "models": []}
     shutil.rmtree(run / "bench_run", ignore_errors=True)  # no stale cached stages
     res = granlab.analyze(cfg, run / "bench_run", until="rheology")
