@@ -104,8 +104,7 @@ def debiased_mae(x: np.ndarray, y: np.ndarray, reps: np.ndarray, fit: np.ndarray
     dev = line_deviations(x, np.asarray(y, float)[None, :], fit, exc)[0]
     rdev = line_deviations(x, r, fit, exc)
     tau = excess_time(r, exc).tau
-    g = r.shape[0]
-    dev_sem = np.sqrt(np.mean(((g - 1) * (rdev.mean(axis=0) - rdev)) ** 2, axis=0) * tau / g)
+    dev_sem = np.sqrt(np.mean(AC.pseudo_deviations(rdev) ** 2, axis=0) * tau / r.shape[0])
     value = float(np.mean(debiased_abs(dev, dev_sem)))
     draws = np.asarray(y, float)[None, :] + AC.scaled_deviations(r, tau)
     vals = debiased_abs(line_deviations(x, draws, fit, exc), dev_sem[None, :]).mean(axis=1)
@@ -118,6 +117,5 @@ def excess_time(reps: np.ndarray, exc: np.ndarray) -> AC.AutocorrTime:
     initial monotone sequence rule. The MAE and its noise-debiased form are sums over
     these rings; one ring's or the MAE's own series alone is too short to show a weak
     correlation."""
-    r = np.asarray(reps, float)[:, np.asarray(exc, bool)]
-    dev = (r.shape[0] - 1) * (np.nanmean(r, axis=0) - r)
-    return AC.initial_sequence_time(dev)
+    return AC.initial_sequence_time(
+        AC.pseudo_deviations(np.asarray(reps, float)[:, np.asarray(exc, bool)]))

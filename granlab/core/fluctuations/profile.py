@@ -23,7 +23,6 @@ around the line.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -33,7 +32,7 @@ import pandas as pd
 from granlab.core.errors import ConfigError, DataError
 from granlab.core.experiment import Experiment
 from granlab.core.fluctuations import kernels as KF
-from granlab.core.fluctuations.debias import debiased_mae, excess_time, line_deviations
+from granlab.core.fluctuations.debias import debiased_mae, line_deviations
 from granlab.core.imaging.geometry import cell_to_px, ring_edges
 from granlab.core.imaging.pointmode import raw_label_map
 from granlab.core.kinematics import autocorr as AC
@@ -330,7 +329,8 @@ def _mae_uncertainty(x: np.ndarray, y: np.ndarray, reps: list[np.ndarray], fit: 
                      exc: np.ndarray, group_frames: float = 1.0) -> dict[str, Any]:
     """``mae_sem``: the standard error of the MAE from its own time-ordered replicate
     series, with the autocorrelation time of the excess rings' series together
-    (:func:`~granlab.core.fluctuations.debias.excess_time`; recorded in frames with
+    (:func:`~granlab.core.kinematics.autocorr.pooled_replicate_sem`, as
+    :func:`~granlab.core.fluctuations.debias.excess_time`; recorded in frames with
     the last lag summed and the equivalent degrees of freedom ``mae_sem_dof``);
     ``mae_noise``: the MAE of the fitted line plus the replicates' noise alone, the
     noise draws being the replicates' deviations scaled to that standard error
@@ -345,14 +345,12 @@ def _mae_uncertainty(x: np.ndarray, y: np.ndarray, reps: list[np.ndarray], fit: 
     if not np.all(np.isfinite(r[:, use])):
         return none
     maes = _line_mae(x, r, fit, exc)
-    tau = excess_time(r, exc)
-    dev = (len(maes) - 1) * (maes.mean() - maes)
-    mae_sem = math.sqrt(float(np.mean(dev**2)) * tau.tau / len(maes))
+    mae_sem, tau, dof = AC.pooled_replicate_sem(maes, r[:, exc])
     slope_d, icpt = np.polyfit(x[fit], y[fit], 1)
     line = icpt + slope_d * x
     noise = float(np.mean(_line_mae(x, line[None, :] + AC.scaled_deviations(r, tau.tau),
                                     fit, exc)))
     return {"mae_sem": mae_sem, "mae_noise": noise,
-            "mae_sem_dof": AC.effective_dof(tau, "initial-sequence"),
+            "mae_sem_dof": dof,
             "mae_sem_autocorrelation_time_frames": tau.tau * group_frames,
             "mae_sem_window_frames": tau.window * group_frames}

@@ -270,17 +270,14 @@ def replicate_sem(replicates, c: float = WINDOW_C, pooled: bool = False,
     if g < 3:
         nan = np.full(shape, np.nan)
         return nan, nan.copy(), np.zeros(shape, int)
-    flat = rep.reshape(g, -1)
-    ok = np.isfinite(flat)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(ok, flat, 0.0).sum(axis=0) / ok.sum(axis=0)
-    dev = np.where(ok, (g - 1) * (mean - flat), np.nan)
-    sem, tau, win = series_sem(dev, c, pooled, rule)
+    sem, tau, win = series_sem(pseudo_deviations(rep), c, pooled, rule)
     return sem.reshape(shape), tau.reshape(shape), win.reshape(shape)
 
 
-def _pseudo(replicates) -> np.ndarray:
-    """(G, C) deviations (G − 1)(θ̄ − θ_(g)) of time-ordered replicates (NaN kept)."""
+def pseudo_deviations(replicates) -> np.ndarray:
+    """(G, C) deviations (G − 1)(θ̄ − θ_(g)) of (G, ...) time-ordered replicates, θ̄ the
+    mean of the finite ones (NaN where a replicate is NaN): the statistic's per-group
+    contributions whose correlation and mean square give its standard error."""
     flat = np.asarray(replicates, float)
     flat = flat.reshape(flat.shape[0], -1)
     ok = np.isfinite(flat)
@@ -329,12 +326,12 @@ def pooled_replicate_sem(replicates, sources, rule: str = "initial-sequence"
         statistic (NaN below 3 finite replicates); the pooled :class:`AutocorrTime` of
         the sources' deviations (τ and window in groups); :func:`effective_dof`.
     """
-    dev = _pseudo(replicates)[:, 0]
+    dev = pseudo_deviations(replicates)[:, 0]
     ok = np.isfinite(dev)
     if ok.sum() < 3:
         return float("nan"), AutocorrTime(float("nan"), 0, np.array([1.0]),
                                           int(ok.sum())), float("nan")
-    at = _time(_pseudo(sources)[ok], WINDOW_C, rule)
+    at = _time(pseudo_deviations(sources)[ok], WINDOW_C, rule)
     sem = math.sqrt(float(np.mean(dev[ok] ** 2)) * at.tau / ok.sum())
     return sem, at, effective_dof(at, rule)
 
