@@ -148,9 +148,10 @@ def configuration_markdown() -> str:
         "",
         "| key | type | default | description |",
         "|---|---|---|---|",
-        f"| `chunk_size` | {RUN_KEYS['chunk_size'].__name__} | `8` | frames per unit of "
-        "per-frame work (and per resumable cache chunk); with W workers a stage of n frames "
-        "is cut into at least W chunks |",
+        f"| `chunk_size` | {RUN_KEYS['chunk_size'].__name__} | `8` | most frames per unit "
+        "of per-frame work (and per resumable cache chunk): a stage's frames are cut into "
+        "the fewest such chunks, equal to within one frame (10 frames: 5 + 5); with W "
+        "workers into at least W chunks, except for a warm-starting force solver |",
         f"| `skip_bad_frames` | {RUN_KEYS['skip_bad_frames'].__name__} | `false` | an "
         "undecodable or invalid frame is listed in `manifest.json` (`bad_frames`) and "
         "skipped, instead of stopping the run |",

@@ -114,8 +114,9 @@ class PerFrameStage(Stage):
     returned for the previous processed frame of the chunk (the previous *solved* frame
     when the step runs on every N-th frame; matching rows to tracked particles is the
     stage's job); the first frame of a chunk gets none, so results depend on the chunk
-    boundaries, which the pipeline then takes from ``run.chunk_size`` alone (not from the
-    worker count) and puts in the step's cache key. A subclass may make it a property
+    boundaries, which the pipeline then takes from ``run.chunk_size`` and the frame count
+    alone (the fewest chunks of at most ``chunk_size`` frames, equal to within one frame; never
+    from the worker count) and puts in the step's cache key. A subclass may make it a property
     (e.g. switched by an option); the machinery reads it on the instance."""
 
     def prepare(self, ctx: StageContext) -> None:

@@ -50,6 +50,45 @@ def test_heartbeat_names_the_innermost_work_with_counts_and_eta(stream):
     assert any("2/4 frames" in b and "left" in b for b in beats)
 
 
+def test_a_loop_with_nothing_finished_says_why_once(stream, monkeypatch):
+    monkeypatch.setattr(announce, "WAIT_HINT_S", 0.5)
+    with announce.phase("step 4/8 forces", enabled=True):
+        with announce.track("forces SI", lambda: (0, 4), wait_hint="chunks of 2 frames"):
+            time.sleep(2.0)
+    beats = [x for x in stream.getvalue().splitlines() if x.startswith("... forces SI")]
+    hinted = [b for b in beats if "chunks of 2 frames" in b]
+    assert len(hinted) == 1 and "compiles" not in stream.getvalue()
+    assert "still on the first chunks" in beats[-1]
+
+
+def test_the_wait_hint_names_the_chunk_and_compiles_only_undeclared_kernels():
+    from granlab.core.engine.stagerun import wait_hint
+
+    class Plain:
+        def jit_kernels(self):
+            return ()
+
+    class Jitted:
+        def jit_kernels(self):
+            return (object(),)
+
+    assert "all 5 frames of its chunk" in wait_hint(Jitted(), 5)
+    assert "compile" not in wait_hint(Jitted(), 5)  # compiled in the parent first
+    assert "compile numba kernels" in wait_hint(Plain(), 5)
+
+
+def test_chunks_are_the_fewest_of_at_most_chunk_size_and_equal():
+    from granlab.core.engine.stagerun import make_chunks
+
+    assert make_chunks(range(10), 8) == [[0, 1, 2, 3, 4], [5, 6, 7, 8, 9]]
+    assert [len(c) for c in make_chunks(range(17), 8)] == [6, 6, 5]
+    assert [len(c) for c in make_chunks(range(16), 8)] == [8, 8]
+    assert make_chunks([4, 9, 12], 1) == [[4], [9], [12]]
+    assert make_chunks([], 8) == []
+    chunks = make_chunks(range(0, 100, 7), 4)
+    assert sum(chunks, []) == list(range(0, 100, 7)) and max(map(len, chunks)) <= 4
+
+
 def test_heartbeat_uses_the_expected_time_without_counts(stream):
     with announce.phase("generating", enabled=True, expected_s=100.0):
         time.sleep(1.2)

@@ -67,8 +67,16 @@ def box(tmp_path_factory):
     return write_box_experiment(tmp_path_factory.mktemp("warm"))
 
 
+@pytest.fixture(scope="module")
+def compiled(box, tmp_path_factory):
+    """One run first, so that no kernel warm-up in the parent (a fresh numba cache)
+    counts as a solved frame below."""
+    granlab.analyze(config(box, chunk_size=8), tmp_path_factory.mktemp("warmup") / "r",
+                    until="forces")
+
+
 @pytest.fixture
-def calls(monkeypatch):
+def calls(compiled, monkeypatch):
     """Record, per solved frame, the frames of the ``previous`` table it was given."""
     seen: dict[int, list[int] | None] = {}
     real = forces_mod.solve_frame
@@ -133,11 +141,13 @@ def test_chunk_boundaries_do_not_follow_the_worker_count(box, tmp_path):
     assert warm.wants_previous == "contacts" and cold.wants_previous == ""
     assert eng.chunk_size(6, warm) == 4  # run.chunk_size, whatever the workers
     assert eng.chunk_size(6, cold) == 3  # independent frames: cut for 2 workers
+    eng.cfg.chunk_size = 8
+    assert eng.chunk_size(6, warm) == 8 and eng.chunk_size(6, cold) == 3
 
 
 def test_serial_and_processes_identical_and_warm_matches_cold(box, tmp_path):
-    # chunk_size 4 with 6 frames: a worker-count rule would cut 3 + 3 instead of 4 + 2
-    cfg = config(box, chunk_size=4)
+    # chunk_size 8 with 6 frames: one chunk; a worker-count rule would cut 3 + 3
+    cfg = config(box, chunk_size=8)
     serial = granlab.analyze(cfg, tmp_path / "serial", until="forces")
     procs = granlab.analyze(cfg, tmp_path / "procs", until="forces", executor="processes",
                             workers=2)

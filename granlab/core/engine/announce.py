@@ -22,8 +22,11 @@ from pathlib import Path
 from typing import Any, TextIO
 
 HEARTBEAT_S = 8.0
-#: a per-frame phase whose first frame takes longer than this probably compiles kernels
-COMPILE_HINT_S = 20.0
+#: after this long with nothing finished, a per-frame loop's heartbeat says why
+WAIT_HINT_S = 20.0
+#: why nothing has finished when the kernels may still compile in the workers
+COMPILE_HINT = ("nothing finished yet: a fresh environment compiles the numba kernels "
+                "first (about 100 s, cached on disk afterwards)")
 
 
 @dataclass
@@ -38,7 +41,7 @@ class Phase:
     t0: float = field(default_factory=time.monotonic)
     done: int = 0
     counter: Callable[[], tuple[int, int]] | None = None
-    compile_hint: bool = False
+    wait_hint: str = ""  # said once when nothing has finished after WAIT_HINT_S
     hinted: bool = False
     outcome: Callable[[], str] | None = None  # e.g. "cached", said in the closing line
 
@@ -60,12 +63,11 @@ class Phase:
             parts.append(f"{done}/{total} {self.unit}".rstrip())
             if done:
                 parts.append(f"about {_dur(elapsed / done * (total - done))} left")
-            elif self.compile_hint and elapsed > COMPILE_HINT_S and not self.hinted:
+            elif self.wait_hint and elapsed > WAIT_HINT_S and not self.hinted:
                 self.hinted = True
-                parts.append("nothing finished yet: a fresh environment compiles the numba "
-                             "kernels first (about 100 s, cached on disk afterwards)")
-            elif self.compile_hint and self.hinted:
-                parts.append("still compiling or on the first frames")
+                parts.append(self.wait_hint)
+            elif self.wait_hint and self.hinted:
+                parts.append("still on the first chunks")
         elif self.expected_s:
             left = self.expected_s - elapsed
             parts.append(f"typically about {_dur(left)} left" if left > 0
@@ -124,14 +126,14 @@ def _beat() -> None:
 @contextmanager
 def phase(title: str, *, enabled: bool | None = None, total: int = 0, unit: str = "",
           expected_s: float | None = None, detail: str = "",
-          compile_hint: bool = False, quiet: bool = False) -> Iterator[Phase]:
+          quiet: bool = False) -> Iterator[Phase]:
     """Announce ``title`` (and ``detail``), keep a heartbeat while it runs, then say how
     long it took (or that it failed). ``enabled=None`` inherits the outer phase's.
     ``quiet``: no start and end lines, only the heartbeat if it takes long (a short
     preparation that must not add lines in front of an error message)."""
     if enabled is None:
         enabled = bool(_stack) and _stack[-1].enabled
-    ph = Phase(title, enabled, total, unit, expected_s, compile_hint=compile_hint)
+    ph = Phase(title, enabled, total, unit, expected_s)
     _say(f"==> {title}" + (f": {detail}" if detail else ""), enabled and not quiet)
     with _lock:
         _stack.append(ph)
@@ -154,13 +156,15 @@ def phase(title: str, *, enabled: bool | None = None, total: int = 0, unit: str 
 
 
 @contextmanager
-def track(label: str, counter: Callable[[], tuple[int, int]], unit: str = "frames"
-          ) -> Iterator[None]:
+def track(label: str, counter: Callable[[], tuple[int, int]], unit: str = "frames",
+          wait_hint: str = COMPILE_HINT) -> Iterator[None]:
     """Let the heartbeat report a per-frame loop's counts (``counter() -> (done, total)``)
-    under ``label``, as a nested phase that is announced by the loop's own bar."""
+    under ``label``, as a nested phase that is announced by the loop's own bar.
+    ``wait_hint`` is said once if nothing has finished after :data:`WAIT_HINT_S`
+    (default: the workers may be compiling kernels)."""
     outer = current()
     enabled = outer is not None and outer.enabled
-    ph = Phase(label, enabled, unit=unit, counter=counter, compile_hint=True)
+    ph = Phase(label, enabled, unit=unit, counter=counter, wait_hint=wait_hint)
     with _lock:
         _stack.append(ph)
     try:

@@ -289,7 +289,8 @@ class Engine:
         a stage of n frames is cut into at least W chunks (never below one frame).
         A stage that warm-starts from the previous frame (``wants_previous``) always gets
         ``run.chunk_size``: its results depend on the chunk boundaries, which must not
-        depend on the executor."""
+        depend on the executor. Either way :func:`~.stagerun.make_chunks` cuts the frames
+        into the fewest chunks of at most that many frames, equal to within one frame."""
         workers = max(int(getattr(self.executor, "workers", 1) or 1), 1)
         if workers == 1 or (stage is not None and stage.wants_previous):
             return self.cfg.chunk_size

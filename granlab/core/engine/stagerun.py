@@ -37,9 +37,32 @@ class PerFrameOutcome:
     chunks_reused: int = 0
 
 
+def wait_hint(stage: PerFrameStage, frames_per_chunk: int) -> str:
+    """What the heartbeat says while no chunk has finished: a worker reports a chunk
+    when all its frames are done; a stage that declares no kernels may be compiling
+    some in the workers (one that declares them compiled them here first)."""
+    text = (f"nothing finished yet: a worker reports when all {frames_per_chunk} "
+            "frames of its chunk are done")
+    if not stage.jit_kernels():
+        text += "; a fresh environment may first compile numba kernels in each worker"
+    return text
+
+
 def make_chunks(frames: Sequence[int], chunk_size: int) -> list[list[int]]:
+    """``frames`` cut into the fewest chunks of at most ``chunk_size`` frames, of equal
+    length to one frame (10 frames at 8: 5 + 5, not 8 + 2, so that two workers finish
+    together), in order."""
     frames = [int(f) for f in frames]
-    return [frames[k:k + chunk_size] for k in range(0, len(frames), chunk_size)]
+    if not frames:
+        return []
+    n_chunks = -(-len(frames) // max(chunk_size, 1))
+    base, extra = divmod(len(frames), n_chunks)
+    out, start = [], 0
+    for k in range(n_chunks):
+        stop = start + base + (k < extra)
+        out.append(frames[start:stop])
+        start = stop
+    return out
 
 
 @dataclass
@@ -103,7 +126,8 @@ def run_per_frame(stage: PerFrameStage, ctx: StageContext, job: FrameJob,
         bar.update(len(task.frames))
 
     try:
-        with track(label or step, lambda: (bar.done, bar.total)):  # for the heartbeat
+        with track(label or step, lambda: (bar.done, bar.total),  # for the heartbeat
+                   wait_hint=wait_hint(stage, max((len(t.frames) for t in tasks), default=0))):
             executor.run(tasks, on_result)
     finally:
         bar.close()

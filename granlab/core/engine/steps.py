@@ -145,6 +145,7 @@ def step_forces(eng: Engine, rec: dict) -> None:
             token = {**solver.cache_token(), "frame_step": step}
             if solver.wants_previous:  # warm start: chunks shape results
                 token["chunk_size"] = eng.cfg.chunk_size
+                token["chunking"] = "even"  # equal chunks (Runner.chunk_size)
             key = stage_key("forces", token, [st.key, *inputs])
             cached = eng.cached(st.name, "contacts", key)
             if not cached:
