@@ -259,6 +259,46 @@ def test_pool_workers_die_with_a_killed_parent(tmp_path):
     assert not any(_alive(w) for w in workers)
 
 
+CLI_SCRIPT = """
+import sys
+from _coreplugins import test_registry
+from granlab.cli import main
+sys.argv = ["granlab", "analyze", sys.argv[1], "--out", sys.argv[2], "--until", "forces",
+            "--executor", "processes", "--workers", "2"]
+sys.exit(main(registry_factory=test_registry))
+"""
+
+
+def test_sigterm_stops_the_workers_at_once_and_keeps_finished_chunks(tmp_path):
+    exp = write_experiment(tmp_path / "data", n_frames=12, n_disks=6)
+    cfg = write_config(tmp_path, [exp], delay_s=2.0)  # a chunk of 3 frames: 6 s
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-c", CLI_SCRIPT, str(cfg), str(run_dir)],
+                            env=ENV, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(run_dir.glob("cache/chunks/*/chunk_*.parquet")):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    workers = [c for c in _children(proc.pid) if _alive(c)]
+    assert workers, "no worker processes found"
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    took = time.monotonic() - t0
+    assert proc.returncode == 128 + signal.SIGTERM and "terminated by SIGTERM" in err
+    assert took < 3.0, f"the parent waited {took:.1f} s for its workers' chunks"
+    deadline = time.monotonic() + 5  # the pool's helper processes go with the parent
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers)
+    run = Run(run_dir)
+    assert run.manifest["steps"]["forces"]["status"] == "failed"
+    kept = list(run_dir.glob("cache/chunks/*/chunk_*.parquet"))
+    assert kept  # the finished chunks stay for the next run
+    again = granlab.analyze(cfg, run_dir, until="forces", registry=crash_registry())
+    assert again.manifest["status"] == "done"
+
+
 def test_abandoned_chunk_folders_are_cleaned(tmp_path):
     exps = experiments(tmp_path / "data", 2)
     run_dir = tmp_path / "run"

@@ -11,7 +11,9 @@ that declares ``wants_previous`` gets, within a chunk, its own output for the pr
 processed frame (frames of a chunk run in order; the first frame of a chunk gets none).
 
 On a failure an executor stops handing out new chunks, lets the chunks under way
-finish (their results are kept) and then raises the first error. A worker process that
+finish (their results are kept) and then raises the first error. On SIGTERM or Ctrl-C
+the process pool kills its workers at once (the chunks they were running are lost;
+the finished ones are stored already). A worker process that
 dies (``os._exit``, a segfault, the OOM killer) takes the chunks it and its siblings
 were running with it: the process pool runs those chunks again, each alone in a fresh
 one-worker pool, keeps every one that finishes and raises a :class:`StageError` naming
@@ -98,6 +100,13 @@ class ProcessExecutor(Executor):
         return self._pool
 
     def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
+        try:
+            self._run(tasks, on_result)
+        except (KeyboardInterrupt, SystemExit):  # SIGTERM, Ctrl-C: no chunk is awaited
+            self._kill_pool()
+            raise
+
+    def _run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
         pending = list(tasks)
         while pending:
             in_flight, rest = self._run_batch(pending, on_result)
@@ -151,8 +160,22 @@ class ProcessExecutor(Executor):
                 return fut.result()
             except BrokenProcessPool:
                 raise worker_died(task, exit_status(procs)) from None
+            except (KeyboardInterrupt, SystemExit):
+                for proc in procs:
+                    proc.kill()
+                raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+
+    def _kill_pool(self) -> None:
+        """Stop the workers now (their running chunks are lost; finished ones are kept)."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            if proc.is_alive():
+                proc.kill()
+        pool.shutdown(wait=True, cancel_futures=True)
 
     def _drop_pool(self) -> None:
         if self._pool is not None:
