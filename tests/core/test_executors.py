@@ -123,3 +123,19 @@ def test_exit_status_of_a_process_that_never_reports_gives_up():
 
     assert exit_status([_ReapedElsewhere(3, none_reads=10**9)], timeout_s=0.1) == \
         "it ended abruptly"
+
+
+def _square_or_fail(x):
+    if x == 3:
+        raise ValueError("three")
+    return x * x
+
+
+@pytest.mark.parametrize("kind", ["serial", "processes"])
+def test_map_keeps_order_and_raises_the_first_error(kind):
+    from granlab.core.engine.executors import make_executor
+
+    with make_executor(kind, workers=2) as ex:
+        assert ex.map(_square_or_fail, [0, 1, 2, 4]) == [0, 1, 4, 16]
+        with pytest.raises(ValueError, match="three"):
+            ex.map(_square_or_fail, [1, 3, 2])

@@ -185,3 +185,18 @@ def test_unidentified_parameter_gets_an_open_interval():
     res = fit_model(Flat(), _decay_data(), FitOptions(log_v_floor=0.0))
     assert res.ci["unused"] == (0.0, 2.0) and res.ci_at_bound["unused"] == (True, True)
     assert res.ci_at_bound["lam"] == (False, False)
+
+
+def test_models_fitted_side_by_side_give_the_same_results():
+    from granlab.core.engine.executors import ProcessExecutor
+
+    data = _decay_data()
+    models = [Broken(), ExpDecay()]
+    one = fit_models(models, data, FitOptions(ci_method="none"))
+    with ProcessExecutor(2) as ex:
+        both = fit_models(models, data, FitOptions(ci_method="none"), ex.map)
+    assert list(both) == ["broken", "exp-decay"]
+    assert both["broken"].success is False and "solver blew up" in both["broken"].message
+    a, b = one["exp-decay"].to_json(), both["exp-decay"].to_json()
+    a.pop("elapsed_s", None), b.pop("elapsed_s", None)
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)

@@ -260,3 +260,25 @@ def test_nonpositive_slip_is_censored(tmp_path, reg):
     assert set(fitted["forms"]) == {"semilog", "exp", "loglog"}
     dropped = reg.create("slip_predictor", "fluctuation-log", {"nonpositive": "drop"}).fit(t)
     assert dropped["dropped"] == [t.loc[1, "experiment"]] and dropped["n"] == 5
+
+
+def test_refits_side_by_side_give_the_same_result(tmp_path, reg):
+    """The refits without each wall through a process pool's ``map`` (what the slip step
+    passes with several workers) give what one refit at a time gives."""
+    from granlab.core.engine.executors import ProcessExecutor
+
+    o = coerce_options({"plugin": "fluctuation-log", "options": {"refit_model": True},
+                        "models": ["toy-decay"]})
+    run = open_run(make_run(tmp_path))
+    one = run_slip(run, reg, o)
+    calls = []
+
+    with ProcessExecutor(2) as ex:
+        def mapper(fn, items):
+            calls.append(len(items))
+            return ex.map(fn, items, "refits")
+
+        both = run_slip(run, reg, o, mapper)
+    assert calls and calls[0] == len(WALLS)  # every wall's refit went through the pool
+    assert both["model"]["loo_params"] == one["model"]["loo_params"]
+    assert json.dumps(both["walls"], sort_keys=True) == json.dumps(one["walls"], sort_keys=True)

@@ -24,13 +24,13 @@ def _engine(tmp_path, version, previous_key=None):
     return types.SimpleNamespace(exps=["a", "b"], store=store, cfg=cfg, registry=None,
                                  create=lambda family: _Predictor(version),
                                  manifest={"steps": {}}, previous=previous,
-                                 mark=lambda output, key: None)
+                                 mark=lambda output, key: None, fit_mapper=lambda: None)
 
 
 def test_a_new_predictor_version_reruns_the_slip_step(tmp_path, monkeypatch):
     calls = []
 
-    def fake_run_slip(run, registry, options):
+    def fake_run_slip(run, registry, options, mapper):
         calls.append(options)
         return {"status": "ok"}
 

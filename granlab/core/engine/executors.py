@@ -39,8 +39,9 @@ from granlab.core.engine.chunks import (
     ChunkTask,
     run_chunk,
 )
+from granlab.core.engine.threads import one_blas_thread
 from granlab.core.engine.workers import exit_status, run_marked, worker_died, worker_init
-from granlab.core.errors import ConfigError
+from granlab.core.errors import ConfigError, StageError
 
 EXECUTORS = ("serial", "processes", "dask")
 
@@ -59,6 +60,14 @@ class Executor(abc.ABC):
     def run(self, tasks: Sequence[ChunkTask], on_result: OnResult) -> None:
         """Run every task; call ``on_result(task, result)`` as each finishes."""
 
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], what: str = "") -> list[Any]:
+        """``[fn(item) for item in items]``, each call on one BLAS thread (as a chunk),
+        spread over the workers where there are several: work that is not per frame
+        (the model fits of the rheology and slip steps). ``fn`` and the items must be
+        picklable (module-level functions). The first error, in item order, is raised;
+        ``what`` names the work in the error of a worker that dies."""
+        return [call_one_thread(fn, item) for item in items]
+
     def close(self) -> None:  # noqa: B027 - optional hook, nothing to release by default
         pass
 
@@ -70,6 +79,12 @@ class Executor(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         return {"executor": self.name, "workers": self.workers}
+
+
+def call_one_thread(fn: Callable[[Any], Any], item: Any) -> Any:
+    """``fn(item)`` with every loaded BLAS on one thread (:meth:`Executor.map`)."""
+    with one_blas_thread():
+        return fn(item)
 
 
 class SerialExecutor(Executor):
@@ -103,6 +118,21 @@ class ProcessExecutor(Executor):
         try:
             self._run(tasks, on_result)
         except (KeyboardInterrupt, SystemExit):  # SIGTERM, Ctrl-C: no chunk is awaited
+            self._kill_pool()
+            raise
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], what: str = "") -> list[Any]:
+        if self.workers == 1 or len(items) < 2:
+            return super().map(fn, items, what)
+        try:
+            futures = [self._get_pool().submit(call_one_thread, fn, item) for item in items]
+            try:
+                return [f.result() for f in futures]
+            except BrokenProcessPool:
+                self._drop_pool()
+                raise StageError(f"a worker process died while {what or 'mapping'}",
+                                 stage=what or None) from None
+        except (KeyboardInterrupt, SystemExit):
             self._kill_pool()
             raise
 
@@ -235,6 +265,12 @@ class DaskExecutor(Executor):
             raise error
         for task in sorted(killed, key=lambda t: min(t.frames)):
             on_result(task, self._run_alone(task))  # the chunk that kills again is named
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], what: str = "") -> list[Any]:
+        if len(items) < 2:
+            return super().map(fn, items, what)
+        futures = [self.client.submit(call_one_thread, fn, item, pure=False) for item in items]
+        return [f.result() for f in futures]
 
     def _run_alone(self, task: ChunkTask) -> ChunkResult:
         fut = self.client.submit(run_chunk, task, pure=False)

@@ -284,6 +284,12 @@ class Engine:
         self.store.drop_chunks(key)
         return out.table
 
+    def fit_mapper(self) -> Callable[..., list] | None:
+        """The executor's ``map`` when it has several workers (model fits side by side),
+        else None (fits in this process, each announced)."""
+        workers = max(int(getattr(self.executor, "workers", 1) or 1), 1)
+        return None if workers == 1 else self.executor.map
+
     def chunk_size(self, n_frames: int, stage: Any = None) -> int:
         """``run.chunk_size``, smaller when that would leave workers idle: with W workers
         a stage of n frames is cut into at least W chunks (never below one frame).

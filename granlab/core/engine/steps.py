@@ -207,7 +207,8 @@ def _fit_models(eng: Engine, data: list, keys: list[str]) -> tuple[dict, dict]:
         else:
             todo.append(model)
     if todo:
-        results = call("rheology", "fit_models", fit_models, todo, data, fopts)
+        results = call("rheology", "fit_models", fit_models, todo, data, fopts,
+                       eng.fit_mapper())
         eng.fitted = ({m.name: m for m in todo}, results)
         for model in todo:
             res = results[model.name]
@@ -243,7 +244,7 @@ def step_slip(eng: Engine, rec: dict) -> None:
         eng.mark("slip", key)
         return
     result = call("slip", choice.plugin or "slip", run_slip, Run(eng.store.dir),
-                   eng.registry, options)
+                   eng.registry, options, eng.fit_mapper())
     if result is not None:
         atomic_write_json(out, result)
     rec.update(status="done", key=key)

@@ -31,7 +31,7 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -287,15 +287,27 @@ def sandwich_fit_intervals(prob: FitProblem, x: np.ndarray, jac: np.ndarray, lev
     return cov, ci, at_bound, details
 
 
+Mapper = Callable[[Callable[[Any], Any], Sequence[Any]], list]
+
+
 def fit_models(models: Sequence[RheologyModel], data: Sequence[ExperimentProfiles],
-               options: FitOptions | None = None) -> dict[str, FitResult]:
+               options: FitOptions | None = None, mapper: Mapper | None = None
+               ) -> dict[str, FitResult]:
     """Fit each model (one shared parameter set across ``data``); results by model name.
 
     A model whose predictions fail numerically is still returned, with
     ``success=False`` and the error in ``message``; bad input raises DataError.
+    ``mapper`` (e.g. an executor's :meth:`~granlab.core.engine.executors.Executor.map`)
+    fits the models side by side, one per worker; the results are the same.
     """
     if not data:
         raise DataError("no experiments to fit", stage="fit")
+    if mapper is not None and len(models) > 1:
+        names = ", ".join(m.name for m in models)
+        with phase(f"fitting {len(models)} models side by side ({names})",
+                   detail=f"to {len(data)} experiments"):
+            fits = mapper(_fit_one, [(m, list(data), options) for m in models])
+        return {m.name: res for m, res in zip(models, fits)}
     out: dict[str, FitResult] = {}
     for i, model in enumerate(models, 1):
         try:
@@ -305,6 +317,13 @@ def fit_models(models: Sequence[RheologyModel], data: Sequence[ExperimentProfile
         except NUMERIC_FAILURES as exc:
             out[model.name] = _failed(model, data, options or FitOptions(), exc)
     return out
+
+
+def _fit_one(job: tuple[RheologyModel, list[ExperimentProfiles], FitOptions | None]
+             ) -> FitResult:
+    """One model's :func:`fit_models` result (a picklable unit of work for a mapper)."""
+    model, data, options = job
+    return fit_models([model], data, options)[model.name]
 
 
 def _failed(model, data, o, exc) -> FitResult:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from granlab.core.engine.announce import phase
 from granlab.core.errors import DataError, GranlabError
 from granlab.core.rheology.fitting import FitOptions, fit_models, predict_with
 from granlab.core.rheology.measure import experiment_profiles
@@ -96,10 +97,34 @@ def _model_options(run: Any, name: str, fit: Mapping[str, Any]) -> dict[str, Any
 
 def _refit(run: Any, model: Any, others: list[ExperimentProfiles]) -> dict[str, float]:
     """Best-fit parameters on ``others`` (the run's fit options, no intervals)."""
-    block = ((run.config or {}).get("stages") or {}).get("fit") or {}
+    return _refit_job((run.config, model, others))
+
+
+def _refit_job(job: tuple[Mapping[str, Any] | None, Any, list[ExperimentProfiles]]
+               ) -> dict[str, float]:
+    """:func:`_refit` from (run config, model, others): a picklable unit of work."""
+    config, model, others = job
+    block = ((config or {}).get("stages") or {}).get("fit") or {}
     fo = FitOptions(**{**(block.get("options") or {}), "ci_method": "none"})
     res = fit_models([model], others, fo)
     return fitted_params(next(iter(res.values())).to_json())
+
+
+def refit_side_by_side(ctx: dict[str, Any], mapper: Any) -> None:
+    """Refit the parameters without each wall, the walls side by side through
+    ``mapper`` (an executor's ``map``), into ``ctx["cache"]`` where
+    :func:`_params_without` finds them; the same values as one refit at a time."""
+    per_wall, cache = ctx["per_wall"], ctx["cache"].setdefault("params", {})
+    meas_slip = dict(zip(per_wall["experiment"], per_wall["v_slip"]))
+    data = {e: _data(ctx, e, v) for e, v in meas_slip.items()}
+    walls = [e for e in per_wall["experiment"] if e not in cache and data[e] is not None]
+    if len(walls) < 2:
+        return
+    jobs = [(ctx["run"].config, ctx["model"],
+             [d for o, d in data.items() if o != e and d is not None]) for e in walls]
+    with phase(f"refitting {ctx['model'].name} without each wall ({len(walls)} fits side "
+               "by side)"):
+        cache.update(zip(walls, mapper(_refit_job, jobs)))
 
 
 GIVEN_PARAMS = {True: "refitted on the other walls", False: "fitted on all walls"}
@@ -179,14 +204,15 @@ def _speed_prediction(model: Any, params: Mapping[str, float], data: ExperimentP
 
 
 def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any,
-                 predictor: Any = None, cache: dict[str, Any] | None = None
-                 ) -> tuple[str, pd.DataFrame, dict[str, Any]] | None:
+                 predictor: Any = None, cache: dict[str, Any] | None = None,
+                 mapper: Any = None) -> tuple[str, pd.DataFrame, dict[str, Any]] | None:
     """(model name, profiles table, notes) or None when the run has no fitted model.
 
     ``per_wall`` holds the slip table and the LOO slips (``v_slip_loo``); ``predictor``
     (the slip predictor plugin) also gives the blind outer-wall fluidity. The notes'
     ``given`` says, per wall, what its prediction was given. ``cache`` (a dict) keeps
-    the parameters refitted without each wall between calls on the same run."""
+    the parameters refitted without each wall between calls on the same run; with
+    ``mapper`` (an executor's ``map``) those refits run side by side."""
     models = run.models() or {}
     name = _choose_model(models, opts.model)
     if name is None:
@@ -201,6 +227,8 @@ def loo_profiles(run: Any, registry: Any, per_wall: pd.DataFrame, opts: Any,
     ctx = {"run": run, "model": model, "opts": opts, "per_wall": per_wall,
            "params": params, "predictor": predictor,
            "cache": {} if cache is None else cache}
+    if mapper is not None and opts.refit_model:
+        refit_side_by_side(ctx, mapper)
     rows = []
     for exp in per_wall["experiment"]:
         try:  # one wall's failure is a result, not the step's

@@ -235,7 +235,8 @@ def summarize(per_wall: pd.DataFrame) -> dict[str, Any]:
     return out
 
 
-def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
+def run_slip(run: Any, registry: Any, options: Any = None, mapper: Any = None
+             ) -> dict[str, Any]:
     """Fit the slip predictor of a run, validate it, write ``RUN_DIR/slip/``.
 
     Parameters
@@ -243,6 +244,9 @@ def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
     run : granlab.core.engine.results.Run (or any object with its interface)
     registry : granlab.core.engine.registry.Registry
     options : SlipOptions, mapping or None (then the run config's block)
+    mapper : callable or None
+        An executor's ``map``: the refits without each wall then run side by side
+        (same values).
 
     Returns
     -------
@@ -283,7 +287,7 @@ def run_slip(run: Any, registry: Any, options: Any = None) -> dict[str, Any]:
         per_wall = per_wall.merge(_loo_slip(predictor, table), on="experiment", how="left")
         per_wall["slip_ratio"] = per_wall["v_slip_loo"] / per_wall["v_slip"]
         per_wall["slip_factor"] = np.exp(np.abs(np.log(per_wall["slip_ratio"])))
-        model_part = loo_profiles(run, registry, per_wall, opts, predictor, cache)
+        model_part = loo_profiles(run, registry, per_wall, opts, predictor, cache, mapper)
         if model_part is not None:
             model_name, profiles, notes = model_part
             result["model"] = {"name": model_name, **notes}
