@@ -119,9 +119,9 @@ def fit_packed(b, cfg):
         if k == 0 or b.offsets[i + 1] - b.offsets[i] < 8:
             continue
         d = disk_view(b, i, cfg)
-        if deferred:
+        if deferred:  # the first start only: the restarts wait for the batch's floor
             noise[i] = noise_residual(d.data, d.grid)
-            thr = cfg.restart_residual
+            thr = np.inf
         else:
             thr = restart_threshold(d.data, d.grid, cfg.restart_residual,
                                     cfg.restart_noise_factor)

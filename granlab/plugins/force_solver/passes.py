@@ -26,11 +26,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from granlab.core.imaging.photoelastic import disk_pixel_grid, flamant_geometry
+from granlab.core.imaging.photoelastic import flamant_geometry
 
 from .angles import pass_angles
 from .blur_estimate import frame_blur
 from .contacts import ContactList
+from .frame_scale import fit_pixels, fixed_fits, frame_scale
 from .gsq import disk_g2_stats, spot_g2_forces
 from .intensity import (
     IntensitySettings,
@@ -145,12 +146,17 @@ class FrameState:
 
 def _solve_subset(st: FrameState, idx: np.ndarray, s: FrameSettings, fit_intensity: bool,
                   start: tuple | None = None) -> dict:
-    """Solve the disks ``idx`` in one batch (``start``: (ft list, alpha list) warm starts)
-    with the state's intensity rows."""
+    """Solve the disks ``idx`` in one batch with the state's intensity rows. ``start``:
+    (ft list, alpha list) warm starts, or (ft list, alpha list, warm (len(idx),) bool)
+    where only the ``warm`` disks start from them (the others from their guesses)."""
     ft0 = [st.guesses[i] for i in idx] if start is None else start[0]
     al0 = None if start is None else start[1]
     warm = None if start is None else np.ones(idx.size, bool)
-    if start is None and st.warm is not None:
+    if start is not None and len(start) > 2:
+        warm = np.asarray(start[2], bool)
+        ft0 = [f if w else st.guesses[i] for f, w, i in zip(ft0, warm, idx)]
+        al0 = [a if w else np.zeros(st.betas[i].size) for a, w, i in zip(al0, warm, idx)]
+    elif start is None and st.warm is not None:
         al0 = [st.alphas[i] for i in idx]
         warm = st.warm[idx]
     batch = pack_batch([st.crops[i] for i in idx], st.radius_px[idx], st.fracs[idx],
@@ -186,15 +192,6 @@ def _orders(st: FrameState, idx: np.ndarray, s: FrameSettings) -> np.ndarray:
     return out
 
 
-def fit_pixels(st: FrameState, i: int, rim_frac: float):
-    """(xs, ys, data) of disk ``i``'s fitted pixels (px, cell axes)."""
-    r = float(st.radius_px[i])
-    dx, dy, _ = disk_pixel_grid(r, float(st.fracs[i, 0]), float(st.fracs[i, 1]))
-    c = st.crops[i]
-    m = (dx**2 + dy**2 <= ((1.0 - rim_frac) * r) ** 2) & np.isfinite(c)
-    return dx[m], -dy[m], c[m]
-
-
 def pass_unloaded(st: FrameState, s: FrameSettings) -> None:
     """The frame's black level and pixel noise; disks without fringe signal are unloaded
     (zero force, method ``unloaded``)."""
@@ -221,6 +218,12 @@ def pass_blur(st: FrameState, s: FrameSettings) -> FrameSettings | None:
     return frame_blur(st, s, _loaded(st), _solve_subset) if s.blur_auto else None
 
 
+def pass_scale(st: FrameState, s: FrameSettings) -> None:
+    """The frame's intensity scale measured on a sample of its most loaded disks, fitted
+    with their own intensity (:func:`~.frame_scale.frame_scale`), before the main fit."""
+    frame_scale(st, s, _loaded(st), _solve_subset)
+
+
 def pass_fringe(st: FrameState, s: FrameSettings) -> None:
     """Every loaded disk fitted with the frame's intensity (scale and offset fixed)."""
     idx = _loaded(st)
@@ -244,7 +247,8 @@ def pass_own_intensity(st: FrameState, s: FrameSettings) -> None:
     cand = idx[(_orders(st, idx, s) >= s.intensity.own_fringes) | bright]
     if cand.size:
         st.own[cand] = True
-        new = _solve_subset(st, cand, s, fit_intensity=True)
+        new = _solve_subset(st, cand, s, True,
+                            fixed_fits(st, cand, s.solver.restart_residual))
         old = {i: (st.out["ft"][i].copy(), st.out["alpha"][i].copy()) for i in cand}
         keep = []
         for row, i in enumerate(cand):
@@ -355,12 +359,12 @@ def pass_g2(st: FrameState, s: FrameSettings) -> None:
     st.log["g2"] = int(weak.size)
 
 
-PASSES = (pass_unloaded, pass_blur, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
-          pass_uncertainty, pass_significance, pass_g2)
+PASSES = (pass_unloaded, pass_blur, pass_scale, pass_fringe, pass_own_intensity, pass_neighbours,
+          pass_angles, pass_uncertainty, pass_significance, pass_g2)
 """The passes of :func:`solve_frame`, in order."""
 
-FIT_GRID_PASSES = (pass_blur, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
-                   pass_uncertainty, pass_significance)
+FIT_GRID_PASSES = (pass_blur, pass_scale, pass_fringe, pass_own_intensity, pass_neighbours,
+                   pass_angles, pass_uncertainty, pass_significance)
 """The passes that fit the fringes: they run on the coarser grid of large disks
 (``FrameSettings.resample_diameter_px``); the others see the recorded pixels."""
 

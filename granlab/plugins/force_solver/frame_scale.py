@@ -1,0 +1,105 @@
+"""The frame's intensity scale measured on a sample of its disks before the main fit.
+
+Every loaded disk is first fitted with the frame's intensity scale and offset held fixed
+(:func:`~.passes.pass_fringe`). Without a calibrated scale (``intensity_scale``) the
+starting value is the image's saturation level minus the black level, an upper bound:
+on a frame whose brightest fringes stay below saturation (exposure, optics blur) every
+disk showing a fringe order is then fitted at too high a scale. Such fits fail or stop
+in a biased minimum, spend their restarts in vain, and are all refitted once the
+own-intensity pass has refined the scale.
+
+:func:`frame_scale` measures the scale first: a sample of the frame's most loaded disks
+(:func:`scale_sample`) is fitted with each disk's own intensity, and the median of the
+scales of those whose fit is good and shows at least ``own_fringes`` fringe orders
+(:func:`~.intensity.refined_scale`, at least ``min_strong`` of them) becomes the frame's
+scale of the main fit. The own-intensity pass still refines it from every strong disk.
+
+Units: intensity as the fringe channel; pixels of the fit grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from granlab.core.imaging.photoelastic import disk_pixel_grid
+
+from .intensity import max_fringe_order, refined_scale
+
+#: disks fitted with their own intensity to measure the frame's scale
+SCALE_SAMPLE = 12
+
+#: the sample is spread over this top fraction of the loaded disks by G^2 load per radius
+#: (strong fringes fix the scale; the very densest are the hardest fits)
+SCALE_TOP_FRACTION = 0.25
+
+
+def fit_pixels(st, i: int, rim_frac: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(xs, ys, data) of disk ``i``'s fitted pixels of the frame state ``st`` (px, cell
+    axes, y up; pixels inside ``(1 - rim_frac) R`` with a finite value)."""
+    r = float(st.radius_px[i])
+    dx, dy, _ = disk_pixel_grid(r, float(st.fracs[i, 0]), float(st.fracs[i, 1]))
+    c = st.crops[i]
+    m = (dx**2 + dy**2 <= ((1.0 - rim_frac) * r) ** 2) & np.isfinite(c)
+    return dx[m], -dy[m], c[m]
+
+
+def scale_sample(g2_guess: list, radius_px: np.ndarray, loaded: np.ndarray,
+                 n_sample: int = SCALE_SAMPLE) -> np.ndarray:
+    """Indices of at most ``n_sample`` disks of ``loaded`` spread evenly over the top
+    ``SCALE_TOP_FRACTION`` of them by mean G^2 guess per radius (reduced force / px,
+    proportional to the centre fringe order; at least ``n_sample`` disks from the top).
+
+    ``g2_guess`` list of (k_i,) reduced contact-force guesses; ``radius_px`` (n,);
+    ``loaded`` (m,) candidate disk indices. Returns (<= n_sample,) int indices."""
+    if loaded.size == 0 or n_sample <= 0:
+        return np.zeros(0, np.int64)
+    load = np.array([float(np.mean(g2_guess[i])) / float(radius_px[i])
+                     if np.size(g2_guess[i]) else 0.0 for i in loaded])
+    order = np.argsort(-load, kind="stable")
+    top = order[:max(int(np.ceil(SCALE_TOP_FRACTION * loaded.size)), n_sample)]
+    pick = np.unique(np.linspace(0, top.size - 1, min(n_sample, top.size)).round().astype(int))
+    return np.asarray(loaded[top[pick]], np.int64)
+
+
+def frame_scale(st, s, loaded: np.ndarray, solve_subset) -> None:
+    """The scale pass of the frame solver (module docstring): ``st.scale`` from the
+    sample's own-intensity fits, the record in ``st.log["scale"]``. Off (the scale kept)
+    with a given ``intensity_scale``, without ``fit_intensity``, in bright field, or with
+    fewer than ``min_strong`` strong disks in the sample.
+
+    ``st``, ``s``: the frame's :class:`~.passes.FrameState` and
+    :class:`~.passes.FrameSettings`; ``loaded`` the loaded disks' indices;
+    ``solve_subset(st, idx, s, fit_intensity, start)`` fits the disks ``idx``."""
+    if s.intensity.scale is not None or not s.solver.fit_intensity or not s.solver.dark:
+        return
+    sample = scale_sample(st.g2_guess, st.radius_px, loaded)
+    if sample.size < s.intensity.min_strong:
+        return
+    own = st.own.copy()
+    st.own[sample] = True
+    fit = solve_subset(st, sample, s, True, None)
+    st.own = own
+    strong = np.zeros(sample.size, bool)
+    for row, i in enumerate(sample):
+        k = st.betas[i].size
+        xs, ys, _ = fit_pixels(st, i, s.rim_frac)
+        order = max_fringe_order(xs, ys, st.radius_px[i], st.betas[i], fit["ft"][row, :k],
+                                 fit["alpha"][row, :k])
+        res = fit["residual"][row]
+        strong[row] = order >= s.intensity.own_fringes and res <= s.max_residual
+    before = st.scale
+    st.scale = refined_scale(fit["scale"], strong, st.scale, s.intensity)
+    st.log["scale"] = {"sample": int(sample.size), "strong": int(strong.sum()),
+                       "scale_before": round(float(before), 5),
+                       "scale": round(float(st.scale), 5)}
+
+
+def fixed_fits(st, idx: np.ndarray, restart_residual: float) -> tuple:
+    """Starts of the own-intensity refit of the disks ``idx``: their fixed-intensity fit
+    where it is good (relative residual below ``restart_residual``: the refit then frees
+    the intensity, Levenberg-Marquardt from there), else their first guesses (scans and
+    restarts as in the first fit). (ft list, alpha list, warm (len(idx),) bool)."""
+    res = st.out["residual"][idx]
+    warm = np.isfinite(res) & (res < restart_residual)
+    return ([st.out["ft"][i, :st.betas[i].size].copy() for i in idx],
+            [st.out["alpha"][i, :st.betas[i].size].copy() for i in idx], warm)
