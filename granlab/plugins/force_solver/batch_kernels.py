@@ -119,9 +119,9 @@ def fit_packed(b, cfg):
         if k == 0 or b.offsets[i + 1] - b.offsets[i] < 8:
             continue
         d = disk_view(b, i, cfg)
-        if deferred:  # the first start only: the restarts wait for the batch's floor
+        if deferred:
             noise[i] = noise_residual(d.data, d.grid)
-            thr = np.inf
+            thr = cfg.restart_residual
         else:
             thr = restart_threshold(d.data, d.grid, cfg.restart_residual,
                                     cfg.restart_noise_factor)

@@ -19,6 +19,8 @@ Units: intensity as the fringe channel; pixels of the fit grid.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from granlab.core.imaging.photoelastic import disk_pixel_grid
@@ -94,12 +96,33 @@ def frame_scale(st, s, loaded: np.ndarray, solve_subset) -> None:
                        "scale": round(float(st.scale), 5)}
 
 
-def fixed_fits(st, idx: np.ndarray, restart_residual: float) -> tuple:
-    """Starts of the own-intensity refit of the disks ``idx``: their fixed-intensity fit
-    where it is good (relative residual below ``restart_residual``: the refit then frees
-    the intensity, Levenberg-Marquardt from there), else their first guesses (scans and
-    restarts as in the first fit). (ft list, alpha list, warm (len(idx),) bool)."""
+def own_refit(st, idx: np.ndarray, s, solve_subset) -> dict:
+    """The own-intensity refit of the disks ``idx`` (``st.own[idx]`` set): a disk whose
+    fixed-intensity fit is good (relative residual below ``restart_residual``) starts
+    Levenberg-Marquardt from it, with the first start's scans as fallback and no
+    restarts (where the refit is not better the good fit is kept); the others get the
+    full solve (scans, restarts) as in the first fit. Returns the batch result arrays
+    (rows as ``idx``) of ``solve_subset(st, idx, s, fit_intensity, start)``."""
     res = st.out["residual"][idx]
-    warm = np.isfinite(res) & (res < restart_residual)
-    return ([st.out["ft"][i, :st.betas[i].size].copy() for i in idx],
-            [st.out["alpha"][i, :st.betas[i].size].copy() for i in idx], warm)
+    warm = np.isfinite(res) & (res < s.solver.restart_residual)
+    kmax = max([st.betas[i].size for i in idx] + [1])
+    out: dict = {}
+    for sel in (np.flatnonzero(warm), np.flatnonzero(~warm)):
+        if sel.size == 0:
+            continue
+        part = idx[sel]
+        if warm[sel[0]]:
+            start = ([st.out["ft"][i, :st.betas[i].size].copy() for i in part],
+                     [st.out["alpha"][i, :st.betas[i].size].copy() for i in part])
+            new = solve_subset(st, part, replace(s, solver=replace(s.solver, n_restarts=0)),
+                               True, start)
+        else:
+            new = solve_subset(st, part, s, True, None)
+        for key, v in new.items():
+            if key not in out:
+                out[key] = np.zeros((idx.size, kmax) if v.ndim == 2 else idx.size, v.dtype)
+            if v.ndim == 2:
+                out[key][sel, :v.shape[1]] = v
+            else:
+                out[key][sel] = v
+    return out

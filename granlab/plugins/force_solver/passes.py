@@ -31,7 +31,7 @@ from granlab.core.imaging.photoelastic import flamant_geometry
 from .angles import pass_angles
 from .blur_estimate import frame_blur
 from .contacts import ContactList
-from .frame_scale import fit_pixels, fixed_fits, frame_scale
+from .frame_scale import fit_pixels, frame_scale, own_refit
 from .gsq import disk_g2_stats, spot_g2_forces
 from .intensity import (
     IntensitySettings,
@@ -146,17 +146,12 @@ class FrameState:
 
 def _solve_subset(st: FrameState, idx: np.ndarray, s: FrameSettings, fit_intensity: bool,
                   start: tuple | None = None) -> dict:
-    """Solve the disks ``idx`` in one batch with the state's intensity rows. ``start``:
-    (ft list, alpha list) warm starts, or (ft list, alpha list, warm (len(idx),) bool)
-    where only the ``warm`` disks start from them (the others from their guesses)."""
+    """Solve the disks ``idx`` in one batch (``start``: (ft list, alpha list) warm starts)
+    with the state's intensity rows."""
     ft0 = [st.guesses[i] for i in idx] if start is None else start[0]
     al0 = None if start is None else start[1]
     warm = None if start is None else np.ones(idx.size, bool)
-    if start is not None and len(start) > 2:
-        warm = np.asarray(start[2], bool)
-        ft0 = [f if w else st.guesses[i] for f, w, i in zip(ft0, warm, idx)]
-        al0 = [a if w else np.zeros(st.betas[i].size) for a, w, i in zip(al0, warm, idx)]
-    elif start is None and st.warm is not None:
+    if start is None and st.warm is not None:
         al0 = [st.alphas[i] for i in idx]
         warm = st.warm[idx]
     batch = pack_batch([st.crops[i] for i in idx], st.radius_px[idx], st.fracs[idx],
@@ -236,8 +231,10 @@ def pass_fringe(st: FrameState, s: FrameSettings) -> None:
 def pass_own_intensity(st: FrameState, s: FrameSettings) -> None:
     """Disks that may show a full fringe order -- their fixed-intensity fit does, or their
     fringe signal is at least a quarter of the frame's bright disks' (a wrong frame scale
-    hides fringes) -- are re-solved with their own intensity; kept where that fit shows at
-    least ``own_fringes`` orders and fits better. The frame's scale is then refined from
+    hides fringes) -- are re-solved with their own intensity
+    (:func:`~.frame_scale.own_refit`: from their fixed-intensity fit where it is good);
+    kept where that fit shows at least ``own_fringes`` orders and fits better. The
+    frame's scale is then refined from
     them and the other loaded disks re-solved (warm) if it moved by more than 3 %."""
     idx = _loaded(st)
     if not s.solver.fit_intensity or not s.solver.dark or idx.size == 0:
@@ -247,8 +244,7 @@ def pass_own_intensity(st: FrameState, s: FrameSettings) -> None:
     cand = idx[(_orders(st, idx, s) >= s.intensity.own_fringes) | bright]
     if cand.size:
         st.own[cand] = True
-        new = _solve_subset(st, cand, s, True,
-                            fixed_fits(st, cand, s.solver.restart_residual))
+        new = own_refit(st, cand, s, _solve_subset)
         old = {i: (st.out["ft"][i].copy(), st.out["alpha"][i].copy()) for i in cand}
         keep = []
         for row, i in enumerate(cand):
