@@ -7,9 +7,12 @@ One frame is solved by an ordered list of passes (:data:`PASSES`) over one
    (:mod:`.intensity`); disks without fringe signal carry no force.
    :func:`pass_blur` -- with ``blur_auto``, the optics blur measured on the frame
    (:mod:`.blur_estimate`) and modelled in every later fit.
+   :func:`pass_scale` -- the frame's intensity scale measured on a sample of its most
+   loaded disks (:mod:`.frame_scale`).
 2. :func:`pass_fringe` -- every loaded disk fitted with the frame's intensity fixed.
 3. :func:`pass_own_intensity` -- disks showing at least a fringe order refit with their
-   own intensity; the frame's scale refined from them.
+   own intensity (from their fixed-intensity fit where it is good); the frame's scale
+   refined from them.
 4. :func:`pass_neighbours` -- failed disks re-solved from their neighbours' sides.
 5. :func:`~.angles.pass_angles` -- force angles the fringes do not determine set to 0
    (a likelihood-ratio test, :mod:`.tangential`).
