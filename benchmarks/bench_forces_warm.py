@@ -77,7 +77,8 @@ def main() -> None:
                    + (f" --options '{a.options}'" if opts else ""),
         "date": time.strftime("%Y-%m-%d", time.gmtime()),
         "machine": f"{os.cpu_count()}-core {platform.machine()} shared build VM, "
-                   f"{platform.system()}, Python {platform.python_version()}",
+                   f"{platform.system()}, Python {platform.python_version()}, "
+                   f"load {os.getloadavg()[0]:.1f}",
         "data": f"twin (granlab-generated): demo set {a.demo_dir.name}, truth positions",
         "tables": [
             {"title": "Per frame, cold and warm start back to back", "columns": COLUMNS,
