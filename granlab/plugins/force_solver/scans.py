@@ -11,6 +11,7 @@ import numba as nb
 import numpy as np
 
 from granlab.core.imaging.photoelastic import grid_model, sin_pi
+from granlab.plugins.force_solver.lean_numpy import median, order_statistic
 from granlab.plugins.force_solver.linear_lm import blur_gather
 
 
@@ -40,10 +41,9 @@ def balanced_guess(beta, w, k):
 @nb.njit(cache=True)
 def intensity_guess(data):
     """Scale and offset from the data: offset ~ 2nd percentile, scale ~ 98th - 2nd."""
-    srt = np.sort(data)
-    n = srt.size
-    lo = srt[int(0.02 * (n - 1))]
-    hi = srt[int(0.98 * (n - 1))]
+    n = data.size
+    lo = order_statistic(data, int(0.02 * (n - 1)))
+    hi = order_statistic(data, int(0.98 * (n - 1)))
     return max(hi - lo, 1e-3), lo
 
 
@@ -234,7 +234,7 @@ def grid_g2(vals, row, col, ngrid):
     return s / max(cnt, 1)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def _unit_fringe_g2(ds, t, dark, grid):
     """G^2 of the unit-scale model fringe at phase ``t * ds`` on the fitted pixels of
     ``grid`` (a :class:`~granlab.plugins.force_solver.kernel_types.Grid`); with blur taps,
@@ -252,7 +252,7 @@ def _unit_fringe_g2(ds, t, dark, grid):
     return grid_g2(fr, frow, fcol, ngrid)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def g2_matched_total(ds, g2_data, dark, lo, hi, n, grid):
     """The total ``t`` of a force pattern (unit-total phase ``ds``) whose model G^2 first
     reaches the data's ``g2_data`` (per unit intensity scale^2), on a log grid of ``n``
@@ -279,7 +279,7 @@ def g2_matched_total(ds, g2_data, dark, lo, hi, n, grid):
     return best_t
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # one call site: see docs/cluster.md
 def grid_noise(vals, row, col, ngrid):
     """Pixel noise (standard deviation) of values given at grid pixels (``row``, ``col``)
     of a square grid of side ``ngrid``: the median absolute value of the mixed fourth
@@ -306,4 +306,4 @@ def grid_noise(vals, row, col, ngrid):
             cnt += 1
     if cnt < 16:
         return 0.0
-    return 1.4826 * np.median(dev[:cnt]) / 6.0
+    return 1.4826 * median(dev[:cnt]) / 6.0
