@@ -7,9 +7,12 @@ One frame is solved by an ordered list of passes (:data:`PASSES`) over one
    (:mod:`.intensity`); disks without fringe signal carry no force.
    :func:`pass_blur` -- with ``blur_auto``, the optics blur measured on the frame
    (:mod:`.blur_estimate`) and modelled in every later fit.
+   :func:`pass_scale` -- the frame's intensity scale measured on a sample of its most
+   loaded disks (:mod:`.frame_scale`).
 2. :func:`pass_fringe` -- every loaded disk fitted with the frame's intensity fixed.
 3. :func:`pass_own_intensity` -- disks showing at least a fringe order refit with their
-   own intensity; the frame's scale refined from them.
+   own intensity (from their fixed-intensity fit where it is good); the frame's scale
+   refined from them.
 4. :func:`pass_neighbours` -- failed disks re-solved from their neighbours' sides.
 5. :func:`~.angles.pass_angles` -- force angles the fringes do not determine set to 0
    (a likelihood-ratio test, :mod:`.tangential`).
@@ -26,11 +29,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from granlab.core.imaging.photoelastic import disk_pixel_grid, flamant_geometry
+from granlab.core.imaging.photoelastic import flamant_geometry
 
 from .angles import pass_angles
 from .blur_estimate import frame_blur
 from .contacts import ContactList
+from .frame_scale import fit_pixels, frame_scale, own_refit
 from .gsq import disk_g2_stats, spot_g2_forces
 from .intensity import (
     IntensitySettings,
@@ -186,15 +190,6 @@ def _orders(st: FrameState, idx: np.ndarray, s: FrameSettings) -> np.ndarray:
     return out
 
 
-def fit_pixels(st: FrameState, i: int, rim_frac: float):
-    """(xs, ys, data) of disk ``i``'s fitted pixels (px, cell axes)."""
-    r = float(st.radius_px[i])
-    dx, dy, _ = disk_pixel_grid(r, float(st.fracs[i, 0]), float(st.fracs[i, 1]))
-    c = st.crops[i]
-    m = (dx**2 + dy**2 <= ((1.0 - rim_frac) * r) ** 2) & np.isfinite(c)
-    return dx[m], -dy[m], c[m]
-
-
 def pass_unloaded(st: FrameState, s: FrameSettings) -> None:
     """The frame's black level and pixel noise; disks without fringe signal are unloaded
     (zero force, method ``unloaded``)."""
@@ -221,6 +216,12 @@ def pass_blur(st: FrameState, s: FrameSettings) -> FrameSettings | None:
     return frame_blur(st, s, _loaded(st), _solve_subset) if s.blur_auto else None
 
 
+def pass_scale(st: FrameState, s: FrameSettings) -> None:
+    """The frame's intensity scale measured on a sample of its most loaded disks, fitted
+    with their own intensity (:func:`~.frame_scale.frame_scale`), before the main fit."""
+    frame_scale(st, s, _loaded(st), _solve_subset)
+
+
 def pass_fringe(st: FrameState, s: FrameSettings) -> None:
     """Every loaded disk fitted with the frame's intensity (scale and offset fixed)."""
     idx = _loaded(st)
@@ -233,8 +234,10 @@ def pass_fringe(st: FrameState, s: FrameSettings) -> None:
 def pass_own_intensity(st: FrameState, s: FrameSettings) -> None:
     """Disks that may show a full fringe order -- their fixed-intensity fit does, or their
     fringe signal is at least a quarter of the frame's bright disks' (a wrong frame scale
-    hides fringes) -- are re-solved with their own intensity; kept where that fit shows at
-    least ``own_fringes`` orders and fits better. The frame's scale is then refined from
+    hides fringes) -- are re-solved with their own intensity
+    (:func:`~.frame_scale.own_refit`: from their fixed-intensity fit where it is good);
+    kept where that fit shows at least ``own_fringes`` orders and fits better. The
+    frame's scale is then refined from
     them and the other loaded disks re-solved (warm) if it moved by more than 3 %."""
     idx = _loaded(st)
     if not s.solver.fit_intensity or not s.solver.dark or idx.size == 0:
@@ -244,7 +247,7 @@ def pass_own_intensity(st: FrameState, s: FrameSettings) -> None:
     cand = idx[(_orders(st, idx, s) >= s.intensity.own_fringes) | bright]
     if cand.size:
         st.own[cand] = True
-        new = _solve_subset(st, cand, s, fit_intensity=True)
+        new = own_refit(st, cand, s, _solve_subset)
         old = {i: (st.out["ft"][i].copy(), st.out["alpha"][i].copy()) for i in cand}
         keep = []
         for row, i in enumerate(cand):
@@ -355,12 +358,12 @@ def pass_g2(st: FrameState, s: FrameSettings) -> None:
     st.log["g2"] = int(weak.size)
 
 
-PASSES = (pass_unloaded, pass_blur, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
-          pass_uncertainty, pass_significance, pass_g2)
+PASSES = (pass_unloaded, pass_blur, pass_scale, pass_fringe, pass_own_intensity, pass_neighbours,
+          pass_angles, pass_uncertainty, pass_significance, pass_g2)
 """The passes of :func:`solve_frame`, in order."""
 
-FIT_GRID_PASSES = (pass_blur, pass_fringe, pass_own_intensity, pass_neighbours, pass_angles,
-                   pass_uncertainty, pass_significance)
+FIT_GRID_PASSES = (pass_blur, pass_scale, pass_fringe, pass_own_intensity, pass_neighbours,
+                   pass_angles, pass_uncertainty, pass_significance)
 """The passes that fit the fringes: they run on the coarser grid of large disks
 (``FrameSettings.resample_diameter_px``); the others see the recorded pixels."""
 
