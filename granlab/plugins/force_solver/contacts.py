@@ -14,8 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from granlab.core.imaging.photoelastic import gsquared
-
 WALL_INNER, WALL_OUTER = -1, -2
 BOX_LEFT, BOX_RIGHT, BOX_TOP, BOX_BOTTOM = -3, -4, -5, -6
 
@@ -37,6 +35,25 @@ class ContactList:
     def of(self, i: int) -> np.ndarray:
         return np.flatnonzero(self.disk == i)
 
+    def groups(self, n: int) -> list[np.ndarray]:
+        """``[self.of(i) for i in range(n)]`` in one pass: the sides of every disk."""
+        order = np.argsort(self.disk, kind="stable")
+        counts = np.bincount(self.disk, minlength=n)[:n] if self.disk.size else \
+            np.zeros(n, np.int64)
+        ends = np.cumsum(counts)
+        return [order[a:b] for a, b in zip((ends - counts).tolist(), ends.tolist())]
+
+    def rank(self) -> np.ndarray:
+        """(m,) position of each side among its disk's sides (the column of the disk's
+        per-contact arrays, as :meth:`of` orders them)."""
+        order = np.argsort(self.disk, kind="stable")
+        d = self.disk[order]
+        start = np.r_[0, np.flatnonzero(np.diff(d)) + 1] if d.size else np.zeros(0, int)
+        first = np.repeat(start, np.diff(np.r_[start, d.size]))
+        out = np.empty(d.size, np.int64)
+        out[order] = np.arange(d.size) - first
+        return out
+
 
 def spot_g2(g2: np.ndarray, x_px: float, y_px: float, radius_px: float) -> float:
     """Mean of ``g2`` in a disk of ``radius_px`` around (x_px, y_px); 0 outside the image."""
@@ -51,10 +68,60 @@ def spot_g2(g2: np.ndarray, x_px: float, y_px: float, radius_px: float) -> float
     return float(g2[y0:y1, x0:x1][sel].mean()) if sel.any() else 0.0
 
 
-def _spot_at(g2, x, y, rad, beta, spot_frac):
-    """Spot centred spot_frac R inside the rim of the disk at rim angle beta."""
+def spot_g2_many(image: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
+                 radius_px: np.ndarray) -> np.ndarray:
+    """:func:`spot_g2` of many spots at once: centres ``x_px``, ``y_px`` and radii
+    ``radius_px`` (k,), px, on the G^2 of ``image`` (H, W), computed at the spots' pixels
+    only (the stencil of :func:`~granlab.core.imaging.photoelastic.gsquared`, image
+    edges zero). Returns (k,) the same values as ``spot_g2(gsquared(image), ...)``
+    spot by spot (intensity^2 / px^2)."""
+    h, w = image.shape
+    x, y = np.asarray(x_px, float), np.asarray(y_px, float)
+    r = np.maximum(np.asarray(radius_px, float), 1.0)
+    out = np.zeros(x.size)
+    x0 = np.maximum(np.floor(x - r), 0).astype(np.int64)
+    x1 = np.minimum(np.ceil(x + r) + 1, w).astype(np.int64)
+    y0 = np.maximum(np.floor(y - r), 0).astype(np.int64)
+    y1 = np.minimum(np.ceil(y + r) + 1, h).astype(np.int64)
+    ok = np.flatnonzero((x1 > x0) & (y1 > y0))
+    if ok.size == 0:
+        return out
+    x, y, r, x0, x1, y0, y1 = (a[ok] for a in (x, y, r, x0, x1, y0, y1))
+    b = int(max((x1 - x0).max(), (y1 - y0).max()))
+    cols = x0[:, None] + np.arange(b)[None, :]  # (k, b) image columns of each box
+    rows = y0[:, None] + np.arange(b)[None, :]
+    sel = ((cols - x[:, None]) ** 2)[:, None, :] + ((rows - y[:, None]) ** 2)[:, :, None] \
+        <= (r * r)[:, None, None]
+    sel &= (cols < x1[:, None])[:, None, :] & (rows < y1[:, None])[:, :, None]
+    k, ri, ci = np.nonzero(sel)  # row-major within each box, as spot_g2 orders them
+    p, q = rows[k, ri], cols[k, ci]
+    val = _gsquared_at(image, p, q)
+    counts = np.bincount(k, minlength=ok.size)
+    ends = np.cumsum(counts).tolist()
+    for s, (a, e) in enumerate(zip([0] + ends[:-1], ends)):
+        if e > a:
+            out[ok[s]] = float(np.add.reduce(val[a:e]) / (e - a))
+    return out
+
+
+def _gsquared_at(image: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """:func:`gsquared` of ``image`` at pixels (row p, column q), (k,) each."""
+    h, w = image.shape
+    edge = (p == 0) | (p == h - 1) | (q == 0) | (q == w - 1)
+    pm, pp = np.maximum(p - 1, 0), np.minimum(p + 1, h - 1)
+    qm, qp = np.maximum(q - 1, 0), np.minimum(q + 1, w - 1)
+    im = np.asarray(image, float)
+    gx = im[p, qp] - im[p, qm]
+    gy = im[pp, q] - im[pm, q]
+    d1 = im[pp, qp] - im[pm, qm]
+    d2 = im[pm, qp] - im[pp, qm]
+    return np.where(edge, 0.0, (gx**2 + gy**2 + 0.5 * (d1**2 + d2**2)) / 4.0)
+
+
+def _spots_at(image, x, y, rad, beta, spot_frac):
+    """:func:`_spot_at` of many contacts (k,) on the G^2 of ``image``."""
     d = (1.0 - spot_frac) * rad
-    return spot_g2(g2, x + d * np.cos(beta), y - d * np.sin(beta), spot_frac * rad)
+    return spot_g2_many(image, x + d * np.cos(beta), y - d * np.sin(beta), spot_frac * rad)
 
 
 def wall_candidates(x_px, y_px, radius_px, geometry: dict, tol_px: float):
@@ -149,42 +216,47 @@ def detect_contacts(
     g2_threshold : minimum spot G^2 on both disks (intensity^2/px^2); 0 keeps all.
     """
     x_px, y_px, radius_px = (np.asarray(a, float) for a in (x_px, y_px, radius_px))
-    g2 = gsquared(fringe) if fringe is not None else None
-    disk, other, beta, sg = [], [], [], []
-    if len(x_px) > 1:
-        tree = cKDTree(np.c_[x_px, y_px])
-        rmax = float(radius_px.max())
-        for i, j in tree.query_pairs(2 * rmax * (1 + tol_frac)):
-            gap = np.hypot(x_px[j] - x_px[i], y_px[j] - y_px[i]) - radius_px[i] - radius_px[j]
-            if gap > tol_frac * 0.5 * (radius_px[i] + radius_px[j]):
-                continue
-            b_ij = np.arctan2(-(y_px[j] - y_px[i]), x_px[j] - x_px[i])
-            b_ji = b_ij + np.pi
-            if g2 is not None:
-                si = _spot_at(g2, x_px[i], y_px[i], radius_px[i], b_ij, spot_frac)
-                sj = _spot_at(g2, x_px[j], y_px[j], radius_px[j], b_ji, spot_frac)
-                if min(si, sj) < g2_threshold:
-                    continue
-            else:
-                si = sj = 0.0
-            disk += [i, j]
-            other += [j, i]
-            beta += [b_ij, b_ji]
-            sg += [si, sj]
-    wt = g2_threshold if wall_g2_threshold is None else wall_g2_threshold
-    for i, code, b in wall_candidates(x_px, y_px, radius_px, geometry,
-                                      tol_frac * float(np.mean(radius_px))):
-        s = _spot_at(g2, x_px[i], y_px[i], radius_px[i], b, spot_frac) if g2 is not None else 0.0
-        if g2 is not None and s < wt:
-            continue
-        disk.append(i)
-        other.append(code)
-        beta.append(b)
-        sg.append(s)
-    beta = np.pi - np.mod(np.pi - np.asarray(beta, float), 2 * np.pi)  # (-pi, pi]
-    order = np.lexsort((beta, np.asarray(disk))) if disk else np.zeros(0, int)
-    return ContactList(np.asarray(disk, int)[order], np.asarray(other, int)[order],
-                       beta[order], np.asarray(sg, float)[order])
+    i, j = _close_pairs(x_px, y_px, radius_px, tol_frac)
+    b_ij = np.arctan2(-(y_px[j] - y_px[i]), x_px[j] - x_px[i])
+    b_ji = b_ij + np.pi
+    wall = wall_candidates(x_px, y_px, radius_px, geometry, tol_frac * float(np.mean(radius_px)))
+    w_disk = np.array([row[0] for row in wall], np.int64)
+    w_code = np.array([row[1] for row in wall], np.int64)
+    w_beta = np.array([row[2] for row in wall], float)
+    if fringe is not None:  # the spots of both sides of every pair, then the walls
+        sides = np.r_[i, j, w_disk]
+        spots = _spots_at(fringe, x_px[sides], y_px[sides], radius_px[sides],
+                          np.r_[b_ij, b_ji, w_beta], spot_frac)
+        si, sj, sw = np.split(spots, [i.size, 2 * i.size])
+        keep = ~(np.where(sj < si, sj, si) < g2_threshold)  # min(si, sj) < threshold
+        wt = g2_threshold if wall_g2_threshold is None else wall_g2_threshold
+        w_keep = ~(sw < wt)
+    else:
+        si = sj = np.zeros(i.size)
+        sw = np.zeros(w_disk.size)
+        keep, w_keep = np.ones(i.size, bool), np.ones(w_disk.size, bool)
+    i, j, b_ij, b_ji, si, sj = (a[keep] for a in (i, j, b_ij, b_ji, si, sj))
+    disk = np.r_[np.c_[i, j].ravel(), w_disk[w_keep]].astype(int)
+    other = np.r_[np.c_[j, i].ravel(), w_code[w_keep]].astype(int)
+    beta = np.r_[np.c_[b_ij, b_ji].ravel(), w_beta[w_keep]]
+    sg = np.r_[np.c_[si, sj].ravel(), sw[w_keep]]
+    beta = np.pi - np.mod(np.pi - beta, 2 * np.pi)  # (-pi, pi]
+    order = np.lexsort((beta, disk))
+    return ContactList(disk[order], other[order], beta[order], sg[order])
+
+
+def _close_pairs(x_px, y_px, radius_px, tol_frac: float) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) of the disk pairs (i < j) whose gap is at most ``tol_frac`` x their mean
+    radius."""
+    if len(x_px) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tree = cKDTree(np.c_[x_px, y_px])
+    rmax = float(radius_px.max())
+    pairs = tree.query_pairs(2 * rmax * (1 + tol_frac), output_type="ndarray")
+    i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+    gap = np.hypot(x_px[j] - x_px[i], y_px[j] - y_px[i]) - radius_px[i] - radius_px[j]
+    ok = ~(gap > tol_frac * 0.5 * (radius_px[i] + radius_px[j]))
+    return i[ok], j[ok]
 
 
 def box_from_disks(x_px, y_px, radius_px) -> dict:

@@ -9,8 +9,6 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from granlab.core.imaging.photoelastic import disk_pixel_grid
-
 from .contacts import ContactList, detect_contacts
 from .gsq import g2_initial_guess
 from .passes import (
@@ -29,13 +27,13 @@ from .solver import SolverSettings
 
 
 def crop_disk(image: np.ndarray, x_px: float, y_px: float, radius_px: float):
-    """Bounding-box crop of a disk on the :func:`disk_pixel_grid` layout (NaN outside the
+    """Bounding-box crop of a disk on the
+    :func:`~granlab.core.imaging.photoelastic.disk_pixel_grid` layout (NaN outside the
     image) and the centre's sub-pixel offset (fx, fy) from the grid's middle pixel."""
     ix, iy = int(round(x_px)), int(round(y_px))
     fx, fy = x_px - ix, y_px - iy
-    dx, _, _ = disk_pixel_grid(radius_px, fx, fy)
-    h = (dx.shape[0] - 1) // 2
-    out = np.full(dx.shape, np.nan)
+    h = int(np.ceil(radius_px)) + 1  # the grid's half-width (margin 1 px)
+    out = np.full((2 * h + 1, 2 * h + 1), np.nan)
     hh, ww = image.shape
     r0, r1 = max(iy - h, 0), min(iy + h + 1, hh)
     c0, c1 = max(ix - h, 0), min(ix + h + 1, ww)
@@ -94,12 +92,12 @@ def prepare_disks(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
                   radius_px: np.ndarray, cl: ContactList) -> tuple[list, np.ndarray, list]:
     """The one place where the disks' crops, sub-pixel offsets (n, 2) and contact rim
     angles are prepared for the fit (:func:`crop_disk` layout)."""
-    crops, fracs, betas = [], [], []
+    crops, fracs = [], []
     for i in range(len(x_px)):
         c, fr = crop_disk(fringe, float(x_px[i]), float(y_px[i]), float(radius_px[i]))
         crops.append(c)
         fracs.append(fr)
-        betas.append(cl.beta[cl.of(i)])
+    betas = [cl.beta[sides] for sides in cl.groups(len(x_px))]
     return crops, np.asarray(fracs, float).reshape(len(x_px), 2), betas
 
 
@@ -174,12 +172,16 @@ def _state(fringe, x_px, y_px, radius_px, unit, cl: ContactList, s: FrameSetting
     whose crops and intensity model are kept."""
     if unloaded is None:
         crops, fracs, betas = prepare_disks(fringe, x_px, y_px, radius_px, cl)
-    else:
+        g2_guess = _g2_guess(crops, radius_px, fracs, betas, s, np.arange(len(x_px)))
+    else:  # the G^2 guesses of the disks whose contacts are all kept stay as they were
         crops, fracs = unloaded.crops, unloaded.fracs
-        betas = [cl.beta[cl.of(i)] for i in range(len(x_px))]
-    g2_guess, _, _ = g2_initial_guess([np.nan_to_num(c) for c in crops], radius_px, fracs,
-                                      betas, "dark" if s.solver.dark else "bright",
-                                      s.rim_frac, s.g2_per_load)
+        betas = [cl.beta[sides] for sides in cl.groups(len(x_px))]
+        g2_guess = list(unloaded.g2_guess)
+        redo = np.array([i for i, (b, o) in enumerate(zip(betas, unloaded.betas))
+                         if b.shape != o.shape or not np.array_equal(b, o)], int)
+        if redo.size:
+            for i, g in zip(redo, _g2_guess(crops, radius_px, fracs, betas, s, redo)):
+                g2_guess[i] = g
     st = FrameState(fringe, radius_px, unit, cl, crops, fracs, betas, g2_guess,
                     list(g2_guess))
     n, kmax = len(x_px), max([b.size for b in betas] + [1])
@@ -197,6 +199,18 @@ def _state(fringe, x_px, y_px, radius_px, unit, cl: ContactList, s: FrameSetting
                 "unloaded", "method", "log"):
         setattr(st, key, getattr(unloaded, key))
     return st
+
+
+def _g2_guess(crops: list, radius_px: np.ndarray, fracs: np.ndarray, betas: list,
+              s: FrameSettings, idx: np.ndarray) -> list:
+    """:func:`~.gsq.g2_initial_guess` of the disks ``idx`` (crops with NaN as 0)."""
+    per_load = None if s.g2_per_load is None else \
+        np.broadcast_to(np.asarray(s.g2_per_load, float), (len(crops),))[idx]
+    guess, _, _ = g2_initial_guess([crops[i] for i in idx], radius_px[idx], fracs[idx],
+                                   [betas[i] for i in idx],
+                                   "dark" if s.solver.dark else "bright", s.rim_frac,
+                                   per_load, nan_to_zero=True)
+    return guess
 
 
 def _subset(cl: ContactList, keep: np.ndarray) -> ContactList:
@@ -291,20 +305,14 @@ def undetermined_contacts(cl: ContactList, und: np.ndarray, loaded: np.ndarray) 
 def _assemble(st: FrameState, s: FrameSettings) -> dict:
     """Per-side result of a solved :class:`FrameState`, reconciled (third law)."""
     cl, m = st.cl, st.cl.disk.size
-    alpha_side, f_side, zeroed = np.zeros(m), np.zeros(m), np.zeros(m, bool)
-    und = np.zeros(m, bool)
-    sem_n, sem_t = np.full(m, np.nan), np.full(m, np.nan)
-    for i in range(st.n):
-        sides = cl.of(i)
-        k = sides.size
-        alpha_side[sides] = st.out["alpha"][i, :k]
-        f_side[sides] = st.out["ft"][i, :k] * st.unit[i]
-        if st.zeroed is not None:
-            zeroed[sides] = st.zeroed[i, :k]
-        if st.undetermined is not None:
-            und[sides] = st.undetermined[i, :k]
-        sem_n[sides] = st.sem_n[i, :k] * st.unit[i]
-        sem_t[sides] = st.sem_t[i, :k] * st.unit[i]
+    d, col = cl.disk, cl.rank()  # each side's disk and its column in the disk's arrays
+    alpha_side = st.out["alpha"][d, col]
+    f_side = st.out["ft"][d, col] * st.unit[d]
+    zeroed = np.zeros(m, bool) if st.zeroed is None else st.zeroed[d, col].astype(bool)
+    und = np.zeros(m, bool) if st.undetermined is None else \
+        st.undetermined[d, col].astype(bool)
+    sem_n = st.sem_n[d, col] * st.unit[d]
+    sem_t = st.sem_t[d, col] * st.unit[d]
     ok = determined(st, s)
     res = st.out["residual"]
     conv = ok | st.unloaded

@@ -97,24 +97,49 @@ def polygon_contacts(x, y, radius_px, theta, r_v, tol_px: float, max_points: int
 
 def _gaps(x, y, radius_px, wall, pixel_size_m, phis, spacing_px, tol_px):
     """Distance minus radius (px) from each disk near the wall to the outline turned by
-    each of ``phis``: (len(phis), k) and the disks' indices (k,); vertex distances on an
-    outline of ``spacing_px``."""
+    each of ``phis`` (uniform steps): (len(phis), k) and the disks' indices (k,); vertex
+    distances on an outline of ``spacing_px``, the vertices of disk ``i`` at angles
+    ``atan2(y_i, x_i) + j * spacing_px / R``, |j| <= the window."""
     ext = _feature_extent(wall, pixel_size_m)
     r0 = wall.radius_m / pixel_size_m
     idx = _near_wall(x, y, radius_px, np.array([r0 - ext, r0 + ext]), tol_px)
+    phis = np.asarray(phis, float)
     if idx.size == 0:
-        return np.zeros((len(phis), 0)), idx
-    px, py = x[idx, None], y[idx, None]
+        return np.zeros((phis.size, 0)), idx
     dth = spacing_px / r0
     reach = float(radius_px[idx].max()) + tol_px
     hw = int(np.ceil(1.1 * np.arcsin(min(reach / (r0 - ext), 1.0)) / dth)) + 1
-    th = np.arctan2(py, px) + np.arange(-hw, hw + 1)[None, :] * dth
-    c, s = np.cos(th), np.sin(th)
-    out = np.empty((len(phis), idx.size))
-    for k, phi in enumerate(phis):
-        r = surface_radius(wall, th, float(phi)) / pixel_size_m
-        out[k] = np.hypot(px - r * c, py - r * s).min(axis=1) - radius_px[idx]
-    return out, idx
+    j = np.arange(-hw, hw + 1)
+    cj, sj = np.cos(j * dth), np.sin(j * dth)
+    rho = np.hypot(x[idx], y[idx])[:, None]
+    # in each disk's frame (its centre on the +x axis) the vertex j of rotation k sits at
+    # angle j dth, its wall-frame angle base - phis[0] + (u j - v k) delta on one grid
+    u, v, delta = _shared_grid(dth, phis)
+    lo = -u * hw - v * (phis.size - 1)
+    grid = np.arange(lo, u * hw + 1) * delta
+    r = surface_radius(wall, np.arctan2(y[idx], x[idx])[:, None] - phis[0] + grid[None, :])
+    r /= pixel_size_m
+    out = np.empty((phis.size, idx.size))
+    a, b = np.empty((idx.size, j.size)), np.empty((idx.size, j.size))
+    for k in range(phis.size):
+        s0 = -u * hw - v * k - lo
+        rk = r[:, s0:s0 + u * (j.size - 1) + 1:u]
+        np.subtract(rho, np.multiply(rk, cj, out=a), out=a)
+        np.square(a, out=a)
+        np.square(np.multiply(rk, sj, out=b), out=b)
+        out[k] = np.add(a, b, out=a).min(axis=1)
+    return np.sqrt(out) - radius_px[idx], idx
+
+
+def _shared_grid(dth: float, phis: np.ndarray) -> tuple[int, int, float]:
+    """(u, v, delta): the vertex step ``dth`` = u delta and the rotation step of ``phis``
+    = v delta, u, v integers (one of them 1; the rotation step rounded to fit)."""
+    dphi = float(phis[-1] - phis[0]) / (phis.size - 1) if phis.size > 1 else dth
+    if dphi >= dth:
+        v = max(int(round(dphi / dth)), 1)
+        return 1, v, dth
+    u = max(int(round(dth / dphi)), 1)
+    return u, 1, dth / u
 
 
 def _overlap_cost(x, y, radius_px, wall, pixel_size_m, phis, spacing_px, tol_px):
