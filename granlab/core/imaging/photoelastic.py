@@ -81,9 +81,10 @@ def disk_pixel_grid(radius_px: float, x0_frac: float = 0.0, y0_frac: float = 0.0
     """
     h = int(np.ceil(radius_px)) + margin_px
     off = np.arange(-h, h + 1, dtype=float)
-    dx = off[None, :] - x0_frac
-    dy = off[:, None] - y0_frac
-    dx, dy = np.broadcast_arrays(dx, dy)
+    dx = np.empty((off.size, off.size))
+    dy = np.empty((off.size, off.size))
+    dx[:] = off[None, :] - x0_frac
+    dy[:] = off[:, None] - y0_frac
     return dx, dy, dx**2 + dy**2 <= radius_px**2
 
 

@@ -51,36 +51,38 @@ def _background_mask(fringe: np.ndarray, x_px, y_px, radius_px, margin_px: float
 
 def background_tiles(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
                      radius_px: np.ndarray, margin_px: float = 3.0,
-                     max_tiles: int = 400) -> list[np.ndarray]:
+                     max_tiles: int = 400, mask: np.ndarray | None = None) -> list[np.ndarray]:
     """Background pixel values of square tiles (side the median disk diameter) at least
     half of whose pixels lie farther than ``margin_px`` from every disk: samples of what
     noise alone gives a disk-sized region, clipping included (at most ``max_tiles``,
-    evenly spread)."""
-    bg = _background_mask(fringe, x_px, y_px, radius_px, margin_px)
+    evenly spread). ``mask``: the background pixels (H, W) bool, if already known."""
+    bg = _background_mask(fringe, x_px, y_px, radius_px, margin_px) if mask is None else mask
     side = max(int(2 * np.median(radius_px)) if len(radius_px) else 16, 8)
     h, w = fringe.shape
-    tiles = []
-    for r0 in range(0, h - side + 1, side):
-        for c0 in range(0, w - side + 1, side):
-            m = bg[r0:r0 + side, c0:c0 + side]
-            if m.mean() >= 0.5:
-                tiles.append(fringe[r0:r0 + side, c0:c0 + side][m])
-    return tiles[::max(1, len(tiles) // max_tiles)]
+    nr, nc = max((h - side) // side + 1, 0), max((w - side) // side + 1, 0)
+    if nr == 0 or nc == 0:
+        return []
+    count = bg[:nr * side, :nc * side].reshape(nr, side, nc, side).sum(axis=(1, 3))
+    at = np.argwhere(count / (side * side) >= 0.5)  # row by row, as the tiles are cut
+    at = at[::max(1, len(at) // max_tiles)] * side
+    return [fringe[r0:r0 + side, c0:c0 + side][bg[r0:r0 + side, c0:c0 + side]]
+            for r0, c0 in at.tolist()]
 
 
 def background_noise(fringe: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
                      radius_px: np.ndarray, margin_px: float = 3.0,
-                     min_pairs: int = 200) -> float:
+                     min_pairs: int = 200, mask: np.ndarray | None = None) -> float:
     """Pixel noise of the fringe channel from the background: pixels farther than
     ``margin_px`` from every disk, robust standard deviation of neighbouring-pixel
     differences (1.4826 MAD / sqrt 2). Never sees fringes; clipping and blur make it an
     underestimate (so what uses it errs on the safe side). 0 when fewer than
     ``min_pairs`` background pixel pairs exist.
 
-    ``fringe`` (H, W); ``x_px``, ``y_px``, ``radius_px`` (n,). Returns the noise in the
-    image's intensity units.
+    ``fringe`` (H, W); ``x_px``, ``y_px``, ``radius_px`` (n,); ``mask``: the background
+    pixels (H, W) bool, if already known. Returns the noise in the image's intensity
+    units.
     """
-    bg = _background_mask(fringe, x_px, y_px, radius_px, margin_px)
+    bg = _background_mask(fringe, x_px, y_px, radius_px, margin_px) if mask is None else mask
     pair = bg[:, 1:] & bg[:, :-1]
     if pair.sum() < min_pairs:
         return 0.0
@@ -192,8 +194,9 @@ def _state(fringe, x_px, y_px, radius_px, unit, cl: ContactList, s: FrameSetting
     st.sem_n = np.full((n, kmax), np.nan)
     st.sem_t = np.full((n, kmax), np.nan)
     if unloaded is None:
-        st.noise = background_noise(fringe, x_px, y_px, radius_px)
-        st.background = background_tiles(fringe, x_px, y_px, radius_px)
+        bg = _background_mask(fringe, x_px, y_px, radius_px, 3.0)
+        st.noise = background_noise(fringe, x_px, y_px, radius_px, mask=bg)
+        st.background = background_tiles(fringe, x_px, y_px, radius_px, mask=bg)
         return st
     for key in ("noise", "background", "bg_signal", "scale", "offset", "signal",
                 "unloaded", "method", "log"):

@@ -23,8 +23,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from granlab.core.imaging.photoelastic import disk_pixel_grid
-
 from .intensity import max_fringe_order, refined_scale
 
 #: disks fitted with their own intensity to measure the frame's scale
@@ -39,10 +37,12 @@ def fit_pixels(st, i: int, rim_frac: float) -> tuple[np.ndarray, np.ndarray, np.
     """(xs, ys, data) of disk ``i``'s fitted pixels of the frame state ``st`` (px, cell
     axes, y up; pixels inside ``(1 - rim_frac) R`` with a finite value)."""
     r = float(st.radius_px[i])
-    dx, dy, _ = disk_pixel_grid(r, float(st.fracs[i, 0]), float(st.fracs[i, 1]))
+    off = np.arange(-int(np.ceil(r)) - 1, int(np.ceil(r)) + 2, dtype=float)
+    dx, dy = off - float(st.fracs[i, 0]), off - float(st.fracs[i, 1])  # disk_pixel_grid's
     c = st.crops[i]
-    m = (dx**2 + dy**2 <= ((1.0 - rim_frac) * r) ** 2) & np.isfinite(c)
-    return dx[m], -dy[m], c[m]
+    m = ((dx**2)[None, :] + (dy**2)[:, None] <= ((1.0 - rim_frac) * r) ** 2) & np.isfinite(c)
+    rows, cols = np.nonzero(m)
+    return dx[cols], -dy[rows], c[m]
 
 
 def scale_sample(g2_guess: list, radius_px: np.ndarray, loaded: np.ndarray,

@@ -19,15 +19,13 @@ from dataclasses import replace
 import numpy as np
 
 from .contacts import ContactList
-from .reconcile import side_vectors
+from .reconcile import partner_index, side_vectors
 from .solver import SolverSettings, pack_batch, solve_batch
 
 
 def partner_sides(cl: ContactList) -> np.ndarray:
     """(m,) index of the other side of each disk-disk contact side (-1: wall or none)."""
-    idx = {(int(i), int(j)): s for s, (i, j) in enumerate(zip(cl.disk, cl.other)) if j >= 0}
-    return np.array([idx.get((int(j), int(i)), -1) if j >= 0 else -1
-                     for i, j in zip(cl.disk, cl.other)], int)
+    return partner_index(cl.disk, cl.other)
 
 
 def third_law_vectors(cl: ContactList, f_side_n: np.ndarray, alpha_side: np.ndarray,
@@ -124,7 +122,8 @@ def neighbour_pass(out: dict, cl: ContactList, crops: list, radius_px: np.ndarra
     counts per round: ``tried``, ``improved``, ``recovered`` (now at or below ``max_residual``).
     """
     s = settings if restarts is None else replace(settings, n_restarts=int(restarts))
-    ncon = np.array([cl.of(i).size for i in range(len(crops))], int)
+    ncon = np.bincount(cl.disk, minlength=len(crops))[:len(crops)] if cl.disk.size else \
+        np.zeros(len(crops), int)
     seen: dict[int, frozenset] = {}
     stats = []
     for _ in range(max(int(rounds), 0)):
@@ -167,10 +166,5 @@ def neighbour_pass(out: dict, cl: ContactList, crops: list, radius_px: np.ndarra
 
 def _sides(out: dict, cl: ContactList, unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One-sided (f in N, alpha) of every contact side from a batch result."""
-    f = np.zeros(cl.disk.size)
-    a = np.zeros(cl.disk.size)
-    for i in np.unique(cl.disk):
-        sides = cl.of(i)
-        f[sides] = out["ft"][i, :sides.size] * unit[i]
-        a[sides] = out["alpha"][i, :sides.size]
-    return f, a
+    d, col = cl.disk, cl.rank()
+    return out["ft"][d, col] * unit[d], out["alpha"][d, col]

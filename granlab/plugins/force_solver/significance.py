@@ -160,13 +160,21 @@ def determined(st, s) -> np.ndarray:
     """(n,) bool: every contact's standard errors within ``uncertainty_rel`` of the disk's
     mean contact force, and the fit good (relative residual at most ``max_residual``, or
     an RMS residual within twice the pixel noise: a weak disk's pixels are mostly noise)."""
-    ok = np.zeros(st.n, bool)
-    ncon = np.array([b.size for b in st.betas])
-    for i in np.flatnonzero(~st.unloaded & (ncon > 0)):
-        k = st.betas[i].size  # the undetermined contacts (no force) are not counted
-        keep = ~st.undetermined[i, :k] if st.undetermined is not None else np.ones(k, bool)
-        mean_f = float(np.mean(st.out["ft"][i, :k][keep])) if keep.any() else 0.0
-        sem = np.maximum(st.sem_n[i, :k], st.sem_t[i, :k])[keep]
-        ok[i] = (mean_f > 0 and np.all(sem <= s.uncertainty_rel * mean_f)
-                 and bool(st.fit_ok[i]))
-    return ok
+    ncon = np.array([b.size for b in st.betas], int).reshape(-1)
+    ft = st.out["ft"]
+    keep = np.arange(ft.shape[1])[None, :] < ncon[:, None]
+    if st.undetermined is not None:  # the undetermined contacts (no force) are not counted
+        und = np.zeros(keep.shape, bool)
+        w = min(st.undetermined.shape[1], ft.shape[1])
+        und[:, :w] = st.undetermined[:, :w]
+        keep &= ~und
+    count = keep.sum(axis=1)
+    # summed in order, as np.mean sums fewer than 8 values; more: by np.mean itself
+    mean_f = np.cumsum(np.where(keep, ft, 0.0), axis=1)[:, -1] / np.maximum(count, 1) \
+        if ft.shape[1] else np.zeros(st.n)
+    for i in np.flatnonzero(count >= 8):
+        mean_f[i] = float(np.mean(ft[i][keep[i]]))
+    mean_f[count == 0] = 0.0
+    sem = np.maximum(st.sem_n, st.sem_t)
+    within = np.all((sem <= s.uncertainty_rel * mean_f[:, None]) | ~keep, axis=1)
+    return ~st.unloaded & (ncon > 0) & (mean_f > 0) & within & np.asarray(st.fit_ok, bool)

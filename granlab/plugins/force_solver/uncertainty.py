@@ -45,38 +45,45 @@ def contact_sem(xs: np.ndarray, ys: np.ndarray, data: np.ndarray, radius_px: flo
     scale, offset, fitted = intensity
     ma, mb = flamant_geometry(xs, ys, float(radius_px), beta, float(radius_px) / 200.0)
     ang = beta + np.pi + alpha
-    pv = np.r_[ft * np.cos(ang), ft * np.sin(ang)]
+    pv = np.concatenate((ft * np.cos(ang), ft * np.sin(ang)))
     a_s, b_s = ma @ pv, mb @ pv
     ds = np.maximum(np.hypot(a_s, b_s), 1e-12)
     fr = np.sin(np.pi * ds) ** 2 if dark else np.cos(np.pi * ds) ** 2
     d = np.pi * np.sin(2.0 * np.pi * ds) / ds * (1.0 if dark else -1.0)
-    jac = scale * d[:, None] * (a_s[:, None] * ma + b_s[:, None] * mb)
+    npar = 2 * k + (2 if fitted else 0)
+    jac = np.empty((fr.size, npar))  # scale d (a_s MA + b_s MB), then fr and 1 if fitted
+    force = jac[:, :2 * k]
+    np.multiply(a_s[:, None], ma, out=force)
+    force += np.multiply(b_s[:, None], mb, out=mb)
+    force *= (scale * d)[:, None]
     if fitted:
-        jac = np.c_[jac, fr, np.ones_like(fr)]
+        jac[:, 2 * k] = fr
+        jac[:, 2 * k + 1] = 1.0
     res = offset + scale * fr - data
-    npar = jac.shape[1]
     dof = max(data.size - npar, 1)
     sigma2 = max(float(res @ res) / dof, float(noise) ** 2, 1e-18)
     h = jac.T @ jac
-    bal = np.zeros((3, npar))
-    for m in range(k):
-        bal[0, m] = bal[1, k + m] = balance_weight
-        bal[2, m] = balance_weight * np.sin(beta[m])
-        bal[2, k + m] = -balance_weight * np.cos(beta[m])
+    bal = np.zeros((3, npar))  # the force and torque balance rows of the fit
+    bal[0, :k] = bal[1, k:2 * k] = balance_weight
+    bal[2, :k] = balance_weight * np.sin(beta)
+    bal[2, k:2 * k] = -balance_weight * np.cos(beta)
     h = h + bal.T @ bal
     try:
         cov = sigma2 * np.linalg.inv(h)
     except np.linalg.LinAlgError:
         return np.full(k, np.inf), np.full(k, np.inf)
     nx, ny = -np.cos(beta), -np.sin(beta)  # inward normal; tangent (-ny, nx)
-    sem_n, sem_t = np.empty(k), np.empty(k)
-    for m in range(k):
-        c = cov[np.ix_([m, k + m], [m, k + m])]
-        n = np.array([nx[m], ny[m]])
-        t = np.array([-ny[m], nx[m]])
-        sem_n[m] = np.sqrt(max(n @ c @ n, 0.0))
-        sem_t[m] = np.sqrt(max(t @ c @ t, 0.0))
+    m = np.arange(k)
+    c00, c01 = cov[m, m], cov[m, k + m]  # each contact's 2x2 block of (u_m, v_m)
+    c10, c11 = cov[k + m, m], cov[k + m, k + m]
+    sem_n = np.sqrt(np.maximum(_quad(nx, ny, c00, c01, c10, c11), 0.0))
+    sem_t = np.sqrt(np.maximum(_quad(-ny, nx, c00, c01, c10, c11), 0.0))
     bad = ~np.isfinite(sem_n) | ~np.isfinite(sem_t)
     sem_n[bad] = np.inf
     sem_t[bad] = np.inf
     return sem_n, sem_t
+
+
+def _quad(ex, ey, c00, c01, c10, c11):
+    """e^T C e of (k,) vectors e and 2x2 blocks C, summed as ``e @ C @ e``."""
+    return (ex * c00 + ey * c10) * ex + (ex * c01 + ey * c11) * ey
