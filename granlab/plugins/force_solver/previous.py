@@ -47,8 +47,7 @@ def previous_guess(ids: np.ndarray, cl: ContactList, previous: pd.DataFrame,
     ft0: list = [None] * n
     al0: list = [None] * n
     warm = np.zeros(n, bool)
-    for d in range(n):
-        sides = cl.of(d)
+    for d, sides in enumerate(cl.groups(n)):
         if sides.size == 0:
             continue
         keys = [(int(ids[d]), int(ids[o]) if o >= 0 else int(o)) for o in cl.other[sides]]
