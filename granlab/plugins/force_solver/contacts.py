@@ -93,10 +93,8 @@ def spot_g2_many(image: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
     sel = ((cols - x[:, None]) ** 2)[:, None, :] + ((rows - y[:, None]) ** 2)[:, :, None] \
         <= (r * r)[:, None, None]
     sel &= (cols < x1[:, None])[:, None, :] & (rows < y1[:, None])[:, :, None]
-    k, ri, ci = np.nonzero(sel)  # row-major within each box, as spot_g2 orders them
-    p, q = rows[k, ri], cols[k, ci]
-    val = _gsquared_at(image, p, q)
-    counts = np.bincount(k, minlength=ok.size)
+    val = _gsquared_boxes(np.asarray(image, float), rows, cols)[sel]  # row-major per box
+    counts = sel.sum(axis=(1, 2))
     ends = np.cumsum(counts).tolist()
     for s, (a, e) in enumerate(zip([0] + ends[:-1], ends)):
         if e > a:
@@ -104,18 +102,23 @@ def spot_g2_many(image: np.ndarray, x_px: np.ndarray, y_px: np.ndarray,
     return out
 
 
-def _gsquared_at(image: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """:func:`gsquared` of ``image`` at pixels (row p, column q), (k,) each."""
-    h, w = image.shape
-    edge = (p == 0) | (p == h - 1) | (q == 0) | (q == w - 1)
-    pm, pp = np.maximum(p - 1, 0), np.minimum(p + 1, h - 1)
-    qm, qp = np.maximum(q - 1, 0), np.minimum(q + 1, w - 1)
-    im = np.asarray(image, float)
-    gx = im[p, qp] - im[p, qm]
-    gy = im[pp, q] - im[pm, q]
-    d1 = im[pp, qp] - im[pm, qm]
-    d2 = im[pm, qp] - im[pp, qm]
-    return np.where(edge, 0.0, (gx**2 + gy**2 + 0.5 * (d1**2 + d2**2)) / 4.0)
+def _gsquared_boxes(im: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(k, b, b) :func:`~granlab.core.imaging.photoelastic.gsquared` of the (H, W) image
+    ``im`` on k boxes of image rows ``rows`` and columns ``cols`` (k, b) each (the
+    image's edges zero; a box pixel outside the image gets a meaningless value)."""
+    h, w = im.shape
+    pad = np.arange(-1, rows.shape[1] + 1)
+    pr = np.clip(rows[:, :1] + pad[None, :], 0, h - 1)  # the boxes with a 1 px margin
+    pc = np.clip(cols[:, :1] + pad[None, :], 0, w - 1)
+    patch = im[pr[:, :, None], pc[:, None, :]]
+    gx = patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2]
+    gy = patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1]
+    d1 = patch[:, 2:, 2:] - patch[:, :-2, :-2]
+    d2 = patch[:, :-2, 2:] - patch[:, 2:, :-2]
+    g = (gx**2 + gy**2 + 0.5 * (d1**2 + d2**2)) / 4.0
+    edge = ((rows == 0) | (rows == h - 1))[:, :, None] | ((cols == 0) | (cols == w - 1))[:, None, :]
+    g[edge] = 0.0
+    return g
 
 
 def _spots_at(image, x, y, rad, beta, spot_frac):
