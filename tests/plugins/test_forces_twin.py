@@ -30,17 +30,23 @@ def twin_frame(tmp_path_factory):
 def test_twin_contacts_found_and_forces_recovered(twin_frame):
     exp, reg, frame, truth = twin_frame
     assert exp.optics.blur_px == pytest.approx(0.8)  # the render blur, modelled by the fit
-    # the twin's per-disk forces are not in torque balance (see the report): balance off.
+    # the twin's per-disk forces are not in torque balance (see the report): balance off,
+    # in the fit and in the third-law reconciliation (its balance rows would pull every
+    # side towards a balance the truth does not have: 0.07-0.10 rad on seeds 0-4,
+    # benchmarks/twin_reconcile_balance.py); the fit then recovers the truth to a few
+    # 1e-4 (seed 3: f 3e-4, alpha 6e-4 rad), which the bounds below hold to within 1e-2.
     # The kinematic twin contacts the walls as plain circles (radial normals) and so names
     # no catalogue wall: the default (outline contacts) gives the plain circles here
     # (tests/plugins/test_forces_walls.py tests the outlines against DEM-like geometry)
     assert exp.geometry.inner_wall is None and exp.geometry.outer_wall is None
-    stage = reg.get("force_solver", "photoelastic")({"balance_weight": 0.0, "restarts": 1})
+    stage = reg.get("force_solver", "photoelastic")({"balance_weight": 0.0,
+                                                      "reconcile_balance": 0.0, "restarts": 1})
     ctx = StageContext(experiment=exp)
     stage.prepare(ctx)
     out = stage.process_frame(frame, ctx)
     m = truth.merge(out, on=["i", "j"], suffixes=("_true", ""))
     assert len(m) == len(truth)  # every true contact side is detected
     np.testing.assert_allclose(m["beta"], m["beta_true"], atol=1e-6)
-    assert np.median(np.abs(m["f"] - m["f_true"]) / m["f_true"]) <= 0.05
-    assert np.median(np.abs(m["alpha"] - m["alpha_true"])) <= 0.1
+    rel_f = np.abs(m["f"] - m["f_true"]) / m["f_true"]
+    assert np.median(rel_f) <= 0.01 and np.quantile(rel_f, 0.9) <= 0.05
+    assert np.median(np.abs(m["alpha"] - m["alpha_true"])) <= 0.01
