@@ -184,7 +184,7 @@ def main() -> None:
     path = a.json or ROOT / "benchmarks" / "results" / "profile_forces_frame.json"
     out = {
         "benchmark": path.stem,
-        "title": "Force solver: CPU per pass on realistic twin frames",
+        "title": "Forces: CPU per pass, twin frames",
         "command": "python benchmarks/profile_forces_frame.py DEMO_DIR --walls "
                    + " ".join(a.walls) + " --frames " + " ".join(map(str, a.frames))
                    + (f" --options '{a.options}'" if opts else ""),

@@ -127,7 +127,7 @@ def main() -> None:
             "against truth/contacts.parquet; balance-row weight in 1 / reduced force units.")
     path = write_result(
         "twin_reconcile_balance",
-        "Kinematic twin: reconciled forces with and without the balance rows",
+        "Twin forces: balance rows on and off",
         None, [table("Per seed and reconcile_balance", COLUMNS, rows, note)],
         data="twin (granlab-generated, kinematic mini cell)", path=a.json)
     print(path)
