@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -130,3 +131,20 @@ def residual_from_sides(stage, exp, d, fringe, unit, cl, f_side_n, alpha_side) -
     batch = pack_batch(crops, r, np.asarray(fracs, float).reshape(-1, 2), betas,
                        stage.options.rim_fraction, f0, a0, np.ones(len(d), bool))
     return solve_batch(batch, replace(stage.settings(exp), n_restarts=0))["residual"]
+
+
+def result_header(path: Path, title: str, script: str, a: argparse.Namespace,
+                  options: bool) -> dict:
+    """The benchmark JSON's fields before its tables, for a script run on a demo set with
+    ``--walls``, ``--frames`` (and ``--options`` when ``options``)."""
+    return {
+        "benchmark": path.stem,
+        "title": title,
+        "command": f"python benchmarks/{script} DEMO_DIR --walls " + " ".join(a.walls)
+                   + " --frames " + " ".join(map(str, a.frames))
+                   + (f" --options '{a.options}'" if options else ""),
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "machine": f"{os.cpu_count()}-core {platform.machine()} VM, {platform.system()}, "
+                   f"Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}",
+        "data": f"twin (granlab-generated): demo set {a.demo_dir.name}, truth positions",
+    }

@@ -18,13 +18,10 @@ benchmarks/results/, whose stem names the benchmark, e.g. bench_forces_warm_step
 from __future__ import annotations
 
 import json
-import os
-import platform
 import statistics
-import time
 from pathlib import Path
 
-from _demo_frames import demo_args, demo_frames, timed_solve
+from _demo_frames import demo_args, demo_frames, result_header, timed_solve
 from bench_forces_neighbours import score
 
 from granlab.core.stages import FrameData
@@ -70,16 +67,8 @@ def main() -> None:
     step = a.frames[1] - a.frames[0] if len(a.frames) > 1 else 0
     path = a.json or ROOT / "benchmarks" / "results" / "bench_forces_warm.json"
     out = {
-        "benchmark": path.stem,
-        "title": "Warm start along the tracks (DEM twin frame sequences)",
-        "command": "python benchmarks/bench_forces_warm.py DEMO_DIR --walls "
-                   + " ".join(a.walls) + " --frames " + " ".join(map(str, a.frames))
-                   + (f" --options '{a.options}'" if opts else ""),
-        "date": time.strftime("%Y-%m-%d", time.gmtime()),
-        "machine": f"{os.cpu_count()}-core {platform.machine()} shared build VM, "
-                   f"{platform.system()}, Python {platform.python_version()}, "
-                   f"load {os.getloadavg()[0]:.1f}",
-        "data": f"twin (granlab-generated): demo set {a.demo_dir.name}, truth positions",
+        **result_header(path, "Warm start along the tracks (DEM twin frame sequences)",
+                        "bench_forces_warm.py", a, bool(opts)),
         "tables": [
             {"title": "Per frame, cold and warm start back to back", "columns": COLUMNS,
              "rows": rows, "notes": "CPU = process time of process_frame; the first frame "

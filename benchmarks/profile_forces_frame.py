@@ -19,14 +19,12 @@ Writes benchmarks/results/profile_forces_frame.json (``--json``: another path).
 from __future__ import annotations
 
 import json
-import os
-import platform
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from _demo_frames import demo_args, demo_frames, timed_solve
+from _demo_frames import demo_args, demo_frames, result_header, timed_solve
 
 import granlab.plugins.force_solver as fs_pkg
 from granlab.plugins.force_solver import frame as fs_frame
@@ -183,16 +181,8 @@ def main() -> None:
         print("calls", rec.calls, rec.result["passes"], flush=True)
     path = a.json or ROOT / "benchmarks" / "results" / "profile_forces_frame.json"
     out = {
-        "benchmark": path.stem,
-        "title": "Forces: CPU per pass, twin frames",
-        "command": "python benchmarks/profile_forces_frame.py DEMO_DIR --walls "
-                   + " ".join(a.walls) + " --frames " + " ".join(map(str, a.frames))
-                   + (f" --options '{a.options}'" if opts else ""),
-        "date": time.strftime("%Y-%m-%d", time.gmtime()),
-        "machine": f"{os.cpu_count()}-core {platform.machine()} shared build VM, "
-                   f"{platform.system()}, Python {platform.python_version()}, "
-                   f"load {os.getloadavg()[0]:.1f}",
-        "data": f"twin (granlab-generated): demo set {a.demo_dir.name}, truth positions",
+        **result_header(path, "Forces: CPU per pass, twin frames",
+                        "profile_forces_frame.py", a, bool(opts)),
         "tables": [
             {"title": "CPU per pass", "columns": COLUMNS, "rows": rows,
              "notes": "disks in: disks fitted by the pass's batch solves (0: no fit); "

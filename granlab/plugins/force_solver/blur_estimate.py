@@ -71,10 +71,15 @@ def blur_sample(g2_guess: list, radius_px: np.ndarray, loaded: np.ndarray,
     ``loaded`` (m,) candidate disk indices. Returns (<= n_sample,) int indices."""
     if loaded.size == 0 or n_sample <= 0:
         return np.zeros(0, np.int64)
+    return np.asarray(loaded[by_load(g2_guess, radius_px, loaded)[:n_sample]], np.int64)
+
+
+def by_load(g2_guess: list, radius_px: np.ndarray, loaded: np.ndarray) -> np.ndarray:
+    """Positions in ``loaded`` ((m,) disk indices) ordered by decreasing mean G^2 guess
+    per radius (reduced force / px; ties keep their order). Returns (m,) int."""
     load = np.array([float(np.mean(g2_guess[i])) / float(radius_px[i])
                      if np.size(g2_guess[i]) else 0.0 for i in loaded])
-    order = np.argsort(-load, kind="stable")
-    return np.asarray(loaded[order[:n_sample]], np.int64)
+    return np.argsort(-load, kind="stable")
 
 
 def blur_cost(residuals: np.ndarray) -> np.ndarray:

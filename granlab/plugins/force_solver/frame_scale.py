@@ -23,6 +23,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from .blur_estimate import by_load
 from .intensity import max_fringe_order, refined_scale
 
 #: disks fitted with their own intensity to measure the frame's scale
@@ -55,10 +56,8 @@ def scale_sample(g2_guess: list, radius_px: np.ndarray, loaded: np.ndarray,
     ``loaded`` (m,) candidate disk indices. Returns (<= n_sample,) int indices."""
     if loaded.size == 0 or n_sample <= 0:
         return np.zeros(0, np.int64)
-    load = np.array([float(np.mean(g2_guess[i])) / float(radius_px[i])
-                     if np.size(g2_guess[i]) else 0.0 for i in loaded])
-    order = np.argsort(-load, kind="stable")
-    top = order[:max(int(np.ceil(SCALE_TOP_FRACTION * loaded.size)), n_sample)]
+    n_top = max(int(np.ceil(SCALE_TOP_FRACTION * loaded.size)), n_sample)
+    top = by_load(g2_guess, radius_px, loaded)[:n_top]
     pick = np.unique(np.linspace(0, top.size - 1, min(n_sample, top.size)).round().astype(int))
     return np.asarray(loaded[top[pick]], np.int64)
 
