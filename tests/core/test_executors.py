@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import pickle
 
 import pandas as pd
@@ -128,6 +129,8 @@ def test_exit_status_of_a_process_that_never_reports_gives_up():
 def _square_or_fail(x):
     if x == 3:
         raise ValueError("three")
+    if x == 5:
+        os._exit(5)  # noqa: SLF001 - a worker that dies
     return x * x
 
 
@@ -139,3 +142,13 @@ def test_map_keeps_order_and_raises_the_first_error(kind):
         assert ex.map(_square_or_fail, [0, 1, 2, 4]) == [0, 1, 4, 16]
         with pytest.raises(ValueError, match="three"):
             ex.map(_square_or_fail, [1, 3, 2])
+
+
+def test_map_names_the_work_of_a_worker_that_dies():
+    from granlab.core.engine.executors import make_executor
+    from granlab.core.errors import StageError
+
+    with make_executor("processes", workers=2) as ex:
+        with pytest.raises(StageError, match=r"died \(exit code 5\) while refitting"):
+            ex.map(_square_or_fail, [1, 5, 2], "refitting")
+        assert ex.map(_square_or_fail, [2, 4]) == [4, 16]  # a fresh pool afterwards

@@ -125,13 +125,16 @@ class ProcessExecutor(Executor):
         if self.workers == 1 or len(items) < 2:
             return super().map(fn, items, what)
         try:
-            futures = [self._get_pool().submit(call_one_thread, fn, item) for item in items]
+            pool = self._get_pool()
+            futures = [pool.submit(call_one_thread, fn, item) for item in items]
+            procs = list(getattr(pool, "_processes", {}).values())
             try:
                 return [f.result() for f in futures]
             except BrokenProcessPool:
+                why = exit_status(procs)
                 self._drop_pool()
-                raise StageError(f"a worker process died while {what or 'mapping'}",
-                                 stage=what or None) from None
+                raise StageError(f"a worker process died ({why}) while "
+                                 f"{what or 'running'}") from None
         except (KeyboardInterrupt, SystemExit):
             self._kill_pool()
             raise
