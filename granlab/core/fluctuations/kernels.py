@@ -8,6 +8,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
+
 
 def ring_map(
     shape: tuple[int, int], centre_px: tuple[float, float], pixel_size_m: float,

@@ -117,6 +117,8 @@ def render_disk_fringes(
 
 import numba as nb  # noqa: E402
 
+import granlab.core.engine.numba_cache  # noqa: E402, F401 - stamps the kernels' disk cache
+
 _TWO_OVER_PI = 2.0 / np.pi
 
 

@@ -27,6 +27,8 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
+
 LUCY_CUTOFF_PER_W = float(np.sqrt(56.0 / 5.0))
 KERNELS = ("gaussian", "lucy")
 

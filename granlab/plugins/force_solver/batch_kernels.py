@@ -15,6 +15,7 @@ import numba as nb
 import numpy as np
 from numba.typed import List
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
 from granlab.plugins.force_solver.disk_solve import (
     NOISE_FLOOR,
     disk_view,

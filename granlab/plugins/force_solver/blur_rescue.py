@@ -17,6 +17,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
 from granlab.plugins.force_solver.disk_solve import (
     NYQUIST,
     disk_view,

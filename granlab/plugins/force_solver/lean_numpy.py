@@ -23,6 +23,8 @@ import numpy as np
 from numba import types
 from numba.extending import get_cython_function_address
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
+
 _SYMBOL = "granlab_lapack_dgesv"
 ll.add_symbol(_SYMBOL, get_cython_function_address("scipy.linalg.cython_lapack", "dgesv"))
 _I = types.CPointer(types.int32)  # LAPACK's Fortran integer (32-bit in SciPy's LAPACK)

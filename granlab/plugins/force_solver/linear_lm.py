@@ -23,6 +23,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
 from granlab.core.imaging.photoelastic import flamant_geometry, sin_pi
 from granlab.plugins.force_solver.kernel_types import Blur, Fit, Problem, State
 from granlab.plugins.force_solver.lean_numpy import solve

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
 from granlab.plugins.force_solver.kernel_types import Blur, Disk, Problem
 from granlab.plugins.force_solver.lean_numpy import argsort
 from granlab.plugins.force_solver.linear_lm import (

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
 from granlab.core.imaging.photoelastic import grid_model, sin_pi
 from granlab.plugins.force_solver.lean_numpy import median, order_statistic
 from granlab.plugins.force_solver.linear_lm import blur_gather

@@ -20,6 +20,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
+
 from .dem_kernel import _seg_closest
 
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
+
 
 @njit(cache=True)
 def build_pairs(x, y, rad, skin, old_i, old_j, old_xi, n_old):

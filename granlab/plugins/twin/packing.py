@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
+
 
 @njit(cache=True)
 def _pairs_sorted(x, y, rad, order, reach):

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 from numba import njit
 
+import granlab.core.engine.numba_cache  # noqa: F401 - stamps the kernels' disk cache
 from granlab.core.imaging.photoelastic import render_disk_fringes
 
 from .camera import through_camera
