@@ -41,37 +41,30 @@ COLUMNS = ["code", "seed", "reconcile_balance", "contacts", "converged sides",
 
 
 def _truth_frame(directory: Path, seed: int):
+    """(experiment, registry, frame 0 with the true positions, its true contacts) of the
+    twin test's mini cell (:func:`_demo_frames.frame_inputs`)."""
+    from _demo_frames import frame_inputs
+
     from granlab.core.engine.registry import Registry, make_plugin_manager
     from granlab.core.experiment import load_experiment
-    from granlab.core.imaging.frames import open_frames, prepare_image
-    from granlab.core.imaging.geometry import cell_to_px
-    from granlab.core.stages import FrameData
     from granlab.plugins.twin import synth
 
     exp = load_experiment(synth(directory, cell="mini", frames=1, seed=seed))
     reg = Registry(make_plugin_manager())
-    img = prepare_image(open_frames(exp, reg).read(0), exp)
-    tp = pd.read_parquet(exp.directory / "truth" / "particles.parquet")
-    t0 = tp[tp.frame == 0].copy()
-    t0["x_px"], t0["y_px"] = cell_to_px(t0["x"], t0["y"], exp.centre_px(),
-                                        exp.optics.pixel_size_m)
-    t0["radius_px"] = t0["radius"] / exp.optics.pixel_size_m
-    truth = pd.read_parquet(exp.directory / "truth" / "contacts.parquet")
-    return exp, reg, FrameData(0, img, {"trajectories": t0}), truth[truth.frame == 0]
+    return (exp, reg, *frame_inputs(exp, reg, 0))
 
 
 def _balance_weight(out: pd.DataFrame) -> float:
     """The reconciliation's balance-row weight per unit ``reconcile_balance``: the mean
-    over sides of sqrt((w_n + w_t) / 2), as :func:`~.frame.reconcile_weights` sets them
-    (determined sides 1 / sem^2, the others 1e-3 of the largest)."""
+    over sides of sqrt((w_n + w_t) / 2) with the side weights of
+    :func:`~granlab.plugins.force_solver.frame.reconcile_weights` (unloaded disks'
+    sides left at their fitted weight)."""
+    from granlab.plugins.force_solver.frame import reconcile_weights
+
     ok = out["converged"].to_numpy() & np.isfinite(out["f_n_sem"].to_numpy())
-    w = []
-    for col in ("f_n_sem", "f_t_sem"):
-        sem = np.nan_to_num(out[col].to_numpy(), nan=np.inf)
-        w.append(np.where(ok, 1.0 / np.maximum(sem, 1e-12) ** 2, 0.0))
-    top = max(w[0].max(), w[1].max(), 1e-300)
-    w = [np.where(ok, v, 1e-3 * top) for v in w]
-    return float(np.mean(np.sqrt(0.5 * (w[0] + w[1]))))
+    w_n, w_t = reconcile_weights(ok, np.zeros(len(out), bool), out["f_n_sem"].to_numpy(),
+                                 out["f_t_sem"].to_numpy())
+    return float(np.mean(np.sqrt(0.5 * (w_n + w_t))))
 
 
 def measure(seeds: list[int], label: str) -> list[list]:
