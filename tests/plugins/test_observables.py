@@ -13,6 +13,7 @@ from granlab.core.errors import ConfigError, DataError
 from granlab.core.fluctuations.profile import FluctuationOptions
 from granlab.plugins.fluctuation_observable import (
     DiskTrackObservable,
+    MaeDebiasedObservable,
     MaeObservable,
     RingCvObservable,
     SignedExcessObservable,
@@ -59,6 +60,39 @@ def test_ring_cv_ratio_and_jackknife_sem():
     assert out["value"] == pytest.approx(0.6 / 0.4)
     assert 0 < out["sem"] < 0.05
     assert out["inner_region_d"] == [1.0, 7.0] and out["outer_region_d"] == [7.0, 10.0]
+
+
+def _with_replicates(prof: pd.DataFrame, noise: float, seed: int = 2) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    for g in range(12):
+        prof[f"F_norm_jk{g}"] = prof["F_norm"] + noise * rng.normal(size=len(prof))
+    return prof
+
+
+def test_debiased_mae_removes_the_noise_floor_only():
+    big = {"fluctuation_profile": _with_replicates(_profile(+0.2), 0.002)}
+    raw = MaeObservable({}).compute(big, EXP, WIN)["value"]
+    out = MaeDebiasedObservable({}).compute(big, EXP, WIN)
+    assert raw == pytest.approx(0.1)  # the step of F_norm, 0.2 / 2
+    assert out["value"] == pytest.approx(0.1, rel=0.02) and out["value"] <= raw
+    assert out["sem"] > 0 and out["outer_region_d"] == [7.0, 10.0]
+    # deviations of the order of the noise are mostly removed, large ones kept
+    for dev, low, high in ((0.02, 0.0, 0.5), (0.06, 0.95, 1.0)):
+        prof = _with_replicates(_profile(0.0), 0.01)
+        near = prof["dr"] >= 7 * D
+        prof.loc[near, "F_norm"] += np.resize([1.0, -1.0], int(near.sum())) * dev
+        tables = {"fluctuation_profile": prof}
+        raw = MaeObservable({}).compute(tables, EXP, WIN)["value"]
+        value = MaeDebiasedObservable({}).compute(tables, EXP, WIN)["value"]
+        assert raw == pytest.approx(dev) and low * raw < value < high * raw
+
+
+def test_debiased_mae_names_what_it_lacks():
+    with pytest.raises(DataError, match="replicates"):
+        MaeDebiasedObservable({}).compute({"fluctuation_profile": _profile(0.2)}, EXP, WIN)
+    flat = {"fluctuation_profile": _with_replicates(_profile(0.0), 0.01)}
+    with pytest.raises(DataError, match="no near-wall excess above the profile's noise"):
+        MaeDebiasedObservable({}).compute(flat, EXP, WIN)
 
 
 def test_profile_observables_name_what_they_lack():

@@ -72,7 +72,8 @@ class SlipValidationOptions(StageOptions):
     predictors: tuple[str, ...] = option(
         ("fluctuation-log", "fluidity-fluctuation"), "slip predictors compared")
     observables: tuple[str, ...] = option(
-        ("mae", "excess-signed", "ring-cv", "disk-g2-tracks"), "observables compared")
+        ("mae", "mae-debiased", "excess-signed", "ring-cv", "disk-g2-tracks"),
+        "observables compared")
     observable_options: dict[str, dict[str, Any]] = option(
         {}, "options of the observable plugins, by name (e.g. disk-g2-tracks: "
         "{min_samples: 3})")

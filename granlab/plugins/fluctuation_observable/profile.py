@@ -1,4 +1,5 @@
-"""Observables of the ring profile F(Δr): the MAE, a one-sided excess, the ring CV.
+"""Observables of the ring profile F(Δr): the MAE (raw and noise-debiased), a one-sided
+excess, the ring CV.
 
 All three read the ``fluctuation_profile`` of a wall (columns ``dr``, ``F``, ``F_norm``,
 ``mean_intensity`` and the jackknife replicates ``F_jk<g>`` / ``F_norm_jk<g>`` where the
@@ -118,6 +119,34 @@ class MaeObservable(FluctuationObservable):
         prof, _ = _profile(tables, experiment)
         fit = fluctuation_fit(prof, experiment, windows)
         return {"value": fit["mae"], "sem": fit.get("mae_sem"),
+                "inner_region_d": fit["inner_region_d"],
+                "outer_region_d": fit["outer_region_d"]}
+
+
+class MaeDebiasedObservable(FluctuationObservable):
+    """The MAE with its noise floor removed ring by ring (the fluctuation step's
+    ``mae_debiased``, :mod:`granlab.core.fluctuations.debias`)."""
+
+    name = "mae-debiased"
+    version = "1"
+    description = ("MAE of F/<I> about the inner linear fit with each near-wall ring's "
+                   "noise floor removed (folded-normal inversion)")
+
+    def compute(self, tables, experiment, windows) -> dict[str, Any]:
+        prof, _ = _profile(tables, experiment)
+        fit = fluctuation_fit(prof, experiment, windows)
+        value = fit.get("mae_debiased")
+        if value is None:
+            raise DataError(f"observable {self.name!r} needs the fluctuation profile's "
+                            "replicates (columns F_norm_jk<g>, at least 3): the fluctuation "
+                            "step writes them with its standard errors on",
+                            table="fluctuation_profile", plugin=self.name)
+        if not value > 0:
+            raise DataError(f"observable {self.name!r}: no near-wall excess above the "
+                            f"profile's noise (debiased MAE {value:g}; raw MAE "
+                            f"{fit['mae']:.3g})", table="fluctuation_profile",
+                            plugin=self.name)
+        return {"value": float(value), "sem": fit.get("mae_debiased_sem"),
                 "inner_region_d": fit["inner_region_d"],
                 "outer_region_d": fit["outer_region_d"]}
 
