@@ -284,6 +284,10 @@ def main(argv=None):
     if args.pepe_only:
         res["pepe"] = compare_pepe(args)
         print(json.dumps(res, indent=2))
+        if "error" in res["pepe"]:  # keep the last good results; say why
+            sys.exit("pepe-granular did not run (install: pip install pepe-granular==1.2.9 "
+                     f"lmfit); results/bench_forces_pepe.json left as it was: "
+                     f"{res['pepe']['error']}")
         write_result(res, argv, "bench_forces_pepe")
         return res
     seeds = [int(v) for v in args.seeds.split(",")]
