@@ -24,6 +24,7 @@ _LAZY: dict[str, str] = {
     "walls": "granlab.core.engine.api",
     "report": "granlab.core.engine.api",
     "check": "granlab.core.engine.api",
+    "combine_runs": "granlab.core.engine.combine",
     "demo_config": "granlab.core.engine.api",
     "default_registry": "granlab.core.engine.api",
     "Run": "granlab.core.engine.results",

@@ -232,6 +232,40 @@ def make_cli() -> click.Group:
         click.echo(format_results(result))
         click.echo(f"all {len(result)} thresholds met")
 
+    @cli.command("combine", epilog=COMBINE_EXAMPLES)
+    @click.argument("run_dirs", nargs=-1, required=True,
+                    type=click.Path(exists=True, file_okay=False))
+    @click.option("-e", "--experiment", "experiments", multiple=True,
+                  help="Experiment to take from each run (repeatable; default: all).")
+    @click.option("--out", required=True, type=click.Path(file_okay=False),
+                  help="Folder for the combined tables and combined.json.")
+    @click.option("--weights", type=click.Choice(["equal", "random-effects"]),
+                  default="equal", show_default=True, help="How the runs are weighted.")
+    @click.option("--json", "as_json", is_flag=True, help="Print combined.json on stdout.")
+    def combine_cmd(run_dirs: tuple[str, ...], experiments: tuple[str, ...], out: str,
+                    weights: str, as_json: bool) -> None:
+        """Ensemble profiles of several runs of one wall, between-run variance included.
+
+        Each run's errors hold the noise of its own frames (given its packing); the
+        combined *_sem hold the scatter between the runs as well (docs/uncertainties.md).
+        """
+        from granlab.core.engine.combine import combine_runs
+
+        res = combine_runs(run_dirs, experiments or None, out, weights)
+        if as_json:
+            doc = {k: v for k, v in res.items() if k != "tables"}
+            click.echo(json.dumps({**doc, "tables": sorted(res["tables"])}, indent=1))
+            return
+        rows = [{"scalar": k, "value": f"{v['value']:.4g}", "sem": f"{v['sem']:.2g}",
+                 "sem_within": f"{v['sem_within']:.2g}",
+                 "between_sd": f"{v['between_sd']:.2g}", "runs": str(v["n_runs"])}
+                for k, v in res["scalars"].items()]
+        click.echo(f"wall {res['wall']}: {len(res['sources'])} runs, {res['method']}")
+        if rows:
+            click.echo(_table(rows, ["scalar", "value", "sem", "sem_within", "between_sd",
+                                     "runs"]))
+        click.echo(f"tables ({', '.join(res['tables'])}) in {out}")
+
     cli.freeze_core()
     return cli
 
@@ -243,6 +277,11 @@ Examples:
   granlab analyze pipeline.yaml --out runs/mine
   granlab analyze pipeline.yaml --out runs/mine --until kinematics
   granlab analyze pipeline.yaml --executor processes --workers 4 --json"""
+
+COMBINE_EXAMPLES = """\b
+Examples:
+  granlab combine runs/si-1 runs/si-2 runs/si-3 --out runs/si-ensemble
+  granlab combine runs/campaign -e SI-a -e SI-b --out runs/si-ensemble --json"""
 
 CHECK_EXAMPLES = """\b
 Examples:
