@@ -32,9 +32,15 @@ estimator) beside. Writes ``benchmarks/results/twin_sem.json``.
 The noise-debiased MAE (``mae_debiased``) is checked the same way, and both MAEs also
 against the MAE of the other seeds' mean profile (the wall's MAE without one run's
 noise). A within-run table compares block means of each run's own per-frame
-contributions (F_norm per ring, the MAE) with the reported errors.
+contributions (F_norm per ring, the MAE) with the reported errors. Diagnostic tables
+(``_twin_sem_diag.py``): every ratio with a bootstrap interval over seeds and the
+variance between packings, (scatter² − SEM²)/SEM²; F, F_norm, P and δv² ring by ring;
+what each coverage miss is (error size, distribution shape, bias). ``--beside-first N``
+shows the first N seeds' ratios and coverages beside. Tables of the output file that
+carry their own ``command`` (another invocation, e.g. another wall) are kept.
 
-    python benchmarks/bench_twin_sem.py --seeds 20 --frames 120 --data /tmp/twin_sem
+    python benchmarks/bench_twin_sem.py --seeds 40 --frames 120 --data /tmp/twin_sem \
+        --beside-first 20
 """
 
 from __future__ import annotations
@@ -54,6 +60,10 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import _results as R  # noqa: E402
+import _twin_sem_diag as D  # noqa: E402
 
 #: profile name -> (table, value column, error column)
 PROFILES = {
@@ -371,7 +381,7 @@ def _dof(records: list[dict], name: str) -> np.ndarray:
 
 
 def _coverages(records: list[dict], args: argparse.Namespace) -> list[tuple]:
-    """(quantity, truth kind, coverage, value, truth, sem, |dev|/sem) per check."""
+    """(quantity, truth kind, coverage, value, truth, sem, |dev|/sem, dof) per check."""
     out = []
     ensemble = _mae_ensemble(records)
     for name in SCALARS:
@@ -386,7 +396,7 @@ def _coverages(records: list[dict], args: argparse.Namespace) -> list[tuple]:
             truths["ensemble profile"] = ensemble
         for kind, truth in truths.items():
             cov, z = coverage(v, s, truth, _dof(records, name))
-            out.append((name, kind, cov, v, truth, s, z))
+            out.append((name, kind, cov, v, truth, s, z, _dof(records, name)))
     return out
 
 
@@ -411,27 +421,21 @@ def _tau_rows(records: list[dict]) -> list[list]:
     return rows
 
 
-def summarise(records: list[dict], args: argparse.Namespace,
-              before: list[dict] | None = None) -> dict:
-    rows, targets = _ratios(records), []
-    old = {r[0]: r[1] for r in _ratios(before)} if before else {}
-    old_cov = {(c[0], c[1]): c[2] for c in _coverages(before, args)} if before else {}
-    for row in rows:
-        if before:
-            row.append(old.get(row[0]))
-    cover_rows = []
-    for name, kind, cov, v, truth, s, z in _coverages(records, args):
-        cover_rows.append([name, kind, round(cov, 3), round(float(np.mean(
-                              np.asarray(z) <= Z95)), 3)]
-                          + ([old_cov.get((name, kind))] if before else [])
-                          + [float(np.mean(v)), float(np.mean(truth)), float(np.mean(s)),
-                             float(np.std(v, ddof=1)), z])
-    n = len(records)
-    covs = [(f"{name} ({kind})", cov) for name, kind, cov, *_ in _coverages(records, args)]
-    for name in dict.fromkeys(c[0].split(" (")[0] for c in covs):
-        mine = [(k, c) for k, c in covs if k.startswith(name + " (")]
+def _beside(records: list[dict], args: argparse.Namespace,
+            beside: tuple[str, list[dict]] | None) -> tuple[dict, dict]:
+    """Ratios and coverages of the ``beside`` records, by profile and by check."""
+    if not beside:
+        return {}, {}
+    return ({r[0]: r[1] for r in _ratios(beside[1])},
+            {(c[0], c[1]): c[2] for c in _coverages(beside[1], args)})
+
+
+def _targets(rows: list[list], covs: list[tuple], n: int) -> list[dict]:
+    targets = []
+    for name in dict.fromkeys(c[0] for c in covs):
+        mine = [(c[1], c[2]) for c in covs if c[0] == name]
         targets.append({"what": f"{name}: 95 % intervals cover the truth ("
-                                + " / ".join(k.split(" (")[1][:-1] for k, _ in mine) + ")",
+                                + " / ".join(k for k, _ in mine) + ")",
                         "target": ">= 90 %",
                         "measured": " / ".join(f"{100 * c:.0f} %" for _, c in mine),
                         "met": all(c >= 0.9 for _, c in mine)})
@@ -440,9 +444,30 @@ def summarise(records: list[dict], args: argparse.Namespace,
                     "target": "0.75-1.25",
                     "measured": ", ".join(f"{row[0]} {row[1]:.2f}" for row in rows)
                     + f" ({sum(ok)} of {len(ok)} within)", "met": all(ok)})
+    return targets
+
+
+def summarise(records: list[dict], args: argparse.Namespace,
+              beside: tuple[str, list[dict]] | None = None,
+              beside_note: str = "") -> dict:
+    """The results document; ``beside`` = (label, records): another set's ratios and
+    coverages in columns "…, label" (``beside_note`` says what it is)."""
+    rows, covs = _ratios(records), _coverages(records, args)
+    old, old_cov = _beside(records, args, beside)
+    for row in rows:
+        if beside:
+            row.append(old.get(row[0]))
+    cover_rows = []
+    for name, kind, cov, v, truth, s, z, _ in covs:
+        cover_rows.append([name, kind, round(cov, 3), round(float(np.mean(
+                              np.asarray(z) <= Z95)), 3)]
+                          + ([old_cov.get((name, kind))] if beside else [])
+                          + [float(np.mean(v)), float(np.mean(truth)), float(np.mean(s)),
+                             float(np.std(v, ddof=1)), z])
+    targets = _targets(rows, covs, len(records))
     seeds = [r["seed"] for r in records]
-    prev = f" 'before': {args.before_label}, on the same runs and force draws." \
-        if before else ""
+    label = beside[0] if beside else ""
+    prev = f" '{label}': {beside_note}." if beside else ""
     return {
         "benchmark": "twin_sem",
         "title": "Standard errors of all profiles against the scatter of independent "
@@ -450,7 +475,8 @@ def summarise(records: list[dict], args: argparse.Namespace,
         "command": f"python benchmarks/bench_twin_sem.py --seeds {args.seeds} --frames "
                    f"{args.frames} --wall {args.wall} --force-rel {args.force_rel} "
                    f"--force-floor {args.force_floor}"
-                   + (" --before RECORDS.jsonl" if before else ""),
+                   + (" --before RECORDS.jsonl" if args.before else "")
+                   + (f" --beside-first {args.beside_first}" if args.beside_first else ""),
         "date": datetime.now(UTC).strftime("%Y-%m-%d"),
         "machine": f"{platform.machine()} build VM, {platform.system()}, Python "
                    f"{platform.python_version()}",
@@ -458,7 +484,7 @@ def summarise(records: list[dict], args: argparse.Namespace,
         "tables": [{
             "title": f"scatter across {len(records)} independent seeds / mean reported SEM",
             "columns": ["profile", "pooled ratio", "min ring ratio", "max ring ratio",
-                        "rings"] + (["pooled ratio, before"] if before else []),
+                        "rings"] + ([f"pooled ratio, {label}"] if beside else []),
             "rows": rows,
             "notes": f"DEM twin, wall {args.wall}, mini cell, {args.frames} frames at "
                      f"0.2 d, seeds {min(seeds)}-{max(seeds)}; trajectories = truth "
@@ -473,7 +499,7 @@ def summarise(records: list[dict], args: argparse.Namespace,
         }, {
             "title": "nominal 95 % intervals (± t₀.₉₇₅(dof) SEM) holding the truth",
             "columns": ["quantity", "truth from", "coverage", "coverage, ±1.96 SEM"]
-                       + (["coverage, before"] if before else [])
+                       + ([f"coverage, {label}"] if beside else [])
                        + ["mean value", "mean truth", "mean SEM", "scatter",
                           "|value - truth|/SEM per seed"],
             "rows": cover_rows,
@@ -509,9 +535,64 @@ def summarise(records: list[dict], args: argparse.Namespace,
             "columns": ["profile", "median over seeds", "min", "max"],
             "rows": _tau_rows(records),
             "notes": "Medians over rings of each seed's τ_eff (SEM² = σ̂² τ_eff / T).",
-        }],
+        }] + _diagnostic_tables(records, args, covs, rows),
         "targets": targets,
     }
+
+
+def _diagnostic_tables(records: list[dict], args: argparse.Namespace, covs: list[tuple],
+                       rows: list[list]) -> list[dict]:
+    """Tables that say where the scatter between runs exceeds the errors (a part of the
+    packing), and what each coverage miss is."""
+    data = Path(args.data).resolve()
+    arrays = {name: (_stack(records, name, "value"), _stack(records, name, "sem"))
+              for name in PROFILES}
+    norm = [D.f_norm_profile(r, data) for r in records]
+    arrays["F_norm"] = (np.array([p["value"] for p in norm], float),
+                        np.array([p["sem"] for p in norm], float))
+    for name in SCALARS:
+        v, s = _scalar(records, name)
+        arrays[name] = (v[:, None], s[:, None])
+    outer_m, d_m = D.cell_scale(data, [r["seed"] for r in records])
+    ring = {k: arrays[k] for k in ("F", "F_norm")}
+    stress = {k: arrays[k] for k in ("P", "dv2")}
+    ratio = {row[0]: row[1] for row in rows}
+    n = len(records)
+    return [{
+        "title": "scatter / SEM with 95 % intervals, and the variance between packings",
+        "columns": ["quantity", "scatter / SEM", "95 % interval",
+                    "(scatter² − SEM²) / SEM²", "95 % interval"],
+        "rows": D.between_rows(arrays),
+        "notes": f"Percentile bootstrap over the {n} seeds ({D.N_BOOT} draws), pooled "
+                 "over rings. The fourth column is the variance of the runs' means "
+                 "beyond their own errors (a part that does not change during a run), "
+                 "in units of the mean SEM²; 0 when the errors hold all the scatter.",
+    }, {
+        "title": "F and F_norm per ring: scatter / SEM",
+        "columns": ["r (m)", "from outer wall (d)", "F", "95 % interval", "F_norm",
+                    "95 % interval"],
+        "rows": D.ring_rows(ring, np.asarray(records[0]["profiles"]["F"]["r"], float),
+                            outer_m, d_m),
+        "notes": f"Bootstrap over seeds; distance to the runs' mean outer-wall radius in "
+                 f"mean diameters ({d_m * 1e3:.0f} mm).",
+    }, {
+        "title": "P and δv² per ring: scatter / SEM",
+        "columns": ["r (m)", "from outer wall (d)", "P", "95 % interval", "dv2",
+                    "95 % interval"],
+        "rows": D.ring_rows(stress, np.asarray(records[0]["profiles"]["P"]["r"], float),
+                            outer_m, d_m),
+        "notes": "As above, on the rings of the kinematics and the coarse-grainer.",
+    }, {
+        "title": "what a coverage miss is",
+        "columns": ["quantity", "truth from", "coverage", "SEM × pooled ratio",
+                    "scatter as error", "on ln", "mean (value − truth)/SEM", "skewness",
+                    "rank corr(value, SEM)"],
+        "rows": D.mae_rows(covs, lambda name: ratio[name]),
+        "notes": "Coverage with each run's SEM, with its SEM times the pooled scatter / "
+                 "SEM (error size put right), and with the scatter across seeds as "
+                 "every run's error (± 1.96; only the distribution's shape left), and "
+                 "on the log scale (ln value ± t SEM/value).",
+    }]
 
 
 def main() -> None:
@@ -536,6 +617,8 @@ def main() -> None:
     ap.add_argument("--before-label", default="the same errors with v_slip's and the "
                     "MAEs' correlation from their own series (flat-top window) and "
                     "± 1.96 SEM intervals", help="what the --before records used")
+    ap.add_argument("--beside-first", type=int, default=0,
+                    help="show the ratios and coverages of the first N seeds beside")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "twin_sem.json"))
     a = ap.parse_args()
     data = Path(a.data).resolve()
@@ -556,14 +639,24 @@ def main() -> None:
             fh.write(json.dumps(rec) + "\n")
         print(f"seed {s}: {rec['wall_s']} s", flush=True)
     records = [done[s] for s in sorted(done) if a.first_seed <= s < a.first_seed + a.seeds]
-    before = None
+    beside, note = None, ""
     if a.before:
         old = {r["seed"]: r for r in map(json.loads, Path(a.before).read_text().splitlines())}
         before = [old[r["seed"]] for r in records if r["seed"] in old]
-        before = before if len(before) == len(records) else None
-    result = summarise(records, a, before)
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(result, indent=2) + "\n")
+        beside = ("before", before) if len(before) == len(records) else None
+        note = f"{a.before_label}, on the same runs and force draws"
+    elif a.beside_first:
+        first = records[:a.beside_first]
+        label = f"seeds {first[0]['seed']}-{first[-1]['seed']}"
+        beside, note = (label, first), f"the first {len(first)} seeds alone"
+    result = summarise(records, a, beside, note)
+    out = Path(a.out)
+    if out.exists():  # tables of other invocations (their own "command") are kept
+        result["tables"] += [t for t in json.loads(out.read_text())["tables"]
+                             if "command" in t]
+    R.validate(result, str(out))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(R.dumps(result) + "\n")
     print(json.dumps(result["tables"], indent=1))
 
 
