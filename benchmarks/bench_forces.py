@@ -191,12 +191,17 @@ def per_seed(n, seeds, kw, blur_px) -> dict:
 
 
 def _warm():
-    """Compile (load the numba cache) and build the G^2 curves of every radius used."""
+    """Compile (load the numba cache) of the plain and the blurred solve, and build the
+    G^2 curves of every radius used."""
     from granlab.plugins.force_solver.gsq import model_g2_curve
 
     for r in range(22, 29):
         model_g2_curve(r, "dark", 0.1)
     run_granlab(synthetic_disks(2, seed=99, pixel_size_m=S, f_sigma_n_per_m=FS))
+    # the blurred path loads its own kernels (the multi-start rescue): ~0.1 s once,
+    # which would otherwise land in the first noisy timing (13 ms/disk on 8 disks)
+    run_granlab(synthetic_disks(2, seed=99, pixel_size_m=S, f_sigma_n_per_m=FS, **NOISY),
+                blur_px=NOISY["blur_px"])
 
 
 def run_pepe(disks, guesses, variants=None):
