@@ -1,0 +1,257 @@
+"""The six walls of the paper set at the paper's drive, through the whole pipeline.
+
+Twin-only. One DEM run per wall (S.I., S.O., L.I., L.O., leafspring, smooth) of the paper
+set (``granlab.plugins.twin.paperset.PAPER_DEM``), generated exactly as
+``bench_paper_rate.py`` does at 1.1 cm/s: seed ``--seed``, ``--settle-d`` d of settling,
+``--frames`` frames ``--step-d`` d apart, frames rendered at 20 px/d, fringe constant
+300 N/m. A run folder ``DATA/<wall>_v11.00mm`` that holds a finished run (its
+``rate_run.json``) is reused, so the runs of ``bench_paper_rate.py --data DATA`` count.
+
+The six go through one multi-experiment ``granlab.analyze(..., until="slip")``, as a
+user's config would (the demo's model list; every step at its defaults): trajectories =
+the truth particle table, contacts = truth forces with reported Gaussian errors
+(``bench_twin_sem.noisy_contacts``), the rendered frames for the fluctuation stage.
+So: stress, the rheology fit (one parameter set for the six walls, χ²_red with the
+pipeline's block errors), the θ collapse of ``kim-kamrin``, and the slip step with its
+leave-one-wall-out prediction (refit without the left-out wall). The run folder
+``DATA/six_run`` is the pipeline's own: a second call reuses every cached step.
+
+Writes ``benchmarks/results/paper_six.json``.
+
+    python benchmarks/bench_paper_six.py --data DATA
+    granlab analyze DATA/six_config.yaml --out DATA/six_run --until slip  # the same run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _results import table, target, write_result  # noqa: E402
+from bench_paper_rate import generate, run_dir  # noqa: E402
+from bench_twin_sem import noisy_contacts, truth_experiment  # noqa: E402
+
+WALLS = ("SI", "SO", "LI", "LO", "leafspring", "smooth")
+LABEL = {"SI": "S.I.", "SO": "S.O.", "LI": "L.I.", "LO": "L.O.", "leafspring": "leafspring",
+         "smooth": "smooth"}
+DRIVE_M_S = 0.011
+#: the demo's models (granlab.plugins.twin.demo.write_configs)
+MODELS = ["nonlocal-kk", "local", "kim-kamrin", "bouzid"]
+SLIP_FACTOR = 1.5
+#: issue 8's target: this many of the six walls within SLIP_FACTOR
+LOO_NEEDED = 4
+#: kim-kamrin's collapse measure in its fit's ``extra``
+COLLAPSE_KEYS = ("n_points", "p", "rms_before", "rms_after", "between_walls_before",
+                 "between_walls_after")
+
+
+#: the generator settings of bench_paper_rate.py; the command line names only changes
+DEFAULTS = {"seed": 0, "frames": 120, "step_d": 0.1, "settle_d": 4.0}
+
+
+def cpu_s() -> float:
+    """CPU seconds of this process and its finished children."""
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
+def experiment_file(run: Path, a: argparse.Namespace) -> Path:
+    """The run's truth-table experiment (``experiment_bench.yaml``), written once: the
+    same contacts (error draw seed + 7) as ``bench_paper_rate.py``."""
+    path = run / "experiment_bench.yaml"
+    contacts = run / "bench_forces" / "truth" / "contacts.parquet"
+    if not contacts.is_file():
+        noisy_contacts(run, a.force_rel, a.force_floor, a.seed + 7)
+    if not path.is_file():
+        truth_experiment(run, contacts)
+    return path
+
+
+def pipeline_config(data: Path, walls: list[str], a: argparse.Namespace) -> dict:
+    exps = [{"name": w, "path": str(experiment_file(run_dir(data, w, DRIVE_M_S), a))}
+            for w in walls]
+    return {"experiments": exps, "models": list(MODELS)}
+
+
+def analyse(data: Path, walls: list[str], a: argparse.Namespace):
+    """The six-wall analysis (cached by granlab in ``DATA/six_run``); its CPU and wall
+    seconds per step are kept in ``DATA/six_run_cost.json`` from the call that ran them."""
+    import granlab
+
+    out = data / "six_run"
+    cfg = pipeline_config(data, walls, a)
+    (data / "six_config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    c0, t0 = cpu_s(), time.time()
+    run = granlab.analyze(cfg, out, until="slip")
+    cost_path = data / "six_run_cost.json"
+    steps = run.manifest.get("steps", {})
+    ran = [k for k, v in steps.items() if v.get("status") == "done"]
+    if ran or not cost_path.exists():
+        cost = {"cpu_s": cpu_s() - c0, "wall_s": time.time() - t0, "steps_run": ran,
+                "step_wall_s": {k: v.get("seconds") for k, v in steps.items()}}
+        cost_path.write_text(json.dumps(cost, indent=1))
+    return run, json.loads(cost_path.read_text())
+
+
+def _f(x, nd: int = 4):
+    return None if x is None or not np.isfinite(float(x)) else round(float(x), nd)
+
+
+def wall_rows(run, data: Path, walls: list[str]) -> tuple[list, dict]:
+    """Per wall: slip, its LOO prediction, MAE, P and I at the inner wall, CPU."""
+    per = {r["experiment"]: r for r in run.slip.get("walls", [])}
+    rows, rec = [], {}
+    for w in walls:
+        d = run_dir(data, w, DRIVE_M_S)
+        truth = json.loads((d / "truth" / "truth.json").read_text())["figures"]
+        v_wall = truth["v_slip_m_s"] / truth["v_slip_over_v_wall"]
+        res = run.results(w)
+        kin, fl = res.get("kinematics", {}), res.get("fluctuations", {})
+        st = run.table(w, "stress_profile").sort_values("r")
+        meas = run.table(w, "rheology_measured").sort_values("r")
+        s = per.get(w, {})
+        r = {"v_slip": kin["v_slip_m_s"] / v_wall, "v_slip_sem": kin["v_slip_sem_m_s"] / v_wall,
+             "v_slip_loo": (s.get("v_slip_loo") or np.nan) / v_wall,
+             "factor": s.get("slip_factor"), "mae": fl.get("mae"), "mae_sem": fl.get("mae_sem"),
+             "p_inner": float(st["pressure"].iloc[0]), "i_inner": float(meas["I"].iloc[0]),
+             "i_inner_truth": truth.get("inertial_number_inner_measured"),
+             "p_outer_truth": truth.get("outer_pressure_n_per_m"),
+             "rmse_ratio": s.get("rmse_ratio"),
+             "gen_cpu_s": json.loads((d / "rate_run.json").read_text())["cpu_s"]}
+        r["ratio"] = r["v_slip_loo"] / r["v_slip"]
+        r["within"] = bool(r["factor"] is not None and r["factor"] <= SLIP_FACTOR)
+        rec[w] = r
+        rows.append([LABEL[w], _f(r["v_slip"]), _f(r["v_slip_sem"]), _f(r["v_slip_loo"]),
+                     _f(r["ratio"], 2), "yes" if r["within"] else "no", _f(r["mae"], 3),
+                     _f(r["mae_sem"], 3), _f(r["p_inner"], 2), _f(r["i_inner"], 5),
+                     _f(r["i_inner_truth"], 5), round(r["gen_cpu_s"])])
+    return rows, rec
+
+
+def bounds(name: str) -> dict[str, tuple[float, float]]:
+    import granlab
+
+    model = granlab.default_registry().create("rheology_model", name)
+    return {p.name: (p.lower, p.upper) for p in model.parameters}
+
+
+def model_rows(run) -> tuple[list, dict]:
+    """Per model: χ²_red, each parameter with its interval and whether it sits at a bound;
+    kim-kamrin's collapse measure."""
+    rows, rec = [], {}
+    for name, m in run.models.items():
+        fit, lim = m["fit"], bounds(name)
+        parts, at = [], []
+        for p, v in fit["params"].items():
+            lo, hi = lim.get(p, (-np.inf, np.inf))
+            val = v["value"]
+            if val is not None and (val <= lo * (1 + 1e-3) or val >= hi * (1 - 1e-3)):
+                at.append(f"{p} (value)")
+            elif not v.get("fixed") and any(v.get("ci_at_bound") or []):
+                at.append(f"{p} (interval)")
+            ci = (f" [{v['ci_low']:.3g}, {v['ci_high']:.3g}]"
+                  if v.get("ci_low") is not None and v.get("ci_high") is not None else "")
+            parts.append(f"{p} {val:.3g}{ci}" + (" (fixed)" if v.get("fixed") else ""))
+        extra = fit.get("extra") or {}
+        diag = {k: extra[k] for k in COLLAPSE_KEYS if k in extra}
+        rec[name] = {"chi2_red": fit.get("chi2_red"), "params": fit["params"], "at_bound": at,
+                     "rmse_log_v": fit.get("rmse_log_v"), "diagnostics": diag,
+                     "elapsed_s": fit.get("elapsed_s"), "N": fit.get("N")}
+        rows.append([name, fit.get("N"), _f(fit.get("chi2_red"), 2),
+                     _f(fit.get("rmse_log_v"), 3), "; ".join(parts), ", ".join(at) or "none",
+                     _f(fit.get("elapsed_s"), 0)])
+    return rows, rec
+
+
+def summarise(run, data: Path, walls: list[str], cost: dict, a: argparse.Namespace) -> dict:
+    rows, rec = wall_rows(run, data, walls)
+    mrows, mrec = model_rows(run)
+    summary = run.slip.get("summary", {})
+    n_in = sum(r["within"] for r in rec.values())
+    order = sorted(walls, key=lambda w: rec[w]["v_slip"])
+    sp = summary.get("spearman_mae_v_slip") or {}
+    kk = mrec.get("kim-kamrin", {})
+    diag = kk.get("diagnostics", {})
+    gen = sum(r["gen_cpu_s"] for r in rec.values())
+    rel = relation(run)
+    notes_w = (f"v_slip/V: pipeline (mean of 3 outer bins) ± its block error; LOO: "
+               f"{run.slip.get('predictor', {}).get('name')} refit without the wall; "
+               f"ratio LOO/measured, within {SLIP_FACTOR}×: {n_in} of {len(walls)}. "
+               f"P, I: innermost bin of the pipeline's stress/rheology tables; "
+               f"I truth: γ̇ of the first two rings. Slip order: "
+               + " < ".join(LABEL[w] for w in order)
+               + f". Spearman(MAE, v_slip) {_f(sp.get('rho'), 2)} {sp.get('ci')}; relation "
+               f"{rel['form']}, slope {_f(rel['c'], 3)} ± {_f(rel['c_se'], 3)}; LOO slopes "
+               f"identified {summary.get('n_loo_identified')} of {len(walls)}. "
+               f"CPU: DEM + rendering.")
+    notes_m = (f"One parameter set per model for all {len(walls)} walls; errors = the "
+               f"pipeline's block errors. kim-kamrin collapse: RMS of ln μθ^p about the "
+               f"master curve {_f(diag.get('rms_before'), 3)} → "
+               f"{_f(diag.get('rms_after'), 3)}, between walls "
+               f"{_f(diag.get('between_walls_before'), 3)} → "
+               f"{_f(diag.get('between_walls_after'), 3)}. Analysis "
+               f"{cost['cpu_s']:.0f} CPU s ({cost['wall_s']:.0f} s wall); DEM {gen:.0f} CPU s.")
+    tabs = [table("Six walls at 1.1 cm/s: slip and its leave-one-wall-out prediction",
+                  ["wall", "v_slip/V", "±", "LOO v_slip/V", "ratio", "≤1.5×", "MAE", "±",
+                   "P inner (N/m)", "I inner", "I inner truth", "CPU s"], rows, notes_w),
+            table("Rheology fit, one parameter set for the six walls",
+                  ["model", "N", "χ²_red", "RMSE ln v", "parameters [95 % interval]",
+                   "at a bound (value / 95 % interval)", "fit s"], mrows, notes_m)]
+    targets = [target("LOO slip within 1.5×", f"≥ {LOO_NEEDED} of 6",
+                      f"{n_in} of {len(walls)}", bool(n_in >= LOO_NEEDED))]
+    cmd = "python benchmarks/bench_paper_six.py" + "".join(
+        f" --{k.replace('_', '-')} {v}" for k, v in vars(a).items()
+        if k in DEFAULTS and v != DEFAULTS[k])
+    write_result("paper_six", "Paper set, six walls (twin-only)", cmd, tabs,
+                 data="twin (DEM runs: truth tables, frames)", targets=targets)
+    return {"walls": rec, "models": mrec, "summary": summary, "order": order, "cost": cost,
+            "relation": rel}
+
+
+def relation(run) -> dict:
+    """The slip relation fitted on all walls: its chosen form and slope."""
+    fit = run.slip.get("fit") or {}
+    form = fit.get("form")
+    line = (fit.get("forms") or {}).get(form) or {}
+    return {"form": form, "c": line.get("c"), "c_se": line.get("c_se"),
+            "censored": fit.get("censored"), "dropped": fit.get("dropped")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--walls", nargs="+", default=list(WALLS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--step-d", type=float, default=0.1)
+    ap.add_argument("--settle-d", type=float, default=4.0)
+    ap.add_argument("--force-rel", type=float, default=0.05)
+    ap.add_argument("--force-floor", type=float, default=1e-4)
+    ap.add_argument("--data", default="paper_rate_data")
+    ap.add_argument("--generate-only", action="store_true",
+                    help="make the missing DEM runs, analyse nothing")
+    a = ap.parse_args()
+    data = Path(a.data).resolve()
+    for w in a.walls:
+        generate(data, w, DRIVE_M_S, a)
+    if a.generate_only:
+        return
+    run, cost = analyse(data, a.walls, a)
+    rec = summarise(run, data, a.walls, cost, a)
+    (data / "six_summary.json").write_text(json.dumps(rec, indent=1, default=str))
+    print((ROOT / "benchmarks" / "results" / "paper_six.json").read_text())
+
+
+if __name__ == "__main__":
+    main()
