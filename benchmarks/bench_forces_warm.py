@@ -67,7 +67,7 @@ def main() -> None:
     step = a.frames[1] - a.frames[0] if len(a.frames) > 1 else 0
     path = a.json or ROOT / "benchmarks" / "results" / "bench_forces_warm.json"
     out = {
-        **result_header(path, "Warm start along the tracks (DEM twin frame sequences)",
+        **result_header(path, f"Warm start along the tracks, frames {step} apart (DEM twin)",
                         "bench_forces_warm.py", a, bool(opts)),
         "tables": [
             {"title": "Per frame, cold and warm start back to back", "columns": COLUMNS,

@@ -45,10 +45,8 @@ from real_cli import analyze, score_pegs2  # noqa: E402
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 
-SUMMARY = ("PeGS2's listed forces are not in force balance (single-row disks; granlab's "
-           "free fits of the same images unbalanced too) and some of its rows are copies; "
-           "granlab's balance rows raise its weak sides and its median (without them the "
-           "median comes close, the frame-6 total does not). Explained in docs/real-data.md.")
+SUMMARY = ("PeGS2's rows are not in force balance and some are copies; granlab's "
+           "balance rows raise its weak sides and its median: docs/real-data.md.")
 
 
 def pegs2_rows(frame: int) -> pd.DataFrame:
