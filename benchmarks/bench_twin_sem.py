@@ -610,7 +610,8 @@ def main() -> None:
                          "the work with its own --partial)")
     ap.add_argument("--wait", type=float, default=0.0,
                     help="seconds to wait for a run another process generates")
-    ap.add_argument("--reanalyse", action="store_true", help="ignore --partial records")
+    ap.add_argument("--reanalyse", action="store_true", help="ignore --partial records "
+                    "(they are moved aside to <file>.<time>.bak)")
     ap.add_argument("--before", default=None,
                     help="JSON lines of records of the same seeds from another estimator "
                          "(a --partial file of the block estimator), shown beside")
@@ -623,8 +624,10 @@ def main() -> None:
     a = ap.parse_args()
     data = Path(a.data).resolve()
     partial = Path(a.partial or data / "records.jsonl")
-    if a.reanalyse and partial.exists():
-        partial.unlink()
+    if a.reanalyse and partial.exists():  # the old records are kept beside, not deleted
+        kept = partial.with_name(f"{partial.name}.{time.strftime('%Y%m%dT%H%M%S')}.bak")
+        partial.rename(kept)
+        print(f"--reanalyse: earlier records moved to {kept}", flush=True)
     done = {} if not partial.exists() else {
         r["seed"]: r for r in map(json.loads, partial.read_text().splitlines())}
     order = a.seed_order or list(range(a.first_seed, a.first_seed + a.seeds))
