@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _results import table, target, write_result  # noqa: E402
+from _results import RESULTS_DIR, dumps, machine, table, target, today, validate, write_result  # noqa: E402
 from bench_paper_rate import generate, run_dir  # noqa: E402
 from bench_twin_sem import noisy_contacts, truth_experiment  # noqa: E402
 
@@ -56,6 +56,11 @@ COLLAPSE_KEYS = ("n_points", "p", "rms_before", "rms_after", "between_walls_befo
                  "between_walls_after")
 
 
+RESULT_PATH = RESULTS_DIR / "paper_six.json"
+#: in paper_six.json the titles of the tables of other packings (and of their
+#: comparison, bench_paper_packings.py) carry this mark; a seed-0 rewrite keeps them
+PACKING_MARK = " — packing"
+SEED_TAG = PACKING_MARK + " seed {seed}"
 #: the generator settings of bench_paper_rate.py; the command line names only changes
 DEFAULTS = {"seed": 0, "frames": 120, "step_d": 0.1, "settle_d": 4.0}
 
@@ -195,6 +200,7 @@ def summarise(run, data: Path, walls: list[str], cost: dict, a: argparse.Namespa
                + f". Spearman(MAE, v_slip) {_f(sp.get('rho'), 2)} {sp.get('ci')}; relation "
                f"{rel['form']}, slope {_f(rel['c'], 3)} ± {_f(rel['c_se'], 3)}; LOO slopes "
                f"identified {summary.get('n_loo_identified')} of {len(walls)}. "
+               f"Observable ranked first by the slip step: {first_observable(run)}. "
                f"CPU: DEM + rendering.")
     notes_m = (f"One parameter set per model for all {len(walls)} walls; errors = the "
                f"pipeline's block errors. kim-kamrin collapse: RMS of ln μθ^p about the "
@@ -214,10 +220,59 @@ def summarise(run, data: Path, walls: list[str], cost: dict, a: argparse.Namespa
     cmd = "python benchmarks/bench_paper_six.py" + "".join(
         f" --{k.replace('_', '-')} {v}" for k, v in vars(a).items()
         if k in DEFAULTS and v != DEFAULTS[k])
-    write_result("paper_six", "Paper set, six walls (twin-only)", cmd, tabs,
-                 data="twin (DEM runs: truth tables, frames)", targets=targets)
+    if a.seed == DEFAULTS["seed"]:
+        kept = other_tables(RESULT_PATH, PACKING_MARK)
+        write_result("paper_six", "Paper set, six walls (twin-only)", cmd, tabs + kept,
+                     data="twin (DEM runs: truth tables, frames)", targets=targets)
+    else:
+        tag = SEED_TAG.format(seed=a.seed)
+        add_tables(RESULT_PATH, [{**t, "title": t["title"] + tag, "command": cmd}
+                                 for t in tabs], tag)
     return {"walls": rec, "models": mrec, "summary": summary, "order": order, "cost": cost,
-            "relation": rel}
+            "relation": rel, "comparison": comparison(run)}
+
+
+def comparison(run) -> dict:
+    """The slip step's comparison of observables: the ranking (observable, predictor,
+    RMSE of the left-out ln v_slip) and each observable's Spearman ρ with v_slip."""
+    comp = run.slip.get("comparison") or {}
+    keys = ("rank", "observable", "predictor", "rmse_log_v_slip_loo", "rmse_log_v_loo",
+            "n_loo_identified")
+    return {"ranking": [{k: r.get(k) for k in keys} for r in comp.get("ranking", [])],
+            "spearman": comp.get("spearman", {})}
+
+
+def first_observable(run) -> str:
+    """The first-ranked observable with its ρ(observable, v_slip) and 95 % interval."""
+    comp = comparison(run)
+    if not comp["ranking"]:
+        return "none"
+    name = comp["ranking"][0]["observable"]
+    sp = comp["spearman"].get(name, {})
+    return f"{name} (ρ {_f(sp.get('rho'), 2)} {sp.get('ci')})"
+
+
+def other_tables(path: Path, tag: str) -> list[dict]:
+    """The tables of the results file ``path`` whose title contains ``tag`` (those of
+    the other packings), kept when the seed-0 tables are rewritten."""
+    if not path.is_file():
+        return []
+    return [t for t in json.loads(path.read_text())["tables"] if tag in t["title"]]
+
+
+def add_tables(path: Path, tables: list[dict], tag: str) -> None:
+    """Put ``tables`` into the results file ``path`` in place of those whose title ends
+    with ``tag``; the file's other tables, command, date and targets stay as they are."""
+    if not path.is_file():
+        raise SystemExit(f"{path}: run the seed-0 analysis first (its tables head the "
+                         f"file); this call adds the tables{tag}")
+    doc = json.loads(path.read_text())
+    keep = [t for t in doc["tables"] if not t["title"].endswith(tag)]
+    stamp = {"date": today(), "machine": machine()}
+    doc["tables"] = keep + [{**stamp, **t} for t in tables]
+    validate(doc, str(path))
+    path.write_text(dumps(doc) + "\n")
+    print(f"added {len(tables)} table(s) to {path}")
 
 
 def relation(run) -> dict:
@@ -250,7 +305,7 @@ def main() -> None:
     run, cost = analyse(data, a.walls, a)
     rec = summarise(run, data, a.walls, cost, a)
     (data / "six_summary.json").write_text(json.dumps(rec, indent=1, default=str))
-    print((ROOT / "benchmarks" / "results" / "paper_six.json").read_text())
+    print(RESULT_PATH.read_text())
 
 
 if __name__ == "__main__":

@@ -1,0 +1,50 @@
+"""The two-packing comparison of the paper-set benchmark: its exact Spearman test and
+how it adds tables to a results file without touching the others."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+packings = pytest.importorskip("bench_paper_packings")
+six = pytest.importorskip("bench_paper_six")
+
+
+def test_spearman_exact_matches_scipy_and_the_exact_null():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x, y = rng.normal(size=6), rng.normal(size=6)
+        rho, p = packings.spearman_exact(list(x), list(y))
+        assert rho == pytest.approx(stats.spearmanr(x, y).statistic)
+        assert 0 < p <= 1
+    # perfect order: only the identity and the reversal are as extreme, 2 of 720
+    rho, p = packings.spearman_exact([1, 2, 3, 4, 5, 6], [10, 20, 30, 40, 50, 60])
+    assert rho == pytest.approx(1.0) and p == pytest.approx(2 / 720)
+    with pytest.raises(ValueError, match="n ≤ 8"):
+        packings.spearman_exact(list(range(9)), list(range(9)))
+
+
+def test_add_tables_replaces_only_the_tagged_tables(tmp_path):
+    tag = six.SEED_TAG.format(seed=1)
+    doc = {"benchmark": "paper_six", "title": "t", "command": "c", "date": "2026-01-01",
+           "machine": "m", "data": "twin",
+           "tables": [{"title": "seed 0 table", "columns": ["a"], "rows": [[1]]},
+                      {"title": "old" + tag, "columns": ["a"], "rows": [[2]]}]}
+    path = tmp_path / "paper_six.json"
+    path.write_text(json.dumps(doc))
+    six.add_tables(path, [{"title": "new" + tag, "columns": ["a"], "rows": [[3]],
+                           "command": "c1"}], tag)
+    got = json.loads(path.read_text())
+    assert [t["title"] for t in got["tables"]] == ["seed 0 table", "new" + tag]
+    assert got["command"] == "c" and got["tables"][1]["command"] == "c1"
+    assert [t["title"] for t in six.other_tables(path, six.PACKING_MARK)] == ["new" + tag]
+    with pytest.raises(SystemExit, match="seed-0"):
+        six.add_tables(tmp_path / "missing.json", [], tag)
