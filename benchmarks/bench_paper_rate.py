@@ -193,9 +193,10 @@ def summarise(data: Path, walls: list[str], a: argparse.Namespace) -> None:
                  targets=targets)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--walls", nargs="+", default=["SI"])
+def run_arguments(doc: str, walls: list[str]) -> argparse.ArgumentParser:
+    """The options of a paper-set run shared by this script and bench_paper_six.py."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
+    ap.add_argument("--walls", nargs="+", default=walls)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--step-d", type=float, default=0.1)
@@ -203,6 +204,11 @@ def main() -> None:
     ap.add_argument("--force-rel", type=float, default=0.05)
     ap.add_argument("--force-floor", type=float, default=1e-4)
     ap.add_argument("--data", default="paper_rate_data")
+    return ap
+
+
+def main() -> None:
+    ap = run_arguments(__doc__, ["SI"])
     ap.add_argument("--only", default=None,
                     help="WALL:DRIVE: generate and analyse one run, write no summary")
     a = ap.parse_args()

@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import RESULTS_DIR, dumps, machine, table, target, today, validate, write_result  # noqa: E402
-from bench_paper_rate import generate, run_dir  # noqa: E402
+from bench_paper_rate import generate, run_arguments, run_dir  # noqa: E402
 from bench_twin_sem import noisy_contacts, truth_experiment  # noqa: E402
 
 WALLS = ("SI", "SO", "LI", "LO", "leafspring", "smooth")
@@ -285,15 +285,7 @@ def relation(run) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--walls", nargs="+", default=list(WALLS))
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--frames", type=int, default=120)
-    ap.add_argument("--step-d", type=float, default=0.1)
-    ap.add_argument("--settle-d", type=float, default=4.0)
-    ap.add_argument("--force-rel", type=float, default=0.05)
-    ap.add_argument("--force-floor", type=float, default=1e-4)
-    ap.add_argument("--data", default="paper_rate_data")
+    ap = run_arguments(__doc__, list(WALLS))
     ap.add_argument("--generate-only", action="store_true",
                     help="make the missing DEM runs, analyse nothing")
     a = ap.parse_args()

@@ -108,6 +108,12 @@ def cv_ratio(cv: np.ndarray, m_in: np.ndarray, m_out: np.ndarray) -> float:
     return float(np.mean(a) / np.mean(b))
 
 
+def _from_fit(fit: Mapping[str, Any], value: float, sem: float | None) -> dict[str, Any]:
+    """An observable's result from a :func:`fluctuation_fit` and its value and error."""
+    return {"value": value, "sem": sem, "inner_region_d": fit["inner_region_d"],
+            "outer_region_d": fit["outer_region_d"]}
+
+
 class MaeObservable(FluctuationObservable):
     """The MAE ⟨|F′ − F|⟩ of F/⟨I⟩ over the near-wall region (the paper's observable)."""
 
@@ -116,11 +122,8 @@ class MaeObservable(FluctuationObservable):
     description = "MAE of F/<I> about the inner linear fit, near-wall region (unsigned)"
 
     def compute(self, tables, experiment, windows) -> dict[str, Any]:
-        prof, _ = _profile(tables, experiment)
-        fit = fluctuation_fit(prof, experiment, windows)
-        return {"value": fit["mae"], "sem": fit.get("mae_sem"),
-                "inner_region_d": fit["inner_region_d"],
-                "outer_region_d": fit["outer_region_d"]}
+        fit = fluctuation_fit(_profile(tables, experiment)[0], experiment, windows)
+        return _from_fit(fit, fit["mae"], fit.get("mae_sem"))
 
 
 class MaeDebiasedObservable(FluctuationObservable):
@@ -133,8 +136,7 @@ class MaeDebiasedObservable(FluctuationObservable):
                    "noise floor removed (folded-normal inversion)")
 
     def compute(self, tables, experiment, windows) -> dict[str, Any]:
-        prof, _ = _profile(tables, experiment)
-        fit = fluctuation_fit(prof, experiment, windows)
+        fit = fluctuation_fit(_profile(tables, experiment)[0], experiment, windows)
         value = fit.get("mae_debiased")
         if value is None:
             raise DataError(f"observable {self.name!r} needs the fluctuation profile's "
@@ -146,9 +148,7 @@ class MaeDebiasedObservable(FluctuationObservable):
                             f"profile's noise (debiased MAE {value:g}; raw MAE "
                             f"{fit['mae']:.3g})", table="fluctuation_profile",
                             plugin=self.name)
-        return {"value": float(value), "sem": fit.get("mae_debiased_sem"),
-                "inner_region_d": fit["inner_region_d"],
-                "outer_region_d": fit["outer_region_d"]}
+        return _from_fit(fit, float(value), fit.get("mae_debiased_sem"))
 
 
 class SignedExcessObservable(FluctuationObservable):
