@@ -34,9 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import table  # noqa: E402
-from bench_paper_rate import run_dir  # noqa: E402
 from bench_paper_six import (  # noqa: E402
-    DRIVE_M_S,
     LABEL,
     PACKING_MARK,
     RESULT_PATH,
@@ -44,6 +42,7 @@ from bench_paper_six import (  # noqa: E402
     _f,
     add_tables,
     comparison,
+    v_wall,
 )
 
 from granlab.core.engine.results import Run  # noqa: E402
@@ -66,13 +65,6 @@ def spearman_exact(x: list[float], y: list[float]) -> tuple[float, float]:
     perms = [rho(np.array(p)) for p in itertools.permutations(range(n))]
     p = float(np.mean([abs(v) >= abs(obs) - 1e-12 for v in perms]))
     return obs, p
-
-
-def v_wall(data: Path, wall: str) -> float:
-    """The inner wall's speed (m/s) from the run's truth figures."""
-    truth = json.loads((run_dir(data, wall, DRIVE_M_S) / "truth" / "truth.json")
-                       .read_text())["figures"]
-    return truth["v_slip_m_s"] / truth["v_slip_over_v_wall"]
 
 
 def z_diff(a: float, sa: float, b: float, sb: float) -> float:

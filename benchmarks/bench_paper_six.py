@@ -92,7 +92,7 @@ def pipeline_config(data: Path, walls: list[str], a: argparse.Namespace) -> dict
 
 def analyse(data: Path, walls: list[str], a: argparse.Namespace):
     """The six-wall analysis (cached by granlab in ``DATA/six_run``); its CPU and wall
-    seconds per step are kept in ``DATA/six_run_cost.json`` from the call that ran them."""
+    seconds are kept in ``DATA/six_run_cost.json`` from the call that ran every step."""
     import granlab
 
     out = data / "six_run"
@@ -103,7 +103,10 @@ def analyse(data: Path, walls: list[str], a: argparse.Namespace):
     cost_path = data / "six_run_cost.json"
     steps = run.manifest.get("steps", {})
     ran = [k for k, v in steps.items() if v.get("status") == "done"]
-    if ran or not cost_path.exists():
+    # the cost of the whole analysis: a call that re-ran only some steps (e.g. the slip
+    # step after its options changed) leaves the recorded cost alone
+    cached = [k for k, v in steps.items() if v.get("status") == "cached"]
+    if not cost_path.exists() or (ran and not cached):
         cost = {"cpu_s": cpu_s() - c0, "wall_s": time.time() - t0, "steps_run": ran,
                 "step_wall_s": {k: v.get("seconds") for k, v in steps.items()}}
         cost_path.write_text(json.dumps(cost, indent=1))
@@ -114,21 +117,33 @@ def _f(x, nd: int = 4):
     return None if x is None or not np.isfinite(float(x)) else round(float(x), nd)
 
 
+def truth_figures(data: Path, wall: str) -> dict:
+    """The twin's truth figures of the run of ``wall`` in ``data`` (truth/truth.json)."""
+    path = run_dir(data, wall, DRIVE_M_S) / "truth" / "truth.json"
+    return json.loads(path.read_text())["figures"]
+
+
+def v_wall(data: Path, wall: str, figures: dict | None = None) -> float:
+    """The inner wall's speed (m/s) of the run of ``wall``, from its truth figures."""
+    truth = figures if figures is not None else truth_figures(data, wall)
+    return truth["v_slip_m_s"] / truth["v_slip_over_v_wall"]
+
+
 def wall_rows(run, data: Path, walls: list[str]) -> tuple[list, dict]:
     """Per wall: slip, its LOO prediction, MAE, P and I at the inner wall, CPU."""
     per = {r["experiment"]: r for r in run.slip.get("walls", [])}
     rows, rec = [], {}
     for w in walls:
         d = run_dir(data, w, DRIVE_M_S)
-        truth = json.loads((d / "truth" / "truth.json").read_text())["figures"]
-        v_wall = truth["v_slip_m_s"] / truth["v_slip_over_v_wall"]
+        truth = truth_figures(data, w)
+        vw = v_wall(data, w, truth)
         res = run.results(w)
         kin, fl = res.get("kinematics", {}), res.get("fluctuations", {})
         st = run.table(w, "stress_profile").sort_values("r")
         meas = run.table(w, "rheology_measured").sort_values("r")
         s = per.get(w, {})
-        r = {"v_slip": kin["v_slip_m_s"] / v_wall, "v_slip_sem": kin["v_slip_sem_m_s"] / v_wall,
-             "v_slip_loo": (s.get("v_slip_loo") or np.nan) / v_wall,
+        r = {"v_slip": kin["v_slip_m_s"] / vw, "v_slip_sem": kin["v_slip_sem_m_s"] / vw,
+             "v_slip_loo": (s.get("v_slip_loo") or np.nan) / vw,
              "factor": s.get("slip_factor"), "mae": fl.get("mae"), "mae_sem": fl.get("mae_sem"),
              "p_inner": float(st["pressure"].iloc[0]), "i_inner": float(meas["I"].iloc[0]),
              "i_inner_truth": truth.get("inertial_number_inner_measured"),

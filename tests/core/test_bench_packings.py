@@ -14,8 +14,8 @@ from scipy import stats
 BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
 sys.path.insert(0, str(BENCH))
 
-packings = pytest.importorskip("bench_paper_packings")
-six = pytest.importorskip("bench_paper_six")
+import bench_paper_packings as packings  # noqa: E402
+import bench_paper_six as six  # noqa: E402
 
 
 def test_spearman_exact_matches_scipy_and_the_exact_null():
