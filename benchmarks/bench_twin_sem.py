@@ -90,7 +90,7 @@ STRESS_KEYS = ("autocorrelation_time_frames", "autocorrelation_time_frames_press
                "autocorrelation_time_frames_mu", "sem_window_frames",
                "sem_window_frames_pressure")
 FLUCTUATIONS = {"fit_start_d": 2.0, "excess_from_outer_d": 2.5}  # the demo's regions
-Z95 = 1.959964
+Z95 = D.Z95
 
 
 def generate(out: Path, wall: str, frames: int, seed: int, wait_s: float = 0.0) -> Path:
@@ -258,16 +258,15 @@ def _force_share(st: pd.DataFrame) -> float | None:
 
 
 def ratio(values: np.ndarray, sems: np.ndarray) -> dict:
-    """scatter/SEM pooled over rings finite in every seed, and the per-ring range."""
-    ok = np.all(np.isfinite(values), axis=0) & np.all(np.isfinite(sems), axis=0)
-    var = np.var(values[:, ok], axis=0, ddof=1)
-    ms2 = np.mean(sems[:, ok] ** 2, axis=0)
-    if not ok.any():
+    """scatter/SEM pooled over rings finite in every seed (:func:`D.pooled_ratio`), and
+    the per-ring range."""
+    values, sems = D.finite_rings(values, sems)
+    if not values.shape[1]:
         return {"pooled": float("nan"), "min": float("nan"), "max": float("nan"),
                 "rings": 0}
-    per = np.sqrt(var / ms2)
-    return {"pooled": float(np.sqrt(var.sum() / ms2.sum())), "min": float(per.min()),
-            "max": float(per.max()), "rings": int(ok.sum())}
+    per = np.sqrt(np.var(values, axis=0, ddof=1) / np.mean(sems**2, axis=0))
+    return {"pooled": D.pooled_ratio(values, sems), "min": float(per.min()),
+            "max": float(per.max()), "rings": int(values.shape[1])}
 
 
 def _stack(records: list[dict], name: str, key: str) -> np.ndarray:
@@ -421,7 +420,7 @@ def _tau_rows(records: list[dict]) -> list[list]:
     return rows
 
 
-def _beside(records: list[dict], args: argparse.Namespace,
+def _beside(args: argparse.Namespace,
             beside: tuple[str, list[dict]] | None) -> tuple[dict, dict]:
     """Ratios and coverages of the ``beside`` records, by profile and by check."""
     if not beside:
@@ -453,7 +452,7 @@ def summarise(records: list[dict], args: argparse.Namespace,
     """The results document; ``beside`` = (label, records): another set's ratios and
     coverages in columns "…, label" (``beside_note`` says what it is)."""
     rows, covs = _ratios(records), _coverages(records, args)
-    old, old_cov = _beside(records, args, beside)
+    old, old_cov = _beside(args, beside)
     for row in rows:
         if beside:
             row.append(old.get(row[0]))
