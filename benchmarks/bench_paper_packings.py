@@ -30,6 +30,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -135,6 +136,51 @@ def packing_rows(sums: list[dict], seeds: list[int], dirs: list[Path]) -> list:
     return rows
 
 
+def pooled_config(dirs: list[Path], seeds: list[int]) -> dict:
+    """One config with the experiments of both packings (``<wall>-s<seed>``; their
+    ``geometry.outer_wall`` groups the two packings of a wall) and the same models."""
+    cfgs = [yaml.safe_load((d / "six_config.yaml").read_text()) for d in dirs]
+    exps = [{"name": f"{e['name']}-s{seed}", "path": e["path"]}
+            for seed, c in zip(seeds, cfgs, strict=True) for e in c["experiments"]]
+    return {"experiments": exps, "models": cfgs[0]["models"]}
+
+
+def pooled_loo(dirs: list[Path], seeds: list[int], out: Path) -> tuple[list, list, str]:
+    """The twelve experiments in one analysis (``OUT/pooled_run``), leave-one-wall-out
+    with both packings of the left-out wall left out together (the slip step's default
+    ``leave_out: wall``). Per wall: each packing's v_slip/V and LOO v_slip/V, and the
+    two packings' mean measured against their mean prediction."""
+    import granlab
+
+    run = granlab.analyze(pooled_config(dirs, seeds), out / "pooled_run", until="slip")
+    per = {r["experiment"]: r for r in run.slip.get("walls", [])}
+    rows, n_exp, n_wall = [], 0, 0
+    for w in json.loads((dirs[0] / "six_summary.json").read_text())["walls"]:
+        vw = v_wall(dirs[0], w)
+        recs = [per.get(f"{w}-s{seed}", {}) for seed in seeds]
+        meas = [r.get("v_slip", np.nan) / vw for r in recs]
+        loo = [(r.get("v_slip_loo") or np.nan) / vw for r in recs]
+        fac = [r.get("slip_factor") or np.inf for r in recs]
+        n_exp += sum(f <= SLIP_FACTOR for f in fac)
+        ratio = float(np.mean(loo) / np.mean(meas))
+        ok = bool(np.isfinite(ratio) and ratio > 0 and max(ratio, 1 / ratio) <= SLIP_FACTOR)
+        n_wall += ok
+        rows.append([LABEL[w], *(_f(x, 5) for x in (*meas, *loo)), _f(ratio, 2),
+                     "yes" if ok else "no"])
+    s = run.slip.get("summary", {})
+    sp = s.get("spearman_mae_v_slip") or {}
+    ci = "[" + ", ".join(str(_f(c, 2)) for c in sp.get("ci") or []) + "]"
+    fit = (run.models.get("nonlocal-kk") or {}).get("fit") or {}
+    b = (fit.get("params") or {}).get("b") or {}
+    note = (f"One analysis of the {2 * len(rows)} runs; LOO leaves out both packings of "
+            f"a wall. Within {SLIP_FACTOR}×: {n_exp} of {2 * len(rows)} runs, {n_wall} of "
+            f"{len(rows)} walls (mean of the two predictions against the mean of the two "
+            f"measured slips). ρ(MAE, v_slip) over the runs {_f(sp.get('rho'), 2)} "
+            f"{ci}; nonlocal-kk on all runs χ²_red {_f(fit.get('chi2_red'), 2)}, "
+            f"b {_f(b.get('value'), 3)} [{_f(b.get('ci_low'), 3)}, {_f(b.get('ci_high'), 3)}].")
+    return rows, [n_exp, n_wall, len(rows)], note
+
+
 def comparison_of(data: Path) -> dict:
     """The slip step's comparison from a run analysed before ``six_summary.json`` kept it."""
     return comparison(Run(data / "six_run"))
@@ -145,6 +191,9 @@ def main() -> None:
     ap.add_argument("--data", nargs=2, required=True, help="the two data folders")
     ap.add_argument("--seeds", nargs=2, type=int, default=[0, 1])
     ap.add_argument("--out", help="folder for the combined runs (default DIR1/combined)")
+    ap.add_argument("--pooled", action="store_true",
+                    help="also analyse the twelve runs together, leave-one-wall-out with "
+                    "both packings of a wall left out (OUT/pooled_run)")
     a = ap.parse_args()
     dirs = [Path(d).resolve() for d in a.data]
     out_dir = Path(a.out).resolve() if a.out else dirs[1] / "combined"
@@ -179,6 +228,14 @@ def main() -> None:
               packing_rows(sums, a.seeds, dirs),
               "One parameter set per model for the six walls of one packing.",
               command=cmd)]
+    if a.pooled:
+        prow, counts, pnote = pooled_loo(dirs, a.seeds, out_dir)
+        s0, s1 = a.seeds
+        tabs.append(table(
+            "Leave-one-wall-out on both packings together" + tag,
+            ["wall", f"v_slip/V s{s0}", f"v_slip/V s{s1}", f"LOO s{s0}", f"LOO s{s1}",
+             "LOO mean / measured mean", f"≤{SLIP_FACTOR}×"], prow, pnote, command=cmd
+            + " --pooled"))
     add_tables(RESULT_PATH, tabs, tag)
     out = {"walls": rec, "spearman_v_slip": sv, "spearman_mae": sm}
     (out_dir / "packings_summary.json").write_text(json.dumps(out, indent=1, default=str))

@@ -62,7 +62,9 @@ RESULT_PATH = RESULTS_DIR / "paper_six.json"
 PACKING_MARK = " — packing"
 SEED_TAG = PACKING_MARK + " seed {seed}"
 #: the generator settings of bench_paper_rate.py; the command line names only changes
-DEFAULTS = {"seed": 0, "frames": 120, "step_d": 0.1, "settle_d": 4.0}
+DEFAULTS = {"seed": 0, "frames": 120, "step_d": 0.1, "settle_d": 4.0, "drive": DRIVE_M_S}
+#: the tables of a run at another drive carry this mark
+DRIVE_TAG = " — drive {cm_s:.2g} cm/s"
 
 
 def cpu_s() -> float:
@@ -85,7 +87,7 @@ def experiment_file(run: Path, a: argparse.Namespace) -> Path:
 
 
 def pipeline_config(data: Path, walls: list[str], a: argparse.Namespace) -> dict:
-    exps = [{"name": w, "path": str(experiment_file(run_dir(data, w, DRIVE_M_S), a))}
+    exps = [{"name": w, "path": str(experiment_file(run_dir(data, w, a.drive), a))}
             for w in walls]
     return {"experiments": exps, "models": list(MODELS)}
 
@@ -117,9 +119,10 @@ def _f(x, nd: int = 4):
     return None if x is None or not np.isfinite(float(x)) else round(float(x), nd)
 
 
-def truth_figures(data: Path, wall: str) -> dict:
-    """The twin's truth figures of the run of ``wall`` in ``data`` (truth/truth.json)."""
-    path = run_dir(data, wall, DRIVE_M_S) / "truth" / "truth.json"
+def truth_figures(data: Path, wall: str, drive: float = DRIVE_M_S) -> dict:
+    """The twin's truth figures of the run of ``wall`` at ``drive`` (m/s) in ``data``
+    (truth/truth.json)."""
+    path = run_dir(data, wall, drive) / "truth" / "truth.json"
     return json.loads(path.read_text())["figures"]
 
 
@@ -129,13 +132,16 @@ def v_wall(data: Path, wall: str, figures: dict | None = None) -> float:
     return truth["v_slip_m_s"] / truth["v_slip_over_v_wall"]
 
 
-def wall_rows(run, data: Path, walls: list[str]) -> tuple[list, dict]:
-    """Per wall: slip, its LOO prediction, MAE, P and I at the inner wall, CPU."""
+def wall_rows(run, data: Path, walls: list[str], drive: float = DRIVE_M_S
+              ) -> tuple[list, dict]:
+    """Per wall: slip, its LOO prediction, MAE, P and I at the inner wall, CPU. The
+    pipeline's I is in the recorded time of the paper's drive; it is scaled by
+    ``drive`` / the paper's drive to the simulated flow's (the truth's I is that already)."""
     per = {r["experiment"]: r for r in run.slip.get("walls", [])}
     rows, rec = [], {}
     for w in walls:
-        d = run_dir(data, w, DRIVE_M_S)
-        truth = truth_figures(data, w)
+        d = run_dir(data, w, drive)
+        truth = truth_figures(data, w, drive)
         vw = v_wall(data, w, truth)
         res = run.results(w)
         kin, fl = res.get("kinematics", {}), res.get("fluctuations", {})
@@ -145,7 +151,8 @@ def wall_rows(run, data: Path, walls: list[str]) -> tuple[list, dict]:
         r = {"v_slip": kin["v_slip_m_s"] / vw, "v_slip_sem": kin["v_slip_sem_m_s"] / vw,
              "v_slip_loo": (s.get("v_slip_loo") or np.nan) / vw,
              "factor": s.get("slip_factor"), "mae": fl.get("mae"), "mae_sem": fl.get("mae_sem"),
-             "p_inner": float(st["pressure"].iloc[0]), "i_inner": float(meas["I"].iloc[0]),
+             "p_inner": float(st["pressure"].iloc[0]),
+             "i_inner": float(meas["I"].iloc[0]) * drive / DRIVE_M_S,
              "i_inner_truth": truth.get("inertial_number_inner_measured"),
              "p_outer_truth": truth.get("outer_pressure_n_per_m"),
              "rmse_ratio": s.get("rmse_ratio"),
@@ -196,7 +203,7 @@ def model_rows(run) -> tuple[list, dict]:
 
 
 def summarise(run, data: Path, walls: list[str], cost: dict, a: argparse.Namespace) -> dict:
-    rows, rec = wall_rows(run, data, walls)
+    rows, rec = wall_rows(run, data, walls, a.drive)
     mrows, mrec = model_rows(run)
     summary = run.slip.get("summary", {})
     n_in = sum(r["within"] for r in rec.values())
@@ -224,7 +231,8 @@ def summarise(run, data: Path, walls: list[str], cost: dict, a: argparse.Namespa
                f"{_f(diag.get('between_walls_before'), 3)} → "
                f"{_f(diag.get('between_walls_after'), 3)}. Analysis "
                f"{cost['cpu_s']:.0f} CPU s ({cost['wall_s']:.0f} s wall); DEM {gen:.0f} CPU s.")
-    tabs = [table("Six walls at 1.1 cm/s: slip and its leave-one-wall-out prediction",
+    tabs = [table(f"Six walls at {a.drive * 100:.2g} cm/s: slip and its leave-one-wall-out "
+                  "prediction",
                   ["wall", "v_slip/V", "±", "LOO v_slip/V", "ratio", "≤1.5×", "MAE", "±",
                    "P inner (N/m)", "I inner", "I inner truth", "CPU s"], rows, notes_w),
             table("Rheology fit, one parameter set for the six walls",
@@ -235,12 +243,13 @@ def summarise(run, data: Path, walls: list[str], cost: dict, a: argparse.Namespa
     cmd = "python benchmarks/bench_paper_six.py" + "".join(
         f" --{k.replace('_', '-')} {v}" for k, v in vars(a).items()
         if k in DEFAULTS and v != DEFAULTS[k])
-    if a.seed == DEFAULTS["seed"]:
-        kept = other_tables(RESULT_PATH, PACKING_MARK)
+    tag = (SEED_TAG.format(seed=a.seed) if a.seed != DEFAULTS["seed"] else "") + (
+        DRIVE_TAG.format(cm_s=a.drive * 100) if a.drive != DRIVE_M_S else "")
+    if not tag:
+        kept = other_tables(RESULT_PATH, PACKING_MARK, DRIVE_TAG.split("{")[0])
         write_result("paper_six", "Paper set, six walls (twin-only)", cmd, tabs + kept,
                      data="twin (DEM runs: truth tables, frames)", targets=targets)
     else:
-        tag = SEED_TAG.format(seed=a.seed)
         add_tables(RESULT_PATH, [{**t, "title": t["title"] + tag, "command": cmd}
                                  for t in tabs], tag)
     return {"walls": rec, "models": mrec, "summary": summary, "order": order, "cost": cost,
@@ -267,12 +276,14 @@ def first_observable(run) -> str:
     return f"{name} (ρ {_f(sp.get('rho'), 2)} {sp.get('ci')})"
 
 
-def other_tables(path: Path, tag: str) -> list[dict]:
-    """The tables of the results file ``path`` whose title contains ``tag`` (those of
-    the other packings), kept when the seed-0 tables are rewritten."""
+def other_tables(path: Path, *tags: str) -> list[dict]:
+    """The tables of the results file ``path`` whose title contains one of ``tags``
+    (those of the other packings and drives), kept when the seed-0 tables are
+    rewritten."""
     if not path.is_file():
         return []
-    return [t for t in json.loads(path.read_text())["tables"] if tag in t["title"]]
+    return [t for t in json.loads(path.read_text())["tables"]
+            if any(tag in t["title"] for tag in tags)]
 
 
 def add_tables(path: Path, tables: list[dict], tag: str) -> None:
@@ -301,12 +312,15 @@ def relation(run) -> dict:
 
 def main() -> None:
     ap = run_arguments(__doc__, list(WALLS))
+    ap.add_argument("--drive", type=float, default=DRIVE_M_S,
+                    help="simulated inner-wall speed (m/s; default the paper's 0.011); the "
+                    "frames are recorded in the time of the paper's drive")
     ap.add_argument("--generate-only", action="store_true",
                     help="make the missing DEM runs, analyse nothing")
     a = ap.parse_args()
     data = Path(a.data).resolve()
     for w in a.walls:
-        generate(data, w, DRIVE_M_S, a)
+        generate(data, w, a.drive, a)
     if a.generate_only:
         return
     run, cost = analyse(data, a.walls, a)

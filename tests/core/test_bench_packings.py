@@ -48,3 +48,31 @@ def test_add_tables_replaces_only_the_tagged_tables(tmp_path):
     assert [t["title"] for t in six.other_tables(path, six.PACKING_MARK)] == ["new" + tag]
     with pytest.raises(SystemExit, match="seed-0"):
         six.add_tables(tmp_path / "missing.json", [], tag)
+
+
+def test_a_seed0_rewrite_keeps_the_other_packings_and_drives(tmp_path):
+    drive = six.DRIVE_TAG.format(cm_s=0.15)
+    assert drive == " — drive 0.15 cm/s"
+    titles = ["seed 0 table", "a" + six.SEED_TAG.format(seed=1), "b" + drive,
+              "c" + six.SEED_TAG.format(seed=1) + drive]
+    path = tmp_path / "paper_six.json"
+    path.write_text(json.dumps({"tables": [{"title": t} for t in titles]}))
+    kept = six.other_tables(path, six.PACKING_MARK, six.DRIVE_TAG.split("{")[0])
+    assert [t["title"] for t in kept] == titles[1:]  # each once, in order
+
+
+def test_pooled_config_names_both_packings_of_each_wall(tmp_path):
+    import yaml
+
+    dirs = []
+    for seed in (0, 1):
+        d = tmp_path / f"d{seed}"
+        d.mkdir()
+        (d / "six_config.yaml").write_text(yaml.safe_dump(
+            {"experiments": [{"name": w, "path": f"/x/{seed}/{w}.yaml"} for w in ("SI", "LO")],
+             "models": ["nonlocal-kk"]}))
+        dirs.append(d)
+    cfg = packings.pooled_config(dirs, [0, 1])
+    assert [e["name"] for e in cfg["experiments"]] == ["SI-s0", "LO-s0", "SI-s1", "LO-s1"]
+    assert cfg["experiments"][2]["path"] == "/x/1/SI.yaml"
+    assert cfg["models"] == ["nonlocal-kk"]

@@ -282,3 +282,41 @@ def test_refits_side_by_side_give_the_same_result(tmp_path, reg):
     assert calls and calls[0] == len(WALLS)  # every wall's refit went through the pool
     assert both["model"]["loo_params"] == one["model"]["loo_params"]
     assert json.dumps(both["walls"], sort_keys=True) == json.dumps(one["walls"], sort_keys=True)
+
+
+def _two_packings_of_one_wall(tmp_path):
+    """The fixture's run with LI relabelled as a second packing of wall SO."""
+    import yaml
+
+    run_dir = make_run(tmp_path)
+    path = run_dir / "experiments" / "LI" / "experiment.yaml"
+    spec = yaml.safe_load(path.read_text())
+    spec["geometry"]["outer_wall"] = "SO"
+    path.write_text(yaml.safe_dump(spec))
+    return run_dir
+
+
+@pytest.mark.parametrize("leave_out", ["wall", "experiment"])
+def test_packings_of_one_wall_are_left_out_together(tmp_path, reg, leave_out):
+    run = open_run(_two_packings_of_one_wall(tmp_path))
+    result = run_slip(run, reg, SlipOptions(
+        model="toy-decay", leave_out=leave_out, compare=False,
+        options={"form": "semilog", "weights": "none"}))
+    t = slip_table(run, leave_out)
+    walls = {w["experiment"]: w for w in result["walls"]}
+    same = {"SO", "LI"}
+    for i, exp in enumerate(t["experiment"]):
+        drop = same if leave_out == "wall" and exp in same else {exp}
+        train = t[~t["experiment"].isin(drop)]
+        c, a = np.polyfit(np.log(train["mae"]), train["v_slip"], 1)
+        assert walls[exp]["v_slip_loo"] == pytest.approx(a + c * np.log(t["mae"].iloc[i]),
+                                                         rel=1e-9), exp
+    given, params = result["model"]["given"], result["model"]["loo_params"]
+    if leave_out == "wall":
+        assert given["SO"]["left_out_with"] == ["LI"]
+        assert given["LI"]["left_out_with"] == ["SO"]
+        assert params["SO"] == params["LI"]  # one refit without both packings
+        assert "left_out_with" not in given["SI"]
+    else:
+        assert not any("left_out_with" in g for g in given.values())
+        assert params["SO"] != params["LI"]

@@ -112,6 +112,11 @@ def test_report_states_what_each_prediction_was_given():
     text = _given_table("fluctuation-log", model)
     assert "refitted on the other walls" in text and "no kinematics of this wall" in text
     assert "| SO | 2.5 | 0.125 |" in text.replace("0.1250", "0.125")
+    together = dict(model, given={"SO": {"left_out_with": ["SO-b"]}, "SO-b": {
+        "left_out_with": ["SO"]}, "SI": {}})
+    assert "Left out together (packings of one outer wall): SO with SO-b; SO-b with SO." \
+        in _given_table("fluctuation-log", together)
+    assert "Left out together" not in text
     weak = _given_table("fluctuation-log", {"name": "local", "refit": False, "blind": False})
     assert "this one included" in weak and "measured γ̇/μ at both walls" in weak
 
@@ -126,6 +131,29 @@ def test_spearman_with_bootstrap_interval():
     mixed = rank_correlation(x, np.array([1.0, 3.0, 2.0, 6.0, 4.0, 5.0]))
     assert -1 < mixed["rho"] < 0 and mixed["ci"][0] < mixed["rho"] < mixed["ci"][1]
     assert rank_correlation(x[:2], x[:2])["rho"] is None
+
+
+def test_spearman_interval_resamples_whole_walls():
+    """Three packings of each of five walls, near copies of one another: the runs are not
+    fifteen independent walls, and the interval with the walls given is as wide as five
+    walls' data allow, not fifteen's."""
+    from granlab.core.slip.predict import rank_correlation
+
+    rng = np.random.default_rng(2)
+    wx, wy = np.array([1.0, 2.0, 3.0, 4.0, 5.0]), np.array([2.0, 1.0, 4.0, 3.0, 5.0])
+    x = np.repeat(wx, 3) + rng.normal(0, 0.01, 15)
+    y = np.repeat(wy, 3) + rng.normal(0, 0.01, 15)
+    walls = np.repeat(["SI", "SO", "LI", "LO", "smooth"], 3)
+    runs = rank_correlation(x, y)
+    clustered = rank_correlation(x, y, groups=walls)
+    assert clustered["rho"] == runs["rho"] and clustered["n"] == 15
+    assert clustered["n_walls"] == 5 and "n_walls" not in runs
+    width = lambda r: r["ci"][1] - r["ci"][0]  # noqa: E731
+    assert width(clustered) > 1.5 * width(runs)
+    assert clustered["ci"][0] < 0.2 < runs["ci"][0]  # five walls do not exclude ρ = 0
+    # one run per wall: the same plain bootstrap as without groups
+    one = rank_correlation(wx, wy, groups=["a", "b", "c", "d", "e"])
+    assert one == rank_correlation(wx, wy)
 
 
 def test_model_that_needs_the_walls_kinematics_is_skipped(tmp_path):

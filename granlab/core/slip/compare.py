@@ -161,7 +161,8 @@ def _compare(run: Any, registry: Any, opts: Any, table: pd.DataFrame,
     rows, spearman = [], {}
     for name in names:
         t = as_slip_table(table, obs, name)
-        spearman[name] = rank_correlation(t["mae"], t["v_slip"], opts.n_boot)
+        spearman[name] = rank_correlation(t["mae"], t["v_slip"], opts.n_boot,
+                                          groups=t["wall"] if "wall" in t else None)
         if len(t) < 3:
             continue
         rows += [_combination(ctx, t, name, p) for p in dict.fromkeys(opts.predictors)]

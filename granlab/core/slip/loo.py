@@ -116,15 +116,25 @@ def refit_side_by_side(ctx: dict[str, Any], mapper: Any) -> None:
     :func:`_params_without` finds them; the same values as one refit at a time."""
     per_wall, cache = ctx["per_wall"], ctx["cache"].setdefault("params", {})
     meas_slip = dict(zip(per_wall["experiment"], per_wall["v_slip"]))
+    group = wall_groups(per_wall)
     data = {e: _data(ctx, e, v) for e, v in meas_slip.items()}
-    walls = [e for e in per_wall["experiment"] if e not in cache and data[e] is not None]
+    walls = list(dict.fromkeys(group[e] for e in per_wall["experiment"]
+                               if data[e] is not None))
+    walls = [w for w in walls if w not in cache]
     if len(walls) < 2:
         return
     jobs = [(ctx["run"].config, ctx["model"],
-             [d for o, d in data.items() if o != e and d is not None]) for e in walls]
+             [d for o, d in data.items() if group[o] != w and d is not None]) for w in walls]
     with phase(f"refitting {ctx['model'].name} without each wall ({len(walls)} fits side "
                "by side)"):
         cache.update(zip(walls, mapper(_refit_job, jobs)))
+
+
+def wall_groups(per_wall: pd.DataFrame) -> dict[str, str]:
+    """{experiment: the group a LOO pass leaves out with it}: its ``wall`` column (the
+    slip table's, :func:`granlab.core.slip.predict.wall_key`) or the experiment."""
+    walls = per_wall["wall"] if "wall" in per_wall else per_wall["experiment"]
+    return {str(e): str(w) for e, w in zip(per_wall["experiment"], walls)}
 
 
 GIVEN_PARAMS = {True: "refitted on the other walls", False: "fitted on all walls"}
@@ -138,9 +148,10 @@ def _params_without(ctx: dict[str, Any], exp: str, others: Mapping[str, Any]
     if not ctx["opts"].refit_model:
         return ctx["params"]
     cache = ctx["cache"].setdefault("params", {})
-    if exp not in cache:
-        cache[exp] = _refit(ctx["run"], ctx["model"], list(others.values()))
-    return cache[exp]
+    key = wall_groups(ctx["per_wall"]).get(exp, exp)  # one refit per left-out group
+    if key not in cache:
+        cache[key] = _refit(ctx["run"], ctx["model"], list(others.values()))
+    return cache[key]
 
 
 def _data(ctx: dict[str, Any], exp: str, v_slip_m_s: float) -> ExperimentProfiles | None:
@@ -161,11 +172,16 @@ def _wall_prediction(ctx: dict[str, Any], exp: str) -> tuple[pd.DataFrame, dict]
     d_loo = _data(ctx, exp, loo_slip[exp])
     if d_loo is None or d_ref is None:
         raise DataError("no velocity_profile or rheology_measured table", stage="slip")
-    others = {e: _data(ctx, e, meas_slip[e]) for e in per_wall["experiment"] if e != exp}
+    group = wall_groups(per_wall)  # the other packings of this wall are left out too
+    others = {e: _data(ctx, e, meas_slip[e]) for e in per_wall["experiment"]
+              if group[e] != group[exp]}
     others = {e: d for e, d in others.items() if d is not None}
     given: dict[str, Any] = {"params": GIVEN_PARAMS[bool(opts.refit_model)],
                              "v_slip": "slip predictor fitted on the other walls, at this "
                              "wall's fluctuation observable", "stress": "this wall's"}
+    together = sorted(e for e in per_wall["experiment"] if e != exp and group[e] == group[exp])
+    if together:
+        given["left_out_with"] = together
     p = _params_without(ctx, exp, others)
     if opts.blind:
         if ctx["predictor"] is None:

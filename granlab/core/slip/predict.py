@@ -19,7 +19,7 @@ import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -27,7 +27,7 @@ from pydantic import BaseModel
 
 from granlab.core.engine.runmemo import MemoRun
 from granlab.core.engine.runstore import atomic_write_bytes, write_table
-from granlab.core.errors import DataError
+from granlab.core.errors import DataError, GranlabError
 from granlab.core.options import StageOptions, option, validate_options
 from granlab.core.slip.compare import compare
 from granlab.core.slip.loo import loo_profiles, profile_errors
@@ -49,6 +49,11 @@ class SlipValidationOptions(StageOptions):
     model: str = option("nonlocal-kk", "rheology model run with the predicted slip "
                         "(falls back to the first fitted model if the run lacks it)")
     loo: bool = option(True, "leave-one-wall-out validation")
+    leave_out: Literal["wall", "experiment"] = option(
+        "wall", "what one LOO pass leaves out: wall = every experiment with the left-out "
+        "one's outer wall (geometry.outer_wall; an experiment without one is its own "
+        "wall), so the packings of one wall are left out together; experiment = one "
+        "experiment at a time")
     refit_model: bool = option(
         True, "in LOO, refit the model parameters without the left-out wall (one fit "
         "per wall); false: the parameters fitted on all walls, the left-out one included")
@@ -159,16 +164,17 @@ def coerce_options(options: Any, config: Mapping[str, Any] | None = None) -> Sli
 
 
 # -- the per-experiment table ---------------------------------------------------
-SLIP_COLUMNS = ["experiment", "mae", "mae_sem", "v_slip", "v_slip_sem"]
+SLIP_COLUMNS = ["experiment", "mae", "mae_sem", "v_slip", "v_slip_sem", "wall"]
 
 
 def _num(value: Any) -> float:
     return float("nan") if value is None else float(value)
 
 
-def slip_table(run: Any) -> pd.DataFrame:
-    """``experiment, mae, mae_sem, v_slip, v_slip_sem`` for every experiment with both
-    numbers (the standard errors NaN where the results do not give them)."""
+def slip_table(run: Any, leave_out: str = "wall") -> pd.DataFrame:
+    """``experiment, mae, mae_sem, v_slip, v_slip_sem, wall`` for every experiment with
+    both numbers (the standard errors NaN where the results do not give them). ``wall``
+    is the group a leave-one-wall-out pass leaves out together (:func:`wall_key`)."""
     rows = []
     for exp in run.experiments:
         res = run.results(exp) or {}
@@ -179,8 +185,23 @@ def slip_table(run: Any) -> pd.DataFrame:
             continue
         rows.append({"experiment": str(exp), "mae": float(mae),
                      "mae_sem": _num(fl.get("mae_sem")), "v_slip": float(v),
-                     "v_slip_sem": _num(kin.get("v_slip_sem_m_s"))})
+                     "v_slip_sem": _num(kin.get("v_slip_sem_m_s")),
+                     "wall": wall_key(run, str(exp), leave_out)})
     return pd.DataFrame(rows, columns=SLIP_COLUMNS)
+
+
+def wall_key(run: Any, exp: str, leave_out: str = "wall") -> str:
+    """The LOO group of experiment ``exp``: its outer wall's catalogue name
+    (``geometry.outer_wall``) with ``leave_out="wall"``, else (or without one) the
+    experiment's own name."""
+    if leave_out == "wall":
+        try:
+            wall = run.experiment(exp).geometry.outer_wall
+        except (AttributeError, KeyError, GranlabError):
+            wall = None
+        if wall:
+            return f"wall:{wall}"
+    return f"experiment:{exp}"
 
 
 def _create_predictor(registry: Any, opts: SlipOptions):
@@ -208,7 +229,9 @@ def summarize(per_wall: pd.DataFrame) -> dict[str, Any]:
     out: dict[str, Any] = {"n_walls": int(len(per_wall)), "slip_factor_target": SLIP_FACTOR,
                            "rmse_factor_target": RMSE_FACTOR}
     if {"mae", "v_slip"} <= set(per_wall.columns):
-        out["spearman_mae_v_slip"] = rank_correlation(per_wall["mae"], per_wall["v_slip"])
+        out["spearman_mae_v_slip"] = rank_correlation(
+            per_wall["mae"], per_wall["v_slip"],
+            groups=per_wall["wall"] if "wall" in per_wall else None)
     if "v_slip_loo" in per_wall:
         f = per_wall["slip_factor"].to_numpy(float)
         out.update(
@@ -259,7 +282,7 @@ def run_slip(run: Any, registry: Any, options: Any = None, mapper: Any = None
     run = MemoRun(run)  # the LOO passes read every wall's tables many times
     opts = coerce_options(options, getattr(run, "config", None))
     predictor = _create_predictor(registry, opts)
-    table = slip_table(run)
+    table = slip_table(run, opts.leave_out)
     observable_note = None
     if opts.observable != "mae":
 

@@ -11,9 +11,13 @@ import pandas as pd
 
 
 def _loo_slip(predictor, table: pd.DataFrame) -> pd.DataFrame:
+    """Each experiment's slip from the predictor fitted without it: without every
+    experiment of its ``wall`` group when the table has that column (the packings of
+    one wall left out together), else without that experiment alone."""
     parts = []
+    groups = table["wall"].to_numpy() if "wall" in table else np.arange(len(table))
     for i in range(len(table)):
-        train = table.drop(index=table.index[i])
+        train = table[groups != groups[i]]
         fitted = predictor.fit(train.reset_index(drop=True))
         pred = predictor.predict(fitted, table.iloc[[i]].reset_index(drop=True))
         pred = pred.assign(loo_form=fitted.get("form", ""))
@@ -25,24 +29,47 @@ def _loo_slip(predictor, table: pd.DataFrame) -> pd.DataFrame:
 
 
 def rank_correlation(x: np.ndarray, y: np.ndarray, n_boot: int = 2000, level: float = 0.95,
-                     seed: int = 0) -> dict[str, Any]:
-    """Spearman's ρ of x and y and a percentile bootstrap interval (walls resampled with
-    replacement; resamples with a constant column are skipped)."""
+                     seed: int = 0, groups: Any = None) -> dict[str, Any]:
+    """Spearman's ρ of x and y and a percentile bootstrap interval: walls resampled with
+    replacement, resamples with a constant column skipped. With ``groups`` (the wall of
+    each point, e.g. the slip table's ``wall``) that has repeats, whole walls are
+    resampled with all their runs (a cluster bootstrap: several packings of one wall are
+    not independent walls); ``n_walls`` is then reported beside ``n``."""
     from scipy.stats import spearmanr
 
     x, y = np.asarray(x, float), np.asarray(y, float)
     ok = np.isfinite(x) & np.isfinite(y)
     x, y = x[ok], y[ok]
+    g = None if groups is None else np.asarray(groups)[ok]
     if x.size < 3 or not (np.ptp(x) > 0 and np.ptp(y) > 0):  # no ranks to correlate
         return {"rho": None, "ci": None, "n": int(x.size)}
     rho = float(spearmanr(x, y).statistic)
     rng = np.random.default_rng(seed)
+    if g is not None and np.unique(g).size < g.size:
+        return {"rho": rho, **_cluster_interval(x, y, g, n_boot, level, rng)}
     idx = rng.integers(0, x.size, (n_boot, x.size))
     reps = _row_spearman(x[idx], y[idx])
     reps = reps[np.isfinite(reps)]  # resamples with a constant column
     q = 100 * np.array([(1 - level) / 2, (1 + level) / 2])
     ci = [float(v) for v in np.percentile(reps, q)] if len(reps) > 10 else None
     return {"rho": rho, "ci": ci, "n": int(x.size), "level": level}
+
+
+def _cluster_interval(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n_boot: int,
+                      level: float, rng: np.random.Generator) -> dict[str, Any]:
+    """Percentile interval of Spearman's ρ over resamples of whole groups."""
+    from scipy.stats import spearmanr
+
+    members = [np.flatnonzero(groups == w) for w in np.unique(groups)]
+    reps = []
+    for pick in rng.integers(0, len(members), (n_boot, len(members))):
+        idx = np.concatenate([members[k] for k in pick])
+        if np.ptp(x[idx]) > 0 and np.ptp(y[idx]) > 0:
+            reps.append(spearmanr(x[idx], y[idx]).statistic)
+    q = 100 * np.array([(1 - level) / 2, (1 + level) / 2])
+    ci = [float(v) for v in np.percentile(reps, q)] if len(reps) > 10 else None
+    return {"ci": ci, "n": int(x.size), "n_walls": len(members), "level": level,
+            "resampled": "walls (all runs of a wall together)"}
 
 
 def _row_spearman(x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -164,7 +164,7 @@ class SlipSection(ReportSection):
     """v_slip against MAE, the fitted relation, leave-one-wall-out predictions."""
 
     name = "slip"
-    version = "3"  # 3: what each leave-one-wall-out prediction was given
+    version = "4"  # 4: packings of one wall left out together
     order = 60
     title = "Slip prediction"
     description = "v_slip vs MAE with the fitted relation and LOO predictions; LOO errors"
@@ -331,4 +331,8 @@ def _given_table(predictor: str | None, model: Mapping[str, Any]) -> str:
     if walls:
         table += "\n\n" + md_table(["wall", "g inner given (1/s)", "g outer given (1/s)"],
                                      walls)
+    together = {w: g["left_out_with"] for w, g in given.items() if g.get("left_out_with")}
+    if together:
+        table += ("\n\nLeft out together (packings of one outer wall): " + "; ".join(
+            f"{w} with {', '.join(o)}" for w, o in together.items()) + ".")
     return table
