@@ -151,6 +151,12 @@ def test_spearman_interval_resamples_whole_walls():
     width = lambda r: r["ci"][1] - r["ci"][0]  # noqa: E731
     assert width(clustered) > 1.5 * width(runs)
     assert clustered["ci"][0] < 0.2 < runs["ci"][0]  # five walls do not exclude ρ = 0
+    from granlab.core.slip.compare import mean_interval
+
+    mean, ci_runs = mean_interval(x, 2000)
+    mean_w, ci_walls = mean_interval(x, 2000, groups=walls)
+    assert mean_w == mean == pytest.approx(x.mean())
+    assert ci_walls[1] - ci_walls[0] > 1.3 * (ci_runs[1] - ci_runs[0])  # √3 expected
     # one run per wall: the same plain bootstrap as without groups
     one = rank_correlation(wx, wy, groups=["a", "b", "c", "d", "e"])
     assert one == rank_correlation(wx, wy)

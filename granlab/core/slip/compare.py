@@ -36,17 +36,27 @@ LEVEL = 0.95
 
 
 def mean_interval(values: np.ndarray, n_boot: int, seed: int = 0,
-                  level: float = LEVEL) -> tuple[float, list[float] | None]:
+                  level: float = LEVEL, groups: Any = None
+                  ) -> tuple[float, list[float] | None]:
     """Mean of the finite ``values`` and its percentile bootstrap interval (values
-    resampled with replacement); no interval below 3 values."""
+    resampled with replacement; with ``groups``, the wall of each value, that has
+    repeats: whole walls with all their values); no interval below 3 values."""
     v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
+    ok = np.isfinite(v)
+    g = None if groups is None else np.asarray(groups)[ok]
+    v = v[ok]
     if not v.size:
         return float("nan"), None
     if v.size < 3:
         return float(v.mean()), None
     rng = np.random.default_rng(seed)
-    means = v[rng.integers(0, v.size, (n_boot, v.size))].mean(axis=1)
+    if g is not None and np.unique(g).size < g.size:
+        members = [np.flatnonzero(g == w) for w in np.unique(g)]
+        picks = rng.integers(0, len(members), (n_boot, len(members)))
+        means = np.array([v[np.concatenate([members[k] for k in row])].mean()
+                          for row in picks])
+    else:
+        means = v[rng.integers(0, v.size, (n_boot, v.size))].mean(axis=1)
     q = 100 * np.array([(1 - level) / 2, (1 + level) / 2])
     return float(v.mean()), [float(x) for x in np.percentile(means, q)]
 
@@ -112,7 +122,10 @@ def _combination(ctx: dict[str, Any], table: pd.DataFrame, observable: str,
         errs = profile_errors(profiles, opts.outer_bins, opts.v_floor_fraction)
         for e, r in zip(errs["experiment"], errs["rmse_log_v_loo"]):
             row["walls"].setdefault(str(e), {})["rmse_log_v_loo"] = float(r)
-        mean, ci = mean_interval(errs["rmse_log_v_loo"].to_numpy(float), opts.n_boot)
+        walls = dict(zip(per_wall["experiment"], per_wall["wall"])) if "wall" in per_wall \
+            else {}
+        mean, ci = mean_interval(errs["rmse_log_v_loo"].to_numpy(float), opts.n_boot,
+                                 groups=[walls.get(e, e) for e in errs["experiment"]])
         row.update(rmse_log_v_loo=mean, rmse_log_v_loo_ci=ci,
                    rmse_log_v_ref=float(np.nanmean(errs["rmse_log_v_ref"])))
     for e, g in notes["given"].items():
