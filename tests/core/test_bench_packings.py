@@ -76,3 +76,25 @@ def test_pooled_config_names_both_packings_of_each_wall(tmp_path):
     assert [e["name"] for e in cfg["experiments"]] == ["SI-s0", "LO-s0", "SI-s1", "LO-s1"]
     assert cfg["experiments"][2]["path"] == "/x/1/SI.yaml"
     assert cfg["models"] == ["nonlocal-kk"]
+
+
+def test_rate_comparison_counts_rings_in_combined_errors():
+    import bench_paper_slow as slow
+
+    rng = np.random.default_rng(5)
+    v = np.geomspace(0.9, 0.002, 20)
+    sem = 0.05 * v + 1e-4
+
+    def rec(shift: float, mae: float) -> dict:
+        return {"v": v * (1 + shift) + sem * rng.normal(0, 0.5, v.size), "v_sem": sem,
+                "v_slip": v[-1], "v_slip_sem": sem[-1], "mae": mae, "mae_sem": 0.02}
+
+    a, b = rec(0.0, 0.30), rec(0.0, 0.31)
+    same = slow.compare(a, b)
+    assert same["rings"] == 20 and same["within2"] == 20 and same["within1"] >= 14
+    assert same["z_mae"] == pytest.approx(0.01 / np.hypot(0.02, 0.02))
+    assert same["band"] == int((np.maximum(a["v"], b["v"]) >= slow.BAND_V).sum())
+    assert slow.rate_independent(same)
+    wider = slow.compare(rec(0.0, 0.30), rec(0.25, 0.30))  # a 25 % faster band: 5 errors
+    assert wider["within1"] <= 2 and not slow.rate_independent(wider)
+    assert not slow.rate_independent(slow.compare(rec(0.0, 0.30), rec(0.0, 0.40)))
