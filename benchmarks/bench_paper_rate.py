@@ -112,18 +112,42 @@ def _f(x: float | None, nd: int = 3) -> float | None:
     return None if x is None or not np.isfinite(x) else round(float(x), nd)
 
 
+#: rate-independent: at least these fractions of rings within 1 and 2 combined errors
+#: (what equal flows give), and the MAE within 1
+WITHIN1, WITHIN2 = 0.68, 0.95
+
+
+def ring_counts(v1, e1, v2, e2) -> tuple[np.ndarray, dict]:
+    """|v1 − v2| / √(e1² + e2²) per ring (NaN where undefined) and the counts of rings
+    within 1 and 2 combined errors, of all rings and of the shear band (v/V ≥
+    ``BAND_V`` at either drive)."""
+    n = min(len(v1), len(v2))
+    v1, e1, v2, e2 = (np.asarray(x, float)[:n] for x in (v1, e1, v2, e2))
+    e = np.hypot(e1, e2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = np.where(e > 0, np.abs(v1 - v2) / e, np.nan)
+    ok = np.isfinite(z)
+    band = ok & (np.maximum(v1, v2) >= BAND_V)
+    return z, {"rings": int(ok.sum()), "within1": int((z[ok] < 1).sum()),
+               "within2": int((z[ok] < 2).sum()), "band": int(band.sum()),
+               "band1": int((z[band] < 1).sum()), "band2": int((z[band] < 2).sum())}
+
+
+def rate_independent(counts: dict) -> bool:
+    """The target: ≥ ``WITHIN1`` of the rings within 1 error, ≥ ``WITHIN2`` within 2, the
+    MAE within 1 (``counts["z_mae"]``)."""
+    return bool(counts["within1"] >= WITHIN1 * counts["rings"]
+                and counts["within2"] >= WITHIN2 * counts["rings"] and counts["z_mae"] < 1)
+
+
 def compare(wall: str, full: dict, half: dict) -> tuple[dict, dict]:
     """The per-wall table and its counts of rings within 1 and 2 combined errors."""
-    n = min(len(full["v_over_V"]), len(half["v_over_V"]))
-    rows, z_rings, z_band = [], [], []
-    for k in range(n):
+    zs, counts = ring_counts(full["v_over_V"], full["v_sem_over_V"], half["v_over_V"],
+                             half["v_sem_over_V"])
+    rows = []
+    for k, z in enumerate(zs):
         v1, v2 = full["v_over_V"][k], half["v_over_V"][k]
         e = float(np.hypot(full["v_sem_over_V"][k], half["v_sem_over_V"][k]))
-        z = abs(v1 - v2) / e if e > 0 and np.isfinite(v1 - v2) else np.nan
-        if np.isfinite(z):
-            z_rings.append(z)
-            if max(v1, v2) >= BAND_V:
-                z_band.append(z)
         rows.append([f"ring {k + 1} (Δr {full['dr_d'][k]:.2f} d)", _f(v1), _f(v2),
                      _f(v1 - v2), _f(e), _f(z, 2)])
 
@@ -147,13 +171,10 @@ def compare(wall: str, full: dict, half: dict) -> tuple[dict, dict]:
              ["CPU s (DEM + render / analysis)",
               f"{full['gen_cpu_s']:.0f} / {full['analysis_cpu_s']:.0f}",
               f"{half['gen_cpu_s']:.0f} / {half['analysis_cpu_s']:.0f}", None, None, None]]
-    z, zb = np.asarray(z_rings), np.asarray(z_band)
     z_mae = abs(full["mae"] - half["mae"]) / np.hypot(full["mae_sem"], half["mae_sem"])
-    counts = {"rings": int(z.size), "within1": int((z < 1).sum()),
-              "within2": int((z < 2).sum()), "band": int(zb.size),
-              "band1": int((zb < 1).sum()), "band2": int((zb < 2).sum()), "z_mae": float(z_mae),
-              "z_slip": float(abs(full["v_slip_over_V"] - half["v_slip_over_V"]) / np.hypot(
-                  full["v_slip_sem_over_V"], half["v_slip_sem_over_V"]))}
+    counts.update(z_mae=float(z_mae), z_slip=float(
+        abs(full["v_slip_over_V"] - half["v_slip_over_V"]) / np.hypot(
+            full["v_slip_sem_over_V"], half["v_slip_sem_over_V"])))
     note = (f"Twin-only. Wall {wall}, paper set, seed/settling as in the command; "
             f"|diff|/error = |full − half| / sqrt(sem_full² + sem_half²), the pipeline's "
             f"block errors (v: per ring, τ_v median {full['tau_v_frames']:.1f} / "
@@ -182,9 +203,7 @@ def summarise(data: Path, walls: list[str], a: argparse.Namespace) -> None:
             f"{wall}: v/V per ring and MAE at half the drive",
             "≥ 68 % / 95 % of rings within 1 / 2 errors, MAE within 1",
             f"{c['within1']}/{c['rings']}, {c['within2']}/{c['rings']}; MAE "
-            f"{c['z_mae']:.2f}",
-            bool(c["within1"] >= 0.68 * c["rings"] and c["within2"] >= 0.95 * c["rings"]
-                 and c["z_mae"] < 1)))
+            f"{c['z_mae']:.2f}", rate_independent(c)))
     cmd = ("python benchmarks/bench_paper_rate.py --walls " + " ".join(walls)
            + f" --frames {a.frames} --step-d {a.step_d} --settle-d {a.settle_d}"
            + f" --seed {a.seed}")

@@ -16,7 +16,10 @@ pipeline's block errors), the θ collapse of ``kim-kamrin``, and the slip step w
 leave-one-wall-out prediction (refit without the left-out wall). The run folder
 ``DATA/six_run`` is the pipeline's own: a second call reuses every cached step.
 
-Writes ``benchmarks/results/paper_six.json``.
+Writes ``benchmarks/results/paper_six.json``. ``--drive M_S`` simulates the inner wall at
+another speed (frames still recorded in the paper's time, run folders ``<wall>_v<mm/s>``)
+and adds its tables, marked with the drive, beside the others
+(``bench_paper_slow.py`` compares the two drives).
 
     python benchmarks/bench_paper_six.py --data DATA
     granlab analyze DATA/six_config.yaml --out DATA/six_run --until slip  # the same run

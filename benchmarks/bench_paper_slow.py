@@ -28,7 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import table  # noqa: E402
-from bench_paper_rate import BAND_V  # noqa: E402
+from bench_paper_packings import z_diff  # noqa: E402
+from bench_paper_rate import BAND_V, WITHIN1, WITHIN2, rate_independent, ring_counts  # noqa: E402
 from bench_paper_six import (  # noqa: E402
     DRIVE_M_S,
     DRIVE_TAG,
@@ -42,8 +43,6 @@ from bench_paper_six import (  # noqa: E402
 
 from granlab.core.engine.results import Run  # noqa: E402
 
-#: the rate-independence criterion of bench_paper_rate.py
-WITHIN1, WITHIN2 = 0.68, 0.95
 #: the table's title ends with the drive's mark and this (bench_paper_six.py --drive
 #: replaces only the tables that end with the drive's mark)
 RATE_MARK = " (rate)"
@@ -51,39 +50,26 @@ RATE_MARK = " (rate)"
 
 def wall_record(run: Run, data: Path, wall: str, drive: float) -> dict:
     """v/V per ring with its error, v_slip/V, the MAE and the truth I of one run."""
-    vw = v_wall(data, wall, truth_figures(data, wall, drive))
+    truth = truth_figures(data, wall, drive)
+    vw = v_wall(data, wall, truth)
     vp = run.table(wall, "velocity_profile").sort_values("r")
     res = run.results(wall)
     kin, fl = res.get("kinematics", {}), res.get("fluctuations", {})
     return {"v": vp["v_theta"].to_numpy(float) / vw, "v_sem": vp["v_sem"].to_numpy(float) / vw,
             "v_slip": kin["v_slip_m_s"] / vw, "v_slip_sem": kin["v_slip_sem_m_s"] / vw,
             "mae": fl.get("mae"), "mae_sem": fl.get("mae_sem"),
-            "i_truth": truth_figures(data, wall, drive).get("inertial_number_inner_measured")}
-
-
-def z(a: float, sa: float, b: float, sb: float) -> float:
-    """|b − a| in combined errors √(sa² + sb²)."""
-    return abs(b - a) / float(np.hypot(sa, sb))
+            "i_truth": truth.get("inertial_number_inner_measured")}
 
 
 def compare(fast: dict, slow: dict) -> dict:
-    """Rings within 1 and 2 combined errors (all rings and those of the shear band),
-    the largest ring difference, and the v_slip and MAE differences in errors."""
-    n = min(fast["v"].size, slow["v"].size)
-    zr = np.abs(fast["v"][:n] - slow["v"][:n]) / np.hypot(fast["v_sem"][:n],
-                                                          slow["v_sem"][:n])
-    ok = np.isfinite(zr)
-    band = ok & (np.maximum(fast["v"][:n], slow["v"][:n]) >= BAND_V)
-    return {"rings": int(ok.sum()), "within1": int((zr[ok] < 1).sum()),
-            "within2": int((zr[ok] < 2).sum()), "band": int(band.sum()),
-            "band1": int((zr[band] < 1).sum()), "z_max": float(np.nanmax(zr)),
-            "z_slip": z(fast["v_slip"], fast["v_slip_sem"], slow["v_slip"], slow["v_slip_sem"]),
-            "z_mae": z(fast["mae"], fast["mae_sem"], slow["mae"], slow["mae_sem"])}
-
-
-def rate_independent(c: dict) -> bool:
-    return bool(c["within1"] >= WITHIN1 * c["rings"] and c["within2"] >= WITHIN2 * c["rings"]
-                and c["z_mae"] < 1)
+    """Rings within 1 and 2 combined errors (all rings and those of the shear band,
+    :func:`bench_paper_rate.ring_counts`), the largest ring difference, and the v_slip
+    and MAE differences in combined errors."""
+    zr, counts = ring_counts(fast["v"], fast["v_sem"], slow["v"], slow["v_sem"])
+    return {**counts, "z_max": float(np.nanmax(zr)),
+            "z_slip": abs(z_diff(fast["v_slip"], fast["v_slip_sem"], slow["v_slip"],
+                                 slow["v_slip_sem"])),
+            "z_mae": abs(z_diff(fast["mae"], fast["mae_sem"], slow["mae"], slow["mae_sem"]))}
 
 
 def main() -> None:

@@ -30,7 +30,7 @@ from granlab.core.slip.observables import (
     run_windows,
     with_windows,
 )
-from granlab.core.slip.ranks import _loo_slip, rank_correlation
+from granlab.core.slip.ranks import _loo_slip, cluster_resamples, rank_correlation, repeated
 
 LEVEL = 0.95
 
@@ -50,11 +50,8 @@ def mean_interval(values: np.ndarray, n_boot: int, seed: int = 0,
     if v.size < 3:
         return float(v.mean()), None
     rng = np.random.default_rng(seed)
-    if g is not None and np.unique(g).size < g.size:
-        members = [np.flatnonzero(g == w) for w in np.unique(g)]
-        picks = rng.integers(0, len(members), (n_boot, len(members)))
-        means = np.array([v[np.concatenate([members[k] for k in row])].mean()
-                          for row in picks])
+    if repeated(g):
+        means = np.array([v[i].mean() for i in cluster_resamples(g, n_boot, rng)[0]])
     else:
         means = v[rng.integers(0, v.size, (n_boot, v.size))].mean(axis=1)
     q = 100 * np.array([(1 - level) / 2, (1 + level) / 2])

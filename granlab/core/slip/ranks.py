@@ -45,7 +45,7 @@ def rank_correlation(x: np.ndarray, y: np.ndarray, n_boot: int = 2000, level: fl
         return {"rho": None, "ci": None, "n": int(x.size)}
     rho = float(spearmanr(x, y).statistic)
     rng = np.random.default_rng(seed)
-    if g is not None and np.unique(g).size < g.size:
+    if repeated(g):
         return {"rho": rho, **_cluster_interval(x, y, g, n_boot, level, rng)}
     idx = rng.integers(0, x.size, (n_boot, x.size))
     reps = _row_spearman(x[idx], y[idx])
@@ -55,20 +55,32 @@ def rank_correlation(x: np.ndarray, y: np.ndarray, n_boot: int = 2000, level: fl
     return {"rho": rho, "ci": ci, "n": int(x.size), "level": level}
 
 
+def repeated(groups: Any) -> bool:
+    """True when some group (wall) holds more than one value: the case for
+    :func:`cluster_resamples`."""
+    return groups is not None and np.unique(groups).size < len(groups)
+
+
+def cluster_resamples(groups: np.ndarray, n_boot: int, rng: np.random.Generator
+                      ) -> tuple[list[np.ndarray], int]:
+    """Bootstrap resamples of whole groups: ``n_boot`` index arrays, each the members
+    of as many groups as there are, drawn with replacement; and the number of groups."""
+    members = [np.flatnonzero(groups == w) for w in np.unique(groups)]
+    picks = rng.integers(0, len(members), (n_boot, len(members)))
+    return [np.concatenate([members[k] for k in row]) for row in picks], len(members)
+
+
 def _cluster_interval(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n_boot: int,
                       level: float, rng: np.random.Generator) -> dict[str, Any]:
     """Percentile interval of Spearman's ρ over resamples of whole groups."""
     from scipy.stats import spearmanr
 
-    members = [np.flatnonzero(groups == w) for w in np.unique(groups)]
-    reps = []
-    for pick in rng.integers(0, len(members), (n_boot, len(members))):
-        idx = np.concatenate([members[k] for k in pick])
-        if np.ptp(x[idx]) > 0 and np.ptp(y[idx]) > 0:
-            reps.append(spearmanr(x[idx], y[idx]).statistic)
+    draws, n_groups = cluster_resamples(groups, n_boot, rng)
+    reps = [spearmanr(x[i], y[i]).statistic for i in draws
+            if np.ptp(x[i]) > 0 and np.ptp(y[i]) > 0]
     q = 100 * np.array([(1 - level) / 2, (1 + level) / 2])
     ci = [float(v) for v in np.percentile(reps, q)] if len(reps) > 10 else None
-    return {"ci": ci, "n": int(x.size), "n_walls": len(members), "level": level,
+    return {"ci": ci, "n": int(x.size), "n_walls": n_groups, "level": level,
             "resampled": "walls (all runs of a wall together)"}
 
 
