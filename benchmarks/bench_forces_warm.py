@@ -7,10 +7,14 @@ frame of the sequence solved warm passed as ``contacts_previous``, as the pipeli
 within a chunk), run back to back on the same frame so both see the same machine load.
 The first frame of a sequence has no previous frame and is solved cold only: it gives the
 cost per disk of a realistic frame (blur, walls, unloaded disks) without warm start.
-Scores against ``truth/contacts.parquet`` as ``bench_forces_neighbours.py``.
+Scores against ``truth/contacts.parquet`` as ``bench_forces_neighbours.py``. Each solve
+runs ``--repeats`` times (cold and warm alternating) and its CPU is the least of them:
+on a shared VM one solve's CPU time varies by up to a fifth between runs, the least is
+the cost the code itself sets (``timeit``'s rule). The kernels are loaded (or compiled)
+by a solve of the first frame before anything is timed.
 
     python benchmarks/bench_forces_warm.py DEMO_DIR [--walls SI smooth] [--frames 0 4 8]
-        [--options '{"restart_model_factor": 2}']
+        [--repeats 3] [--options '{"restart_model_factor": 2}']
 Writes benchmarks/results/bench_forces_warm.json (``--json``: another path under
 benchmarks/results/, whose stem names the benchmark, e.g. bench_forces_warm_step1.json).
 """
@@ -39,23 +43,33 @@ def _row(wall, fr, label, s, cpu):
 
 def main() -> None:
     a = demo_args(__doc__, [0, 4, 8], options={
-        "default": "{}", "help": "photoelastic stage options (JSON) for every solve"})
+        "default": "{}", "help": "photoelastic stage options (JSON) for every solve"},
+        repeats={"type": int, "default": 3, "help": "solves per frame and start; CPU: "
+                 "the least"})
     opts = json.loads(a.options)
     rows, prev, first = [], {}, {}
+    warmed = False
     for cls, wall, fr, exp, frame, truth in demo_frames(a):
         cold = cls({"figure_frame": -1, **opts, "warm_start": False})
         warm = cls({"figure_frame": -1, **opts, "warm_start": True})
-        c_cold, t_cold = timed_solve(cold, exp, frame)
-        rows.append(_row(wall, fr, "cold", score(c_cold, truth), t_cold))
-        print(rows[-1], flush=True)
-        if wall not in prev:  # first frame of the sequence: cold is what warm starts from
-            prev[wall], first[wall] = c_cold, rows[-1]
-            continue
-        tables = dict(frame.tables, contacts_previous=prev[wall])
-        c_warm, t_warm = timed_solve(warm, exp, FrameData(fr, frame.image, tables))
-        rows.append(_row(wall, fr, "warm", score(c_warm, truth), t_warm))
-        print(rows[-1], flush=True)
-        prev[wall] = c_warm
+        if not warmed:  # kernels loaded or compiled before anything is timed
+            timed_solve(cold, exp, frame)
+            warmed = True
+        starts = [(cold, frame)]
+        if wall in prev:  # the first frame of a sequence has no previous one: cold only
+            tables = dict(frame.tables, contacts_previous=prev[wall])
+            starts.append((warm, FrameData(fr, frame.image, tables)))
+        best = [(None, float("inf"))] * len(starts)
+        for _ in range(max(a.repeats, 1)):
+            for m, (stage, data) in enumerate(starts):
+                c, cpu = timed_solve(stage, exp, data)
+                best[m] = (c, min(best[m][1], cpu))
+        for (c, cpu), label in zip(best, ("cold", "warm")):
+            rows.append(_row(wall, fr, label, score(c, truth), cpu))
+            print(rows[-1], flush=True)
+        if wall not in prev:
+            first[wall] = rows[-1]
+        prev[wall] = best[-1][0]
 
     def mean(label, col):
         v = [r[col] for r in rows if r[2] == label and r not in first.values()]
@@ -71,9 +85,9 @@ def main() -> None:
                         "bench_forces_warm.py", a, bool(opts)),
         "tables": [
             {"title": "Per frame, cold and warm start back to back", "columns": COLUMNS,
-             "rows": rows, "notes": "CPU = process time of process_frame; the first frame "
-             "of each wall has no previous frame (cold only). Shared 2-core machine: CPU "
-             "times are noisy, cold and warm of a frame run back to back."},
+             "rows": rows, "notes": "CPU = process time of process_frame, the least of "
+             f"{max(a.repeats, 1)} solves (cold and warm alternating); the first frame of "
+             "each wall has no previous frame (cold only)."},
             {"title": f"Mean over the frames after the first (frame step {step})",
              "columns": ["start", "CPU ms/disk", "converged", "median rel. force error",
                          "median |dalpha| rad", "converged but wrong"],

@@ -100,10 +100,13 @@ class Recorder:
             rescue_batch(b, cfg, fs_solver.multistart_per_disk(b, cfg.blur_multistart), out)
             rescued = int(np.sum(out[4] < before))
         t_rescue = time.process_time() - t0
-        per_disk = np.zeros(batch.n)
-        self.fringe = {"n": batch.n, "t_first": t_first, "t_restarts": t_main - t_first,
-                       "t_rescue": t_rescue, "first_res": first[4], "res": out[4],
-                       "starts": out[7], "rescued": rescued, "per_disk": per_disk}
+        part = {"n": batch.n, "t_first": t_first, "t_restarts": t_main - t_first,
+                "t_rescue": t_rescue, "first_res": first[4], "res": out[4],
+                "starts": out[7], "rescued": rescued}
+        if self.fringe:  # the main fit's second batch (own, then frame intensity)
+            part = {key: np.concatenate((self.fringe[key], v)) if isinstance(v, np.ndarray)
+                    else self.fringe[key] + v for key, v in part.items()}
+        self.fringe = part
         keys = ("ft", "alpha", "scale", "offset", "residual", "lm_converged", "iterations",
                 "starts")
         return dict(zip(keys, out))

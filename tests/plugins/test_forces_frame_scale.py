@@ -60,3 +60,30 @@ def test_scale_sample_spreads_over_the_most_loaded_disks():
     assert pick.min() >= 75 and 99 in pick  # the top quarter, its densest included
     assert np.unique(pick).size == 5
     assert scale_sample(g2, np.ones(100), loaded[:3], 12).size == 3
+
+
+def test_bright_disks_fit_their_own_intensity_in_the_main_fit():
+    # uneven illumination: the left column at 0.75 of the frame's exposure; each disk
+    # shows 1.3 fringe orders, so the main fit gives every disk its own intensity and
+    # the own-intensity pass has nothing left to refit
+    img, x, y, r, f = _frame()
+    img[:, :62] *= 0.75
+    res = _solve(img, x, y, r)
+    log = res["passes"]
+    assert log["fringe_own"] == 9
+    assert log["own_intensity"] == 9
+    assert res["disk_converged"].all()
+    ratio = res["f"] * np.cos(res["alpha"]) / f
+    assert np.abs(np.median(ratio) - 1.0) < 0.02
+    assert np.abs(ratio - 1.0).max() < 0.05
+
+
+def test_weak_disks_keep_the_frame_intensity():
+    # 0.084 fringe orders at the centre: no disk's fit shows a full order (not even at
+    # its contacts), so none keeps its own intensity
+    img, x, y, r, f = grid_frame(0.084)
+    res = _solve(img, x, y, r)
+    assert res["passes"].get("fringe_own", 0) == 0
+    assert res["passes"]["own_intensity"] == 0
+    ratio = res["f"] * np.cos(res["alpha"]) / f
+    assert abs(np.median(ratio) - 1.0) < 0.1

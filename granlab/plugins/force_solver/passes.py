@@ -9,10 +9,12 @@ One frame is solved by an ordered list of passes (:data:`PASSES`) over one
    (:mod:`.blur_estimate`) and modelled in every later fit.
    :func:`pass_scale` -- the frame's intensity scale measured on a sample of its most
    loaded disks (:mod:`.frame_scale`).
-2. :func:`pass_fringe` -- every loaded disk fitted with the frame's intensity fixed.
-3. :func:`pass_own_intensity` -- disks showing at least a fringe order refit with their
-   own intensity (from their fixed-intensity fit where it is good); the frame's scale
-   refined from them.
+2. :func:`pass_fringe` -- every loaded disk fitted: the bright ones with their own
+   intensity (kept where their fit shows at least a fringe order), the others with the
+   frame's intensity fixed.
+3. :func:`pass_own_intensity` -- disks fitted with the frame's intensity whose fit shows
+   at least a fringe order refit with their own (from that fit where it is good); the
+   frame's scale refined from every disk with its own.
 4. :func:`pass_neighbours` -- failed disks re-solved from their neighbours' sides.
 5. :func:`~.angles.pass_angles` -- force angles the fringes do not determine set to 0
    (a likelihood-ratio test, :mod:`.tangential`).
@@ -181,13 +183,40 @@ def _loaded(st: FrameState) -> np.ndarray:
 
 
 def _orders(st: FrameState, idx: np.ndarray, s: FrameSettings) -> np.ndarray:
+    """Fringe orders the stored fits of the disks ``idx`` show."""
+    return _orders_of(st, idx, st.out, s, stored=True)
+
+
+def _orders_of(st: FrameState, idx: np.ndarray, res: dict, s: FrameSettings,
+               stored: bool = False) -> np.ndarray:
+    """Fringe orders (len(idx),) the fits ``res`` of the disks ``idx`` show: rows as
+    ``idx`` (a batch result), or as the frame's disks with ``stored``."""
     out = np.zeros(idx.size)
     for row, i in enumerate(idx):
         xs, ys, _ = fit_pixels(st, i, s.rim_frac)
         k = st.betas[i].size
+        r = i if stored else row
         out[row] = max_fringe_order(xs, ys, st.radius_px[i], st.betas[i],
-                                    st.out["ft"][i, :k], st.out["alpha"][i, :k])
+                                    res["ft"][r, :k], res["alpha"][r, :k])
     return out
+
+
+#: a disk is bright when its fringe signal is at least this fraction of the frame's
+#: bright disks' (98th percentile): it may show a full fringe order, whatever a fit at
+#: a wrong frame scale would say
+BRIGHT_FRACTION = 0.25
+
+
+def _bright(st: FrameState, idx: np.ndarray) -> np.ndarray:
+    """(len(idx),) bool: the disks ``idx`` whose signal is :data:`BRIGHT_FRACTION` of the
+    frame's bright disks' or more."""
+    sig = st.signal[idx]
+    return sig >= BRIGHT_FRACTION * np.nanpercentile(sig, 98)
+
+
+def _own_allowed(s: FrameSettings) -> bool:
+    """Whether disks may get their own intensity (``fit_intensity``, dark field)."""
+    return bool(s.solver.fit_intensity and s.solver.dark)
 
 
 def pass_unloaded(st: FrameState, s: FrameSettings) -> None:
@@ -223,42 +252,49 @@ def pass_scale(st: FrameState, s: FrameSettings) -> None:
 
 
 def pass_fringe(st: FrameState, s: FrameSettings) -> None:
-    """Every loaded disk fitted with the frame's intensity (scale and offset fixed)."""
+    """Every loaded disk fitted. The bright ones (:func:`_bright`) are fitted with their
+    own intensity and keep it where their fit shows at least ``own_fringes`` orders;
+    the others, and the bright ones that do not, with the frame's intensity (scale and
+    offset) fixed. Fitting a bright disk with its own intensity at once spares the
+    refit of :func:`pass_own_intensity`: on demo frames the same forces at a quarter
+    less CPU (docs/photoelastic.md)."""
     idx = _loaded(st)
     if idx.size:
-        _store(st, idx, _solve_subset(st, idx, s, fit_intensity=False))
+        free = idx[_bright(st, idx)] if _own_allowed(s) else idx[:0]
+        fixed = np.setdiff1d(idx, free)
+        if free.size:
+            st.own[free] = True
+            new = _solve_subset(st, free, s, fit_intensity=True)
+            keep = _orders_of(st, free, new, s) >= s.intensity.own_fringes
+            _store(st, free[keep], {key: v[keep] for key, v in new.items()})
+            st.own[free[~keep]] = False
+            fixed = np.union1d(fixed, free[~keep])
+            st.log["fringe_own"] = int(keep.sum())
+        if fixed.size:
+            _store(st, fixed, _solve_subset(st, fixed, s, fit_intensity=False))
         st.method[idx] = "fringe"
     st.log["fringe"] = int(idx.size)
 
 
 def pass_own_intensity(st: FrameState, s: FrameSettings) -> None:
-    """Disks that may show a full fringe order -- their fixed-intensity fit does, or their
-    fringe signal is at least a quarter of the frame's bright disks' (a wrong frame scale
-    hides fringes) -- are re-solved with their own intensity
+    """Disks fitted with the frame's intensity whose fit shows at least ``own_fringes``
+    fringe orders are re-solved with their own intensity
     (:func:`~.frame_scale.own_refit`: from their fixed-intensity fit where it is good);
-    kept where that fit shows at least ``own_fringes`` orders and fits better. The
-    frame's scale is then refined from
-    them and the other loaded disks re-solved (warm) if it moved by more than 3 %."""
+    kept where that fit still shows them and fits better. The frame's scale is then
+    refined from every disk with its own intensity and the other loaded disks re-solved
+    (warm) if it moved by more than 3 %."""
     idx = _loaded(st)
-    if not s.solver.fit_intensity or not s.solver.dark or idx.size == 0:
+    if not _own_allowed(s) or idx.size == 0:
         return
-    sig = st.signal[idx]
-    bright = sig >= 0.25 * np.nanpercentile(sig, 98)
-    cand = idx[(_orders(st, idx, s) >= s.intensity.own_fringes) | bright]
+    rest = idx[~st.own[idx]]
+    cand = rest[_orders(st, rest, s) >= s.intensity.own_fringes] if rest.size else rest
     if cand.size:
         st.own[cand] = True
         new = own_refit(st, cand, s, _solve_subset)
         old = {i: (st.out["ft"][i].copy(), st.out["alpha"][i].copy()) for i in cand}
-        keep = []
-        for row, i in enumerate(cand):
-            k = st.betas[i].size
-            xs, ys, _ = fit_pixels(st, i, s.rim_frac)
-            order = max_fringe_order(xs, ys, st.radius_px[i], st.betas[i],
-                                     new["ft"][row, :k], new["alpha"][row, :k])
-            r_old = st.out["residual"][i]
-            better = not np.isfinite(r_old) or new["residual"][row] < r_old
-            keep.append(order >= s.intensity.own_fringes and better)
-        keep = np.asarray(keep, bool)
+        r_old = st.out["residual"][cand]
+        better = ~np.isfinite(r_old) | (new["residual"] < r_old)
+        keep = (_orders_of(st, cand, new, s) >= s.intensity.own_fringes) & better
         _store(st, cand[keep], {key: v[keep] for key, v in new.items()})
         st.own[cand[~keep]] = False
         for i in cand[~keep]:
