@@ -167,7 +167,7 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "17"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "18"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
     # 8: large disks fitted on a coarser grid (resample_diameter_px); 9: warm start on by
@@ -178,7 +178,8 @@ class PhotoelasticSolver(_ForceSolver):
     # by default; 15: off again (its refits made the demo's force step several times slower)
     # 16: the angle and force tests' refits hold an active angle bound; angle test screened
     # 17: the frame's intensity scale measured before the main fit; own-intensity refit
-    # started from good fixed-intensity fits
+    # started from good fixed-intensity fits; 18: bright disks fit their own intensity in
+    # the main fit
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
     # remapped frames in either camera.apply mode: on raw frames the per-disk forces
