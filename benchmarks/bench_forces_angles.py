@@ -30,7 +30,7 @@ RUNS = (("off", 0.0, angles.SCREEN_FACTOR), ("on", 0.01, angles.SCREEN_FACTOR),
 
 def chain(cls, exp, frames: list, level: float) -> tuple[list, list]:
     """CPU s per frame and the contacts tables of ``frames`` solved in order (warm start)."""
-    stage = cls({"figure_frame": -1, "angle_level": level})
+    stage = cls({"figure_frame": -1, "angle_level": level, "warm_max_travel_d": 0.0})
     ctx = StageContext(experiment=exp)
     stage.prepare(ctx)
     prev, cpu, tables = None, [], []

@@ -6,7 +6,9 @@ demo's force frames 0 4 8): the truth positions and ids as the trajectories, the
 frame of the sequence solved warm passed as ``contacts_previous``, as the pipeline does
 within a chunk), run back to back on the same frame so both see the same machine load.
 The first frame of a sequence has no previous frame and is solved cold only: it gives the
-cost per disk of a realistic frame (blur, walls, unloaded disks) without warm start.
+cost per disk of a realistic frame (blur, walls, unloaded disks) without warm start. The
+warm solve starts from the previous frame however far back it is (``warm_max_travel_d``
+0, unless ``--options`` sets it): this measures what the stage's travel limit decides.
 Scores against ``truth/contacts.parquet`` as ``bench_forces_neighbours.py``. Each solve
 runs ``--repeats`` times (cold and warm alternating) and its CPU is the least of them:
 on a shared VM one solve's CPU time varies by up to a fifth between runs, the least is
@@ -51,7 +53,7 @@ def main() -> None:
     warmed = False
     for cls, wall, fr, exp, frame, truth in demo_frames(a):
         cold = cls({"figure_frame": -1, **opts, "warm_start": False})
-        warm = cls({"figure_frame": -1, **opts, "warm_start": True})
+        warm = cls({"figure_frame": -1, "warm_max_travel_d": 0.0, **opts, "warm_start": True})
         if not warmed:  # kernels loaded or compiled before anything is timed
             timed_solve(cold, exp, frame)
             warmed = True

@@ -103,3 +103,48 @@ def test_solve_frames_uses_the_previous_frame(chain):
         np.testing.assert_allclose(r["f"], 0.06, rtol=0.02)
         assert r["disk_converged"].all()
     assert list(res[1]["ids"]) == [10, 11]
+
+
+def _drive(exp, speed_m_s, interval_s):
+    return exp.model_copy(update={
+        "drive": exp.drive.model_copy(update={"inner_wall_speed_m_s": speed_m_s}),
+        "timing": exp.timing.model_copy(update={"frame_interval_s": interval_s})})
+
+
+def test_previous_frame_warm_starts_only_within_the_travel_limit():
+    from granlab.plugins.force_solver.previous import travel_since, usable_previous
+
+    exp, _, _ = chain_frame()
+    d = exp.particles.mean_diameter_m
+    exp = _drive(exp, 0.1 * d, 1.0)  # the inner wall moves 0.1 d per frame
+    prev = pd.DataFrame({"frame": [10, 10], "i": [1, 2]})
+    assert travel_since(prev, 13, exp) == pytest.approx(0.3)
+    assert usable_previous(prev, 13, exp, 0.4) is prev
+    assert usable_previous(prev, 15, exp, 0.4) is None  # 0.5 d: a worse start than G2
+    assert usable_previous(prev, 15, exp, 0.0) is prev  # 0: any distance
+    assert usable_previous(None, 13, exp, 0.4) is None
+    assert usable_previous(prev, 99, _drive(exp, 0.0, 1.0), 0.4) is prev  # no drive
+
+
+def test_stage_skips_a_previous_frame_too_far_back(chain, monkeypatch):
+    import granlab.plugins.force_solver as fs
+
+    exp, frame = chain
+    d = exp.particles.mean_diameter_m
+    exp = _drive(exp, 0.2 * d, 1.0)  # 0.2 d per frame
+    seen = []
+    real = fs.solve_frame
+
+    def spy(*args, previous=None, **kw):
+        seen.append(previous)
+        return real(*args, previous=previous, **kw)
+
+    monkeypatch.setattr(fs, "solve_frame", spy)
+    stage = Registry(make_plugin_manager()).get("force_solver", "photoelastic")({})
+    ctx = StageContext(experiment=exp)
+    first = stage.process_frame(frame, ctx)  # frame 3
+    for later, used in ((5, True), (6, False)):  # 0.4 d: warm; 0.6 d: cold
+        warm = FrameData(frame=later, image=frame.image,
+                         tables={**frame.tables, "contacts_previous": first})
+        stage.process_frame(warm, ctx)
+        assert (seen[-1] is first) is used

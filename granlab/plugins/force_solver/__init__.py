@@ -27,6 +27,7 @@ from .gsq import g2_initial_guess
 from .intensity import IntensitySettings
 from .options import BLUR_DEFAULT, PhotoelasticOptions
 from .passes import FrameSettings
+from .previous import usable_previous
 from .solver import SolverSettings
 
 
@@ -167,7 +168,7 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "18"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "19"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
     # 8: large disks fitted on a coarser grid (resample_diameter_px); 9: warm start on by
@@ -179,7 +180,7 @@ class PhotoelasticSolver(_ForceSolver):
     # 16: the angle and force tests' refits hold an active angle bound; angle test screened
     # 17: the frame's intensity scale measured before the main fit; own-intensity refit
     # started from good fixed-intensity fits; 18: bright disks fit their own intensity in
-    # the main fit
+    # the main fit; 19: warm start only within warm_max_travel_d of inner-wall travel
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
     # remapped frames in either camera.apply mode: on raw frames the per-disk forces
@@ -278,7 +279,8 @@ class PhotoelasticSolver(_ForceSolver):
         res = solve_frame(fringe, disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
                           disks["radius_px"].to_numpy(), geo, unit,
                           self.frame_settings(exp, g2_per_load),
-                          previous=frame.tables.get("contacts_previous"),
+                          previous=usable_previous(frame.tables.get("contacts_previous"),
+                                                   frame.frame, exp, o.warm_max_travel_d),
                           ids=disks["particle"].to_numpy())
         table = contacts_table(frame.frame, disks, res, exp)
         table.attrs["blur_px"] = {str(frame.frame): res["blur_px"]}  # per frame, px

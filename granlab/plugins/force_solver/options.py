@@ -109,6 +109,11 @@ class PhotoelasticOptions(StageOptions):
                               "pipeline then solves each chunk's frames in order (the "
                               "first cold) and keeps run.chunk_size chunks whatever "
                               "the workers", "")
+    warm_max_travel_d: float = option(
+        0.4, "warm start only from a previous solved frame at most this far back in "
+        "inner-wall travel (frame gap x frame interval x drive speed / mean diameter; "
+        "farther apart the previous forces are a worse start than the G2 guess); "
+        "0: any distance, and always without a drive", "d")
     neighbour_pass: bool = option(True, "re-solve failed disks from their converged "
                                   "neighbours' sides of the shared contacts (third "
                                   "law), the other contacts completed to balance; a "

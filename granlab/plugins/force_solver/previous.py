@@ -59,6 +59,31 @@ def previous_guess(ids: np.ndarray, cl: ContactList, previous: pd.DataFrame,
     return ft0, al0, warm
 
 
+def travel_since(previous: pd.DataFrame, frame: int, experiment) -> float | None:
+    """Inner-wall travel (mean disk diameters) from the frame of ``previous`` (a
+    ``contacts`` table) to ``frame``: frame gap x frame interval x drive speed / mean
+    diameter. None without a drive (speed 0) or without frames in ``previous``."""
+    speed = float(experiment.drive.inner_wall_speed_m_s)
+    if speed <= 0 or "frame" not in previous or previous.empty:
+        return None
+    gap = abs(int(frame) - int(previous["frame"].iloc[0]))
+    return gap * experiment.timing.frame_interval_s * speed / \
+        experiment.particles.mean_diameter_m
+
+
+def usable_previous(previous: pd.DataFrame | None, frame: int, experiment,
+                    max_travel_d: float) -> pd.DataFrame | None:
+    """``previous`` if it may warm-start ``frame``: the inner wall has travelled at most
+    ``max_travel_d`` diameters since (:func:`travel_since`; ``max_travel_d`` <= 0 or no
+    drive: any distance), else None. Measured on the demo's DEM twin frames: warm start
+    saves a quarter of the CPU at 0.2 d, is neutral at 0.4 d and costs 10-30 % more
+    from 0.8 d on (docs/photoelastic.md)."""
+    if previous is None or max_travel_d <= 0:
+        return previous
+    travel = travel_since(previous, frame, experiment)
+    return previous if travel is None or travel <= max_travel_d else None
+
+
 def solve_frames(fringes: Mapping[int, np.ndarray], trajectories: pd.DataFrame,
                  geometry: dict, force_unit_n: float, use_previous: bool = True,
                  **kwargs) -> dict[int, dict]:
