@@ -143,7 +143,7 @@ def test_stage_skips_a_previous_frame_too_far_back(chain, monkeypatch):
     stage = Registry(make_plugin_manager()).get("force_solver", "photoelastic")({})
     ctx = StageContext(experiment=exp)
     first = stage.process_frame(frame, ctx)  # frame 3
-    for later, used in ((5, True), (6, False)):  # 0.4 d: warm; 0.6 d: cold
+    for later, used in ((4, True), (6, False)):  # 0.2 d: warm; 0.6 d: cold (limit 0.4)
         warm = FrameData(frame=later, image=frame.image,
                          tables={**frame.tables, "contacts_previous": first})
         stage.process_frame(warm, ctx)
