@@ -193,7 +193,7 @@ def test_noise_aware_restarts_recover_accepted_partial_fits():
 
 def test_blurred_design_recovers_disks_every_restart_misses():
     # 6-contact noisy blurred disks carrying ~4-6x their G^2 total: the first start and
-    # all 40 restarts end in far-wrong minima (residual 1.1-1.2, forces ~97 % off); the
+    # all 40 restarts end in far-wrong minima (residual 0.8-1.2, forces 52-98 % off); the
     # blurred-ranked design (starts fitted on the sparse fringes) reaches the truth
     cases = [(synthetic_disks(40, seed=1, pixel_size_m=S, f_sigma_n_per_m=FS, noise=0.015,
                               blur_px=0.8)[18]),
@@ -203,7 +203,7 @@ def test_blurred_design_recovers_disks_every_restart_misses():
         off, _, _, w0 = _solve([d], SolverSettings(blur_px=0.8, blur_multistart=0))
         on, _, _, w1 = _solve([d], SolverSettings(blur_px=0.8,
                                                   blur_multistart_max_fraction=1.0))
-        assert off["residual"][0] > 0.9 and w0[0] > 0.5
+        assert off["residual"][0] > 0.55 and w0[0] > 0.5  # flagged failed (max_residual)
         assert on["residual"][0] < 0.1 and w1[0] < 0.01
         assert on["starts"][0] > off["starts"][0]
         # alone in its batch the disk is 100 % of the batch failing: above the default

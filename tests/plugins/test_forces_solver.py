@@ -5,6 +5,17 @@ import numpy as np
 import pytest
 
 from granlab.plugins.force_solver.gsq import g2_initial_guess
+from granlab.plugins.force_solver.kernel_types import Problem
+from granlab.plugins.force_solver.linear_lm import (
+    _lm_loop,
+    _no_blur,
+    balance_rows,
+    fringe,
+    geometry,
+    project,
+    to_cartesian,
+    to_polar,
+)
 from granlab.plugins.force_solver.reconcile import reconcile, side_vectors, third_law_mismatch
 from granlab.plugins.force_solver.solver import SolverSettings, jit_kernels, pack_batch, solve_batch
 from granlab.plugins.force_solver.synthetic import balance_residual, synthetic_disks
@@ -110,13 +121,6 @@ def test_warm_start_from_a_previous_solution():
 
 def test_cartesian_model_matches_the_kernel():
     from granlab.core.imaging.photoelastic import grid_model
-    from granlab.plugins.force_solver.linear_lm import (
-        fringe,
-        geometry,
-        project,
-        to_cartesian,
-        to_polar,
-    )
 
     rng = np.random.default_rng(8)
     xs, ys = rng.uniform(-20, 20, (2, 300))
@@ -136,6 +140,29 @@ def test_cartesian_model_matches_the_kernel():
     fq, aq = to_polar(beta, q)
     np.testing.assert_allclose(aq, [0.2, -0.25, 0.1], atol=1e-12)
     assert fq[1] == pytest.approx(55.0 * np.cos(0.05)) and fq[0] == pytest.approx(40.0)
+
+
+def test_lm_holds_a_contact_on_the_angle_bound():
+    # the data's second contact pushes at -0.6 rad, beyond the bound 0.4: the constrained
+    # optimum has it on the cone's edge; LM started there reaches that optimum in a few
+    # iterations (projected steps without the held constraint stopped 3 % above it)
+    rng = np.random.default_rng(3)
+    xs, ys = rng.uniform(-24.0, 24.0, (2, 1500))
+    keep = xs**2 + ys**2 < 23.0**2
+    xs, ys = xs[keep], ys[keep]
+    beta = np.array([0.3, 2.0, 4.1])
+    ma, mb = geometry(xs, ys, 25.0, beta)
+    truth = to_cartesian(beta, np.array([40.0, 55.0, 30.0]), np.array([0.2, -0.6, 0.1]))
+    data = fringe(ma, mb, truth, True)[0]
+    prob = Problem(ma, mb, balance_rows(beta, 0.0), data, beta, _no_blur(), True, False,
+                   0.4, 1e-4, 1.0, 0.0)
+    start = to_cartesian(beta, np.array([44.0, 50.0, 33.0]), np.array([0.1, -0.4, 0.0]))
+    st, iterations, converged = _lm_loop(prob, start, 40)
+    _, alpha = to_polar(beta, st.pv)
+    assert converged and iterations <= 12
+    assert abs(alpha[1] + 0.4) < 1e-9
+    long_st, _, _ = _lm_loop(prob, st.pv, 200)  # no lower cost left to find
+    assert st.cost <= long_st.cost * (1.0 + 1e-3)
 
 
 def test_converged_means_right_and_the_converged_fraction():

@@ -168,7 +168,7 @@ class PhotoelasticSolver(_ForceSolver):
     """Batched Levenberg–Marquardt inverse of the fringe image of every disk."""
 
     name = "photoelastic"
-    version = "19"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
+    version = "20"  # 2: warm start, per-size calibration; 3: neighbour pass; 4: unloaded disks
     # 5: wall contacts from the real wall outline; 6: 40 restarts, noise-aware restart
     # trigger, blurred scale scan x0.5-x8; 7: blurred-ranked multi-start design (blur_px > 0)
     # 8: large disks fitted on a coarser grid (resample_diameter_px); 9: warm start on by
@@ -181,6 +181,7 @@ class PhotoelasticSolver(_ForceSolver):
     # 17: the frame's intensity scale measured before the main fit; own-intensity refit
     # started from good fixed-intensity fits; 18: bright disks fit their own intensity in
     # the main fit; 19: warm start only within warm_max_travel_d of inner-wall travel
+    # 20: LM steps hold contacts on their cone's boundary (active constraints)
     description = ("batched LM fit of contact forces to the fringe image, analytic "
                    "Jacobian, balance in the solve, third-law reconciliation")
     # remapped frames in either camera.apply mode: on raw frames the per-disk forces

@@ -341,6 +341,73 @@ def _no_blur():
     return Blur(z, z, z, z, np.int64(0), np.zeros(0))
 
 
+# an LM step holds a contact on its cone's boundary by adding this multiple of the largest
+# diagonal entry of the damped normal equations to its outward direction
+_HOLD_PENALTY = 1e8
+# a contact this close to its cone's edge (relative to its force) counts as on it
+_ON_EDGE = 1e-9
+
+
+@nb.njit(cache=True)
+def _hold_edge(hd, m, k, nx, ny, sg, ca, sa, pen):
+    """Add ``pen`` times the outer product of the edge normal of contact ``m``'s cone
+    (side ``sg`` of the inward normal ``nx, ny``; edge at angle ``amax``, cosine ``ca``,
+    sine ``sa``) to ``hd``: a step then moves that contact along its edge only."""
+    wx = -sg * sa * nx - ca * ny
+    wy = -sg * sa * ny + ca * nx
+    hd[m, m] += pen * wx * wx
+    hd[m, k + m] += pen * wx * wy
+    hd[k + m, m] += pen * wx * wy
+    hd[k + m, k + m] += pen * wy * wy
+
+
+@nb.njit(cache=True)
+def _hold_active(beta, pv, step, amax, hd):
+    """The active constraints of one damped LM step (``hd`` changed in place; returns
+    whether any is held, and the step must then be solved again).
+
+    A contact on the boundary of its cone (f >= 0, |alpha| <= ``amax``) whose step
+    ``step`` would leave the cone is held on it: on an edge it moves along that edge only;
+    at the apex (f = 0) it stays there, or moves along the edge its step points to. The
+    other contacts' steps are then solved with that constraint, instead of being
+    computed for a move the projection (:func:`project`) undoes: without it, fits with a
+    contact at f = 0 or at the angle bound crept towards their optimum over tens of
+    iterations."""
+    k = beta.size
+    ca = np.cos(amax)
+    sa = np.sin(amax)
+    top = 0.0
+    for c in range(2 * k):
+        top = max(top, hd[c, c])
+    pen = _HOLD_PENALTY * max(top, 1e-300)
+    held = False
+    for m in range(k):
+        nx = -np.cos(beta[m])
+        ny = -np.sin(beta[m])
+        u = pv[m]
+        v = pv[k + m]
+        qu = u + step[m]
+        qv = v + step[k + m]
+        qn = nx * qu + ny * qv
+        qt = nx * qv - ny * qu
+        if abs(qt) * ca <= qn * sa:
+            continue  # the step stays inside the cone
+        f = np.sqrt(u * u + v * v)
+        pn = nx * u + ny * v
+        pt = nx * v - ny * u
+        if f <= 0.0:  # at the apex: stay, or move along the edge the step points to
+            if qn * ca + abs(qt) * sa <= 0.0:
+                hd[m, m] += pen
+                hd[k + m, k + m] += pen
+            else:
+                _hold_edge(hd, m, k, nx, ny, 1.0 if qt >= 0.0 else -1.0, ca, sa, pen)
+            held = True
+        elif abs(pt) * ca >= pn * sa - _ON_EDGE * f:  # on an edge
+            _hold_edge(hd, m, k, nx, ny, 1.0 if pt >= 0.0 else -1.0, ca, sa, pen)
+            held = True
+    return held
+
+
 @nb.njit(cache=True)
 def _damped_step(prob, h, g, st, lam):
     """One Levenberg–Marquardt step of :func:`lm_cartesian` / :func:`lm_blurred` from the
@@ -356,6 +423,8 @@ def _damped_step(prob, h, g, st, lam):
         for c in range(k2 + 2):
             hd[c, c] += lam * (h[c, c] + 1e-9)
         step = solve(hd, -g)
+        if _hold_active(prob.beta, st.pv, step, prob.amax, hd):
+            step = solve(hd, -g)
         npv = st.pv + step[:k2]
         project(prob.beta, npv, prob.amax)
         if blurred:
