@@ -16,9 +16,10 @@ Optional capabilities are methods with a default that does nothing, overridden b
 plugins that have them: ``figures`` of force solvers, coarse-grainers and rheology
 models (matplotlib ``Figure`` objects by name, written as PNG by the pipeline; a
 figure method that raises is a warning in the manifest, not a failed run),
-``jit_kernels``/``precompile`` of per-frame stages (numba warm-up before the workers
-start), and of rheology models ``fixed_parameters``, ``diagnostics``,
-``wall_fluidity`` and ``slip_anchor`` (how the measured slip is imposed).
+``jit_kernels``/``precompile``/``precompile_ahead`` of per-frame stages (numba warm-up
+before the workers start, or earlier in a background process), and of rheology models
+``fixed_parameters``, ``diagnostics``, ``wall_fluidity`` and ``slip_anchor`` (how the
+measured slip is imposed).
 """
 
 from __future__ import annotations
@@ -129,6 +130,12 @@ class PerFrameStage(Stage):
 
     def precompile(self, frame: FrameData, ctx: StageContext) -> None:  # noqa: B027
         """Run the kernels once on ``frame`` so that they compile; default nothing."""
+
+    def precompile_ahead(self, experiment: Any) -> None:  # noqa: B027
+        """Compile the kernels without a frame (for ``experiment``'s settings), e.g. in a
+        background process while earlier steps run
+        (:func:`granlab.core.engine.jit.compile_ahead`); default nothing: a stage that
+        does not override it is compiled by :meth:`precompile` when its step starts."""
 
     @abc.abstractmethod
     def process_frame(self, frame: FrameData, ctx: StageContext) -> pd.DataFrame:

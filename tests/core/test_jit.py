@@ -34,7 +34,7 @@ def kernel_file(tmp_path):
     p = tmp_path / "gl_jit_kernel.py"
     p.write_text(KERNEL)
     yield p
-    for name in ("gl_jit_a", "gl_jit_b", "gl_jit_c"):
+    for name in ("gl_jit_a", "gl_jit_b", "gl_jit_c", "gl_jit_d", "gl_jit_e", "gl_jit_f"):
         sys.modules.pop(name, None)
 
 
@@ -157,3 +157,49 @@ def test_plain_functions_are_not_kernels():
         return x
 
     assert uncached([plain]) == []
+
+
+class _AheadStage(PerFrameStage):
+    """A stage whose kernel lives in a file: picklable (path and module name), so that
+    a spawned process can compile it."""
+
+    name = "toy-ahead"
+
+    def __init__(self, path, module):
+        super().__init__()
+        self.path, self.module, self.frames = str(path), module, []
+
+    def kernel(self):
+        mod = sys.modules.get(self.module) or _load(self.path, self.module)
+        return mod.twice
+
+    def process_frame(self, frame, ctx):
+        return pd.DataFrame({"frame": [frame.frame]})
+
+    def jit_kernels(self):
+        return [self.kernel()]
+
+    def precompile(self, frame, ctx):
+        self.frames.append(frame)
+        self.kernel()(1.0)
+
+    def precompile_ahead(self, experiment):
+        self.kernel()(float(experiment))
+
+
+def test_compile_ahead_fills_the_cache_and_precompile_waits_for_it(kernel_file):
+    from granlab.core.engine.jit import compile_ahead
+
+    stage = _AheadStage(kernel_file, "gl_jit_d")
+    assert uncached(stage.jit_kernels()) == ["gl_jit_d.twice"]
+    assert compile_ahead(stage, 3.0)  # a background process compiles it
+    assert not compile_ahead(stage, 3.0)  # one at a time per stage
+    lines: list[str] = []
+    assert precompile(stage, None, lambda: "frame 0", lines.append, "forces SI") is None
+    assert stage.frames == []  # no warm-up here: the background process filled the cache
+    assert all("compiling numba kernels" not in line for line in lines)
+    fresh = _AheadStage(kernel_file, "gl_jit_e")  # a new dispatcher finds the cache
+    assert uncached(fresh.jit_kernels()) == []
+    # a stage without a frame-free warm-up is left to precompile, and so is a warm one
+    assert not compile_ahead(_Stage(_load(kernel_file, "gl_jit_f")), 3.0)
+    assert not compile_ahead(fresh, 3.0)

@@ -15,12 +15,15 @@ from typing import Any
 
 from granlab.core.engine.announce import phase
 from granlab.core.engine.check import check_run
+from granlab.core.engine.config import STEPS, load_config
+from granlab.core.engine.jit import compile_ahead
 from granlab.core.engine.pipeline import analyze
 from granlab.core.engine.registry import Registry, make_plugin_manager
 from granlab.core.engine.report import build_report
 from granlab.core.engine.results import Run
 from granlab.core.engine.runstore import RunLock, atomic_write_json
-from granlab.core.errors import ConfigError, PluginError
+from granlab.core.errors import ConfigError, GranlabError, PluginError
+from granlab.core.experiment import load_experiment
 from granlab.core.slip.walls import catalogue_summary
 
 __all__ = ["analyze", "plugins", "walls", "report", "check", "demo_config", "demo",
@@ -118,6 +121,27 @@ def demo_config(registry: Registry | None = None, quick: bool = False,
     return Path(path)
 
 
+def until_reaches(until: str, step: str) -> bool:
+    """Whether a run ``until`` a step runs ``step``."""
+    return until in STEPS and STEPS.index(until) >= STEPS.index(step)
+
+
+def compile_forces_ahead(config: str | Path, registry: Registry) -> bool:
+    """Start compiling the force solver of the pipeline ``config`` in a background
+    process (:func:`granlab.core.engine.jit.compile_ahead`, for its first experiment),
+    if its kernels have no cached code; returns whether it started. A config or
+    experiment that does not load starts nothing: the run itself then reports it."""
+    try:
+        cfg = load_config(config, registry)
+        choice = cfg.stages.get("force_solver")
+        if choice is None or not choice.available or not cfg.experiments:
+            return False
+        stage = registry.create("force_solver", choice.plugin, choice.options_dict())
+        return compile_ahead(stage, load_experiment(cfg.experiments[0].path))
+    except GranlabError:
+        return False
+
+
 def demo(registry: Registry | None = None, quick: bool = False,
          out: str | Path | None = None, work_dir: str | Path | None = None,
          until: str = "report", **analyze_kw: Any) -> tuple[Any, Any, float]:
@@ -142,6 +166,8 @@ def demo(registry: Registry | None = None, quick: bool = False,
     truth_cfg = config.parent / TRUTH_CONFIG
     truth = None
     if truth_cfg.is_file():
+        if until_reaches(until, "forces"):  # compile meanwhile: the truth run idles a core
+            compile_forces_ahead(config, reg)
         with phase("demo 2/3: the truth-table run", enabled=show,
                    detail=f"the pipeline from the twin's exact trajectories and contacts "
                           f"(no image steps) into {out_dir / TRUTH_RUN}"):

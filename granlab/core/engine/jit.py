@@ -7,10 +7,16 @@ environment. :func:`precompile` runs a stage's small warm-up (its ``precompile(f
 ctx)`` method, e.g. the force solver on a few disks of the first frame) in the parent
 process when any of the stage's kernels (its ``jit_kernels()``) has no cached code yet,
 and says so on the progress stream; the workers then load the cache.
+
+:func:`compile_ahead` starts that compile earlier, in a background process, for a stage
+that can warm up without a frame (its ``precompile_ahead(experiment)``), while other work
+runs; :func:`precompile` then waits for it instead of compiling again. The demo starts
+the force solver's this way during its truth-table run, whose steps leave a core idle.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -61,11 +67,12 @@ def precompile(stage: Any, ctx: Any, frame: Callable[[], Any],
     kernels or all are cached; else a :class:`CompileReport`. A warm-up that fails is
     reported, not raised: the stage's own run then meets (and reports) the problem.
     """
+    say = say or (lambda text: None)
+    wait_ahead(stage.name, say, label)
     cold = uncached(stage.jit_kernels())
     if not cold:
         return None
     rep = CompileReport(stage.name, cold)
-    say = say or (lambda text: None)
     say(f"{label or rep.stage}: compiling numba kernels ({len(cold)} with no compiled "
         "copy in this environment yet; once, then cached on disk for later runs and "
         "for the workers) ...")
@@ -78,3 +85,48 @@ def precompile(stage: Any, ctx: Any, frame: Callable[[], Any],
     say(f"{label or rep.stage}: kernels compiled in {rep.wall_s:.0f} s "
         f"({rep.cpu_s:.0f} s CPU)" + (f"; warm-up failed: {rep.error}" if rep.error else ""))
     return rep
+
+
+# stage name -> (the process compiling its kernels ahead, its start on perf_counter)
+_AHEAD: dict[str, tuple[Any, float]] = {}
+
+
+def _warm_up_ahead(stage: Any, experiment: Any) -> None:
+    stage.precompile_ahead(experiment)
+
+
+def compile_ahead(stage: Any, experiment: Any) -> bool:
+    """Start compiling ``stage``'s numba kernels in a background process, if any has no
+    cached code and the stage can warm up without a frame (it overrides
+    ``precompile_ahead(experiment)``); returns whether a process was started.
+
+    The process (spawned: a fresh interpreter) fills the on-disk cache; a later
+    :func:`precompile` of a stage of the same name waits for it and then loads the
+    cache. One process per stage name at a time; it is a daemon, so it ends with this
+    process."""
+    from granlab.core.stages import PerFrameStage
+
+    own = getattr(type(stage), "precompile_ahead", PerFrameStage.precompile_ahead)
+    if stage.name in _AHEAD or own is PerFrameStage.precompile_ahead:
+        return False
+    if not uncached(stage.jit_kernels()):
+        return False
+    ctx = multiprocessing.get_context("spawn")
+    proc = ctx.Process(target=_warm_up_ahead, args=(stage, experiment), daemon=True,
+                       name=f"granlab-compile-{stage.name}")
+    proc.start()
+    _AHEAD[stage.name] = (proc, time.perf_counter())
+    return True
+
+
+def wait_ahead(name: str, say: Callable[[str], None], label: str = "") -> None:
+    """Wait for the background compile of stage ``name`` (:func:`compile_ahead`), if one
+    was started, saying so while it still runs."""
+    entry = _AHEAD.pop(name, None)
+    if entry is None:
+        return
+    proc, t0 = entry
+    if proc.is_alive():
+        say(f"{label or name}: waiting for its numba kernels, compiling in the background "
+            f"for {time.perf_counter() - t0:.0f} s ...")
+    proc.join()

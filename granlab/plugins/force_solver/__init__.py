@@ -7,6 +7,7 @@ frame and this frame's disks (``FrameData.tables["trajectories"]``) and write th
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -224,6 +225,20 @@ class PhotoelasticSolver(_ForceSolver):
         from .solver import warm_up
 
         warm_up(self.settings(ctx.experiment))  # the solver's kernels, whatever was fitted
+
+    def precompile_ahead(self, experiment) -> None:
+        """Compile the solver's kernels without a frame: :func:`.solver.warm_up` with the
+        stage's settings for ``experiment`` (a blur of 1 px where it is measured per
+        frame, so that the blurred passes compile too); run by
+        :func:`granlab.core.engine.jit.compile_ahead` in a background process. The few
+        per-frame kernels outside the solve compile in the workers on their first
+        frame."""
+        from .solver import warm_up
+
+        settings = self.settings(experiment)
+        if self.blur_px(experiment) == "auto":
+            settings = replace(settings, blur_px=1.0)
+        warm_up(settings)
 
     def settings(self, experiment) -> SolverSettings:
         o = self.options
