@@ -22,6 +22,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
+from granlab.core.stages import PerFrameStage
+
 
 @dataclass
 class CompileReport:
@@ -104,8 +106,6 @@ def compile_ahead(stage: Any, experiment: Any) -> bool:
     :func:`precompile` of a stage of the same name waits for it and then loads the
     cache. One process per stage name at a time; it is a daemon, so it ends with this
     process."""
-    from granlab.core.stages import PerFrameStage
-
     own = getattr(type(stage), "precompile_ahead", PerFrameStage.precompile_ahead)
     if stage.name in _AHEAD or own is PerFrameStage.precompile_ahead:
         return False
