@@ -130,3 +130,6 @@ def wait_ahead(name: str, say: Callable[[str], None], label: str = "") -> None:
         say(f"{label or name}: waiting for its numba kernels, compiling in the background "
             f"for {time.perf_counter() - t0:.0f} s ...")
     proc.join()
+    if proc.exitcode:
+        say(f"{label or name}: the background compile failed (exit code {proc.exitcode}); "
+            "compiling here instead")

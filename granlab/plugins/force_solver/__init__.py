@@ -213,18 +213,15 @@ class PhotoelasticSolver(_ForceSolver):
 
     def precompile(self, frame: FrameData, ctx: StageContext) -> None:
         """Solve seven touching disks of ``frame`` (:func:`_cluster`) and two synthetic
-        disks with the stage's solver settings (:func:`.solver.warm_up`): compiles (or
-        loads) every kernel of the solve, once in the parent before the workers start
-        (:mod:`granlab.core.engine.jit`)."""
+        disks (:meth:`precompile_ahead`): compiles (or loads) every kernel of the solve,
+        once in the parent before the workers start (:mod:`granlab.core.engine.jit`)."""
         disks = frame.tables.get("trajectories")
         if disks is None or frame.image is None or disks.empty:
             return
         small = FrameData(frame.frame, frame.image, {"trajectories": _cluster(disks, 7)},
                           frame.source)
         self.process_frame(small, StageContext(ctx.experiment, None, ctx.log, ctx.extra))
-        from .solver import warm_up
-
-        warm_up(self.settings(ctx.experiment))  # the solver's kernels, whatever was fitted
+        self.precompile_ahead(ctx.experiment)  # the solver's kernels, whatever was fitted
 
     def precompile_ahead(self, experiment) -> None:
         """Compile the solver's kernels without a frame: :func:`.solver.warm_up` with the
