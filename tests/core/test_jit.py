@@ -203,3 +203,80 @@ def test_compile_ahead_fills_the_cache_and_precompile_waits_for_it(kernel_file):
     # a stage without a frame-free warm-up is left to precompile, and so is a warm one
     assert not compile_ahead(_Stage(_load(kernel_file, "gl_jit_f")), 3.0)
     assert not compile_ahead(fresh, 3.0)
+
+
+def test_analyze_starts_the_force_solvers_compile_when_the_run_begins(tmp_path, monkeypatch):
+    """A run that reaches the forces step starts the solver's background compile before
+    its first step (so it overlaps detection and tracking); one that stops earlier, a
+    one-core machine, or a solver without images starts none."""
+    import shutil
+
+    import cv2
+    import yaml
+    from _coreplugins import CorePlugins, MeanDetector, PairSolver
+
+    import granlab
+    from granlab.core.engine import runner
+    from granlab.core.engine.registry import Registry, make_plugin_manager
+    from granlab.core.hookspecs import hookimpl
+
+    class ImageSolver(PairSolver):
+        name = "image-pair-test"
+        needs_image = True
+
+    class TwoDisks(MeanDetector):  # the pair solver needs two disks per frame
+        name = "two-test"
+
+        def process_frame(self, frame, ctx):
+            one = super().process_frame(frame, ctx)
+            two = one.assign(x_px=one["x_px"] + 20.0, x=one["x"] + 20.0 * 2e-4)
+            return pd.concat([one, two], ignore_index=True)
+
+    class Plugins:
+        @hookimpl
+        def register_force_solvers(self, register):
+            register(ImageSolver)
+
+        @hookimpl
+        def register_detectors(self, register):
+            register(TwoDisks)
+
+    exp = tmp_path / "img"
+    (exp / "frames").mkdir(parents=True)
+    for k in range(3):
+        cv2.imwrite(str(exp / "frames" / f"f{k:03d}.png"), np.full((64, 64, 3), 40, np.uint8))
+    (exp / "experiment.yaml").write_text(yaml.safe_dump({
+        "name": "img", "geometry": {"kind": "none"}, "particles": {"diameters_m": [0.01]},
+        "optics": {"pixel_size_m": 2e-4}, "timing": {"frame_interval_s": 0.1},
+        "frames": {"path": "frames"}}))
+    calls: list[tuple[str, str, bool]] = []
+
+    def fake_compile_ahead(stage, experiment):
+        done = any(tmp_path.glob("run*/experiments/img/particles.parquet"))
+        calls.append((stage.name, experiment.name, done))
+        return False
+
+    monkeypatch.setattr(runner, "compile_ahead", fake_compile_ahead)
+    reg = Registry(make_plugin_manager(load_entry_points=False, default_plugins=[
+        "granlab.plugins.reader"], extra_plugins=[CorePlugins(), Plugins()]))
+
+    def run(solver, until):
+        cfg = tmp_path / "pipeline.yaml"
+        cfg.write_text(yaml.safe_dump({
+            "experiments": [{"name": "img", "path": str(exp)}], "models": [],
+            "stages": {"detector": {"plugin": "two-test"}, "tracker": {"plugin": "copy-test"},
+                       "force_solver": {"plugin": solver}}}))
+        granlab.analyze(cfg, tmp_path / f"run{len(list(tmp_path.glob('run*')))}",
+                        until=until, registry=reg)
+
+    run("image-pair-test", "tracking")
+    assert calls == []  # the run stops before the forces step
+    for old in tmp_path.glob("run*"):
+        shutil.rmtree(old)
+    run("image-pair-test", "forces")
+    assert calls == [("image-pair-test", "img", False)]  # before detection ran
+    run("pair-test", "forces")
+    assert len(calls) == 1  # a solver that reads no image compiles nothing ahead
+    monkeypatch.setattr(runner.os, "cpu_count", lambda: 1)
+    run("image-pair-test", "forces")
+    assert len(calls) == 1  # one core: nothing to overlap

@@ -10,8 +10,10 @@ and says so on the progress stream; the workers then load the cache.
 
 :func:`compile_ahead` starts that compile earlier, in a background process, for a stage
 that can warm up without a frame (its ``precompile_ahead(experiment)``), while other work
-runs; :func:`precompile` then waits for it instead of compiling again. The demo starts
-the force solver's this way during its truth-table run, whose steps leave a core idle.
+runs; :func:`precompile` then waits for it instead of compiling again. ``analyze``
+starts the force solver's this way when a run begins (it compiles while detection and
+tracking run), and the demo already during its truth-table run, whose steps leave a
+core idle.
 """
 
 from __future__ import annotations
@@ -108,6 +110,8 @@ def compile_ahead(stage: Any, experiment: Any) -> bool:
     process."""
     own = getattr(type(stage), "precompile_ahead", PerFrameStage.precompile_ahead)
     if stage.name in _AHEAD or own is PerFrameStage.precompile_ahead:
+        return False
+    if multiprocessing.current_process().daemon:  # a daemon may not start children
         return False
     if not uncached(stage.jit_kernels()):
         return False

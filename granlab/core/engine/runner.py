@@ -11,6 +11,7 @@ options, keys of the inputs) and reused when the key matches.
 from __future__ import annotations
 
 import json
+import os
 import platform
 import sys
 import time
@@ -27,6 +28,7 @@ from granlab import __version__
 from granlab.core.engine.announce import step_notes, step_phase
 from granlab.core.engine.config import PLUGIN_BLOCKS, STEPS, PipelineConfig
 from granlab.core.engine.executors import Executor
+from granlab.core.engine.jit import compile_ahead
 from granlab.core.engine.runstore import (
     HashCache,
     RunStore,
@@ -215,6 +217,7 @@ class Engine:
         self.write_manifest()
         try:
             self.setup()
+            self.compile_forces_ahead()
             for step in STEPS[: STEPS.index(self.until) + 1]:
                 if step in ("slip", "report"):  # they read the run: only current results
                     prune_run(self, STEPS[: STEPS.index(step)])
@@ -234,6 +237,27 @@ class Engine:
             for st in self.exps.values():
                 self.save_experiment(st)
             self.write_manifest()
+
+    def compile_forces_ahead(self) -> bool:
+        """Start compiling the force solver's numba kernels in a background process
+        (:func:`granlab.core.engine.jit.compile_ahead`) while the steps before it run,
+        when this run reaches the forces step, the solver reads images and an experiment
+        has frames for it; the forces step then waits for that compile instead of
+        compiling. Returns whether a compile started (nothing to do once the kernels are
+        cached, on a one-core machine, or for a solver that cannot warm up ahead)."""
+        choice = self.cfg.stages.get("force_solver")
+        if (STEPS.index(self.until) < STEPS.index("forces") or choice is None
+                or not choice.available or (os.cpu_count() or 1) < 2):
+            return False
+        exp = next((st.experiment for st in self.exps.values() if st.frames
+                    and not st.provided & {"contacts", "stress_profile"}), None)
+        if exp is None:
+            return False
+        try:
+            stage = self.create("force_solver")
+        except GranlabError:  # the forces step meets (and reports) it
+            return False
+        return bool(stage.needs_image) and compile_ahead(stage, exp)
 
     def later_step(self, step: str) -> dict[str, Any]:
         """The record of a step after ``until``: a finished result of the previous run in
