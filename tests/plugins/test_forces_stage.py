@@ -103,6 +103,27 @@ def test_solve_frames_uses_the_previous_frame(chain):
         np.testing.assert_allclose(r["f"], 0.06, rtol=0.02)
         assert r["disk_converged"].all()
     assert list(res[1]["ids"]) == [10, 11]
+    assert res[0]["warm_from"] is None and res[1]["warm_from"] == 0
+
+
+def test_solve_frames_keeps_the_pipelines_travel_limit(chain):
+    from granlab.plugins.force_solver import _geometry
+    from granlab.plugins.force_solver.previous import solve_frames
+
+    exp, frame = chain
+    traj = frame.tables["trajectories"]
+    fringe = frame.channel("green").astype(float)
+    tracks = pd.concat([traj.assign(frame=k) for k in (0, 1, 5)])
+    # 0.1 d of inner-wall travel per frame: frame 1 is 0.1 d after 0, frame 5 0.4 d after 1
+    moving = _drive(exp, 0.1 * exp.particles.mean_diameter_m, 1.0)
+    res = solve_frames({0: fringe, 1: fringe, 5: fringe}, tracks, _geometry(exp, traj),
+                       FS * S, experiment=moving, max_travel_d=0.3)
+    assert [res[k]["warm_from"] for k in (0, 1, 5)] == [None, 0, None]
+    for r in res.values():
+        np.testing.assert_allclose(r["f"], 0.06, rtol=0.02)
+    free = solve_frames({0: fringe, 5: fringe}, tracks, _geometry(exp, traj), FS * S,
+                        experiment=moving, max_travel_d=0.0)  # 0: any distance
+    assert free[5]["warm_from"] == 0
 
 
 def _drive(exp, speed_m_s, interval_s):

@@ -86,13 +86,19 @@ def usable_previous(previous: pd.DataFrame | None, frame: int, experiment,
 
 def solve_frames(fringes: Mapping[int, np.ndarray], trajectories: pd.DataFrame,
                  geometry: dict, force_unit_n: float, use_previous: bool = True,
+                 experiment=None, max_travel_d: float = 0.4,
                  **kwargs) -> dict[int, dict]:
     """Solve a sequence of frames, each warm-started from the previous one.
 
     ``fringes`` maps frame index -> fringe channel (H, W); ``trajectories`` holds
     ``frame``, ``particle``, ``x_px``, ``y_px``, ``radius_px``; further keyword
-    arguments go to :func:`granlab.plugins.force_solver.frame.solve_frame`. Returns frame ->
-    the result dict of ``solve_frame`` (with ``ids``, the particle ids of its rows).
+    arguments go to :func:`granlab.plugins.force_solver.frame.solve_frame`. With
+    ``experiment`` (its drive speed, frame interval and mean diameter) a frame is
+    warm-started only from a previous one at most ``max_travel_d`` diameters of
+    inner-wall travel back, as in the pipeline (:func:`usable_previous`, the stage's
+    ``warm_max_travel_d``; 0: any distance); without it, always. Returns frame -> the
+    result dict of ``solve_frame`` (with ``ids``, the particle ids of its rows, and
+    ``warm_from``, the frame it was warm-started from or None).
     """
     from .frame import solve_frame
 
@@ -101,12 +107,16 @@ def solve_frames(fringes: Mapping[int, np.ndarray], trajectories: pd.DataFrame,
     for fr in sorted(fringes):
         disks = trajectories[trajectories["frame"] == fr].reset_index(drop=True)
         ids = disks["particle"].to_numpy()
+        start = prev if use_previous else None
+        if start is not None and experiment is not None:
+            start = usable_previous(start, fr, experiment, max_travel_d)
         res = solve_frame(fringes[fr], disks["x_px"].to_numpy(), disks["y_px"].to_numpy(),
                           disks["radius_px"].to_numpy(), geometry, force_unit_n,
-                          previous=prev if use_previous else None, ids=ids, **kwargs)
+                          previous=start, ids=ids, **kwargs)
         res["ids"] = ids
+        res["warm_from"] = None if start is None else int(start["frame"].iloc[0])
         other = res["other"]
-        prev = pd.DataFrame({"i": ids[res["disk"]],
+        prev = pd.DataFrame({"frame": fr, "i": ids[res["disk"]],
                              "j": np.where(other >= 0, ids[np.maximum(other, 0)], other),
                              "f_side": res["f_side"], "alpha_side": res["alpha_side"]})
         out[fr] = res
