@@ -335,13 +335,23 @@ def gsquared(image: np.ndarray) -> np.ndarray:
     """Gradient squared G^2 per pixel, 4-direction stencil (PeGS), edges zero.
 
     ``G2 = [(I[x+1]-I[x-1])^2 + (I[y+1]-I[y-1])^2 + ((I[x+1,y+1]-I[x-1,y-1])^2
-    + (I[x+1,y-1]-I[x-1,y+1])^2) / 2] / 4`` on an (H, W) image (intensity^2 per px^2).
+    + (I[x+1,y-1]-I[x-1,y+1])^2) / 2] / 4`` on an (H, W) image, or on each image of a
+    stack (..., H, W) (intensity^2 per px^2).
     """
     im = np.asarray(image, float)
     g = np.zeros_like(im)
-    gx = im[1:-1, 2:] - im[1:-1, :-2]
-    gy = im[2:, 1:-1] - im[:-2, 1:-1]
-    d1 = im[2:, 2:] - im[:-2, :-2]
-    d2 = im[:-2, 2:] - im[2:, :-2]
-    g[1:-1, 1:-1] = (gx**2 + gy**2 + 0.5 * (d1**2 + d2**2)) / 4.0
+    t = np.subtract(im[..., 1:-1, 2:], im[..., 1:-1, :-2])
+    u = np.subtract(im[..., 2:, 1:-1], im[..., :-2, 1:-1])
+    t *= t
+    u *= u
+    t += u  # gx^2 + gy^2
+    u = np.subtract(im[..., 2:, 2:], im[..., :-2, :-2], out=u)
+    v = np.subtract(im[..., :-2, 2:], im[..., 2:, :-2])
+    u *= u
+    v *= v
+    u += v  # d1^2 + d2^2
+    u *= 0.5
+    t += u
+    t /= 4.0
+    g[..., 1:-1, 1:-1] = t
     return g

@@ -146,25 +146,11 @@ def g2_disk_measures(crops: list[np.ndarray], radius_px: np.ndarray, frac_xy: np
 
 def gsquared_stack(images: np.ndarray, chunk: int = 32) -> np.ndarray:
     """:func:`~granlab.core.imaging.photoelastic.gsquared` of each image of a stack
-    (n, H, W), edges zero (the same values image by image), ``chunk`` images at a time."""
+    (n, H, W), edges zero, ``chunk`` images at a time (bounded temporaries)."""
     im = np.asarray(images, float)
     g = np.zeros_like(im)
     for a in range(0, im.shape[0], chunk):
-        c = im[a:a + chunk]
-        t = np.subtract(c[:, 1:-1, 2:], c[:, 1:-1, :-2])
-        u = np.subtract(c[:, 2:, 1:-1], c[:, :-2, 1:-1])
-        t *= t
-        u *= u
-        t += u  # gx^2 + gy^2
-        u = np.subtract(c[:, 2:, 2:], c[:, :-2, :-2], out=u)
-        v = np.subtract(c[:, :-2, 2:], c[:, 2:, :-2])
-        u *= u
-        v *= v
-        u += v  # d1^2 + d2^2
-        u *= 0.5
-        t += u
-        t /= 4.0
-        g[a:a + chunk, 1:-1, 1:-1] = t
+        g[a:a + chunk] = gsquared(im[a:a + chunk])
     return g
 
 
