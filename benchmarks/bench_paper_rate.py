@@ -57,10 +57,17 @@ def generate(data: Path, wall: str, drive: float, a: argparse.Namespace) -> Path
 
     out = run_dir(data, wall, drive)
     marker = out / "rate_run.json"
+    over = {"settle_strain_d": a.settle_d, "sim_speed_m_s": drive}
+    if getattr(a, "basal_mu", None) is not None:
+        over["basal_mu"] = a.basal_mu
+    dem = paper_dem(over)
     if marker.exists():
+        kept = json.loads(marker.read_text()).get("dem", {}).get("basal_mu")
+        if kept is not None and kept != dem["basal_mu"]:
+            raise SystemExit(f"{out}: a run with basal_mu {kept}, not {dem['basal_mu']}; "
+                             "use another --data folder")
         return out
     t0 = time.process_time()
-    dem = paper_dem({"settle_strain_d": a.settle_d, "sim_speed_m_s": drive})
     synth(out, wall=wall, cell="paper", frames=a.frames, seed=a.seed, mode="dem",
           interval_s=default_interval(make_cell("paper", wall), a.step_d),
           px_per_d=20.0, name=f"{wall}-v{drive}", dem=dem, write_frames=True,
@@ -223,6 +230,9 @@ def run_arguments(doc: str, walls: list[str]) -> argparse.ArgumentParser:
     ap.add_argument("--force-rel", type=float, default=0.05)
     ap.add_argument("--force-floor", type=float, default=1e-4)
     ap.add_argument("--data", default="paper_rate_data")
+    ap.add_argument("--basal-mu", type=float, default=None,
+                    help="basal friction coefficient of the DEM (default: the paper set's "
+                    "0.2); runs with another value need their own --data folder")
     return ap
 
 

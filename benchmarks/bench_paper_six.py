@@ -19,7 +19,9 @@ leave-one-wall-out prediction (refit without the left-out wall). The run folder
 Writes ``benchmarks/results/paper_six.json``. ``--drive M_S`` simulates the inner wall at
 another speed (frames still recorded in the paper's time, run folders ``<wall>_v<mm/s>``)
 and adds its tables, marked with the drive, beside the others
-(``bench_paper_slow.py`` compares the two drives).
+(``bench_paper_slow.py`` compares the two drives); ``--basal-mu MU`` runs the walls with
+another basal friction coefficient (the paper set's is 0.2; give the runs their own
+``--data`` folder) and adds its tables, marked with it, in the same way.
 
     python benchmarks/bench_paper_six.py --data DATA
     granlab analyze DATA/six_config.yaml --out DATA/six_run --until slip  # the same run
@@ -65,9 +67,12 @@ RESULT_PATH = RESULTS_DIR / "paper_six.json"
 PACKING_MARK = " — packing"
 SEED_TAG = PACKING_MARK + " seed {seed}"
 #: the generator settings of bench_paper_rate.py; the command line names only changes
-DEFAULTS = {"seed": 0, "frames": 120, "step_d": 0.1, "settle_d": 4.0, "drive": DRIVE_M_S}
+DEFAULTS = {"seed": 0, "frames": 120, "step_d": 0.1, "settle_d": 4.0, "drive": DRIVE_M_S,
+            "basal_mu": None}
 #: the tables of a run at another drive carry this mark
 DRIVE_TAG = " — drive {cm_s:.2g} cm/s"
+#: the tables of a run with another basal friction carry this mark
+BASAL_TAG = " — basal friction {mu:g}"
 
 
 def cpu_s() -> float:
@@ -247,9 +252,11 @@ def summarise(run, data: Path, walls: list[str], cost: dict, a: argparse.Namespa
         f" --{k.replace('_', '-')} {v}" for k, v in vars(a).items()
         if k in DEFAULTS and v != DEFAULTS[k])
     tag = (SEED_TAG.format(seed=a.seed) if a.seed != DEFAULTS["seed"] else "") + (
-        DRIVE_TAG.format(cm_s=a.drive * 100) if a.drive != DRIVE_M_S else "")
+        DRIVE_TAG.format(cm_s=a.drive * 100) if a.drive != DRIVE_M_S else "") + (
+        BASAL_TAG.format(mu=a.basal_mu) if a.basal_mu is not None else "")
     if not tag:
-        kept = other_tables(RESULT_PATH, PACKING_MARK, DRIVE_TAG.split("{")[0])
+        kept = other_tables(RESULT_PATH, PACKING_MARK, DRIVE_TAG.split("{")[0],
+                            BASAL_TAG.split("{")[0])
         write_result("paper_six", "Paper set, six walls (twin-only)", cmd, tabs + kept,
                      data="twin (DEM runs: truth tables, frames)", targets=targets)
     else:
