@@ -209,6 +209,7 @@ def test_analyze_starts_the_force_solvers_compile_when_the_run_begins(tmp_path, 
     """A run that reaches the forces step starts the solver's background compile before
     its first step (so it overlaps detection and tracking); one that stops earlier, a
     one-core machine, or a solver without images starts none."""
+    import io
     import shutil
 
     import cv2
@@ -217,6 +218,7 @@ def test_analyze_starts_the_force_solvers_compile_when_the_run_begins(tmp_path, 
 
     import granlab
     from granlab.core.engine import runner
+    from granlab.core.engine.announce import set_stream
     from granlab.core.engine.registry import Registry, make_plugin_manager
     from granlab.core.hookspecs import hookimpl
 
@@ -280,3 +282,14 @@ def test_analyze_starts_the_force_solvers_compile_when_the_run_begins(tmp_path, 
     monkeypatch.setattr(runner.os, "cpu_count", lambda: 1)
     run("image-pair-test", "forces")
     assert len(calls) == 1  # one core: nothing to overlap
+    monkeypatch.setattr(runner.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(runner, "compile_ahead", lambda stage, experiment: True)
+    buf = io.StringIO()
+    set_stream(buf)
+    try:
+        cfg = tmp_path / "pipeline.yaml"
+        granlab.analyze(cfg, tmp_path / "run_said", until="forces", registry=reg,
+                        progress=True)
+    finally:
+        set_stream(None)
+    assert "forces [image-pair-test]: its numba kernels have no compiled copy" in buf.getvalue()

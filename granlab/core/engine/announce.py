@@ -101,6 +101,11 @@ def _say(text: str, enabled: bool) -> None:
         stream.flush()
 
 
+def note(text: str, enabled: bool) -> None:
+    """Print ``text`` if ``enabled`` (a line of a run's progress outside any phase)."""
+    _say(text, enabled)
+
+
 def say(text: str) -> None:
     """Print ``text`` if the innermost phase is enabled (a note inside a phase)."""
     _say(text, bool(_stack) and _stack[-1].enabled)

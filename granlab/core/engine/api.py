@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from granlab.core.engine.announce import phase
+from granlab.core.engine.announce import note, phase
 from granlab.core.engine.check import check_run
 from granlab.core.engine.config import STEPS, load_config
 from granlab.core.engine.jit import compile_ahead
@@ -166,8 +166,9 @@ def demo(registry: Registry | None = None, quick: bool = False,
     truth_cfg = config.parent / TRUTH_CONFIG
     truth = None
     if truth_cfg.is_file():
-        if until_reaches(until, "forces"):  # compile meanwhile: the truth run idles a core
-            compile_forces_ahead(config, reg)
+        if until_reaches(until, "forces") and compile_forces_ahead(config, reg):
+            note("the force solver's numba kernels compile in a background process while "
+                 "the truth-table run goes on (it leaves a core idle)", show)
         with phase("demo 2/3: the truth-table run", enabled=show,
                    detail=f"the pipeline from the twin's exact trajectories and contacts "
                           f"(no image steps) into {out_dir / TRUTH_RUN}"):

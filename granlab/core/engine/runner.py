@@ -25,7 +25,7 @@ import pandas as pd
 import yaml
 
 from granlab import __version__
-from granlab.core.engine.announce import step_notes, step_phase
+from granlab.core.engine.announce import note, step_notes, step_phase
 from granlab.core.engine.config import PLUGIN_BLOCKS, STEPS, PipelineConfig
 from granlab.core.engine.executors import Executor
 from granlab.core.engine.jit import compile_ahead
@@ -257,7 +257,12 @@ class Engine:
             stage = self.create("force_solver")
         except GranlabError:  # the forces step meets (and reports) it
             return False
-        return bool(stage.needs_image) and compile_ahead(stage, exp)
+        started = bool(stage.needs_image) and compile_ahead(stage, exp)
+        if started:
+            note(f"forces [{choice.plugin}]: its numba kernels have no compiled copy in this "
+                 "environment yet; compiling them in a background process while the "
+                 "earlier steps run (once, then cached on disk)", self.progress)
+        return started
 
     def later_step(self, step: str) -> dict[str, Any]:
         """The record of a step after ``until``: a finished result of the previous run in
