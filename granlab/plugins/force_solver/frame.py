@@ -116,7 +116,10 @@ def solve_frame(
     f_sigma * pixel_size (N per reduced force unit; a float or an (n,) array, one per
     disk). ``settings``: a :class:`FrameSettings` (or a bare :class:`SolverSettings`);
     keyword ``options`` override its fields (``tol_frac``, ``max_residual``, ...,
-    ``unloaded_noise_factor``). ``contacts``: the contact list (default: detected);
+    ``unloaded_noise_factor``, ``blur_px``). Without ``settings`` the defaults of
+    :class:`FrameSettings` apply, which model no optics blur, while the ``photoelastic``
+    stage measures it per frame by default: pass ``blur_px="auto"``, or the stage's own
+    settings (its ``frame_settings(experiment)``), to solve as the stage does. ``contacts``: the contact list (default: detected);
     ``previous`` (a ``contacts`` table of the previous frame) with ``ids`` (the disks'
     particle ids): disks whose contacts all appear in it start from their previous
     solution (:func:`granlab.plugins.force_solver.previous.previous_guess`).
