@@ -119,10 +119,11 @@ def solve_frame(
     ``unloaded_noise_factor``, ``blur_px``). Without ``settings`` the defaults of
     :class:`FrameSettings` apply, which model no optics blur, while the ``photoelastic``
     stage measures it per frame by default: pass ``blur_px="auto"``, or the stage's own
-    settings (its ``frame_settings(experiment)``), to solve as the stage does. ``contacts``: the contact list (default: detected);
-    ``previous`` (a ``contacts`` table of the previous frame) with ``ids`` (the disks'
-    particle ids): disks whose contacts all appear in it start from their previous
-    solution (:func:`granlab.plugins.force_solver.previous.previous_guess`).
+    settings (its ``frame_settings(experiment)``), to solve as the stage does.
+    ``contacts``: the contact list (default: detected); ``previous`` (a ``contacts``
+    table of the previous frame) with ``ids`` (the disks' particle ids): disks whose
+    contacts all appear in it start from their previous solution
+    (:func:`granlab.plugins.force_solver.previous.previous_guess`).
 
     Returns a dict of per-side arrays: ``disk``, ``other``, ``beta``, ``alpha``, ``f``
     (reconciled, N), ``f_n_sem``, ``f_t_sem`` (N), ``method`` (``fringe``, ``g2`` or
