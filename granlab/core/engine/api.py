@@ -16,11 +16,11 @@ from typing import Any
 from granlab.core.engine.announce import note, phase
 from granlab.core.engine.check import check_run
 from granlab.core.engine.config import STEPS, load_config
-from granlab.core.engine.jit import compile_ahead
 from granlab.core.engine.pipeline import analyze
 from granlab.core.engine.registry import Registry, make_plugin_manager
 from granlab.core.engine.report import build_report
 from granlab.core.engine.results import Run
+from granlab.core.engine.runner import compile_solver_ahead
 from granlab.core.engine.runstore import RunLock, atomic_write_json
 from granlab.core.errors import ConfigError, GranlabError, PluginError
 from granlab.core.experiment import load_experiment
@@ -128,16 +128,14 @@ def until_reaches(until: str, step: str) -> bool:
 
 def compile_forces_ahead(config: str | Path, registry: Registry) -> bool:
     """Start compiling the force solver of the pipeline ``config`` in a background
-    process (:func:`granlab.core.engine.jit.compile_ahead`, for its first experiment),
-    if its kernels have no cached code; returns whether it started. A config or
-    experiment that does not load starts nothing: the run itself then reports it."""
+    process for its first experiment (:func:`granlab.core.engine.runner.compile_solver_ahead`);
+    returns whether it started. A config or experiment that does not load starts
+    nothing: the run itself then reports it."""
     try:
         cfg = load_config(config, registry)
-        choice = cfg.stages.get("force_solver")
-        if choice is None or not choice.available or not cfg.experiments:
+        if not cfg.experiments:
             return False
-        stage = registry.create("force_solver", choice.plugin, choice.options_dict())
-        return compile_ahead(stage, load_experiment(cfg.experiments[0].path))
+        return compile_solver_ahead(cfg, registry, load_experiment(cfg.experiments[0].path))
     except GranlabError:
         return False
 

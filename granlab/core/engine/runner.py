@@ -78,6 +78,24 @@ class ExpState:
                                                                "experiment_name": self.name})
 
 
+def compile_solver_ahead(cfg: PipelineConfig, registry: Any, experiment: Experiment) -> bool:
+    """Start compiling the force solver of ``cfg`` for ``experiment`` in a background
+    process (:func:`granlab.core.engine.jit.compile_ahead`), so that the compile overlaps
+    other work; returns whether it started. Nothing starts on a one-core machine, for a
+    solver plugin that is not installed or does not load, reads no image or cannot warm
+    up without a frame, or once its kernels are cached (the run then reports a plugin
+    that does not load)."""
+    choice = cfg.stages.get("force_solver")
+    if choice is None or not choice.available or (os.cpu_count() or 1) < 2:
+        return False
+    try:
+        stage = registry.create(PLUGIN_BLOCKS["force_solver"][0], choice.plugin,
+                                choice.options_dict(), where="stages.force_solver.options")
+    except GranlabError:
+        return False
+    return bool(stage.needs_image) and compile_ahead(stage, experiment)
+
+
 class Engine:
     """One ``analyze`` run over a locked run directory."""
 
@@ -239,29 +257,20 @@ class Engine:
             self.write_manifest()
 
     def compile_forces_ahead(self) -> bool:
-        """Start compiling the force solver's numba kernels in a background process
-        (:func:`granlab.core.engine.jit.compile_ahead`) while the steps before it run,
-        when this run reaches the forces step, the solver reads images and an experiment
-        has frames for it; the forces step then waits for that compile instead of
-        compiling. Returns whether a compile started (nothing to do once the kernels are
-        cached, on a one-core machine, or for a solver that cannot warm up ahead)."""
-        choice = self.cfg.stages.get("force_solver")
-        if (STEPS.index(self.until) < STEPS.index("forces") or choice is None
-                or not choice.available or (os.cpu_count() or 1) < 2):
+        """Start the force solver's background compile (:func:`compile_solver_ahead`)
+        for the first experiment whose forces this run solves from frames, when the run
+        reaches the forces step; the forces step then waits for it instead of compiling.
+        Returns whether a compile started; says so on the progress stream."""
+        if STEPS.index(self.until) < STEPS.index("forces"):
             return False
         exp = next((st.experiment for st in self.exps.values() if st.frames
                     and not st.provided & {"contacts", "stress_profile"}), None)
-        if exp is None:
-            return False
-        try:
-            stage = self.create("force_solver")
-        except GranlabError:  # the forces step meets (and reports) it
-            return False
-        started = bool(stage.needs_image) and compile_ahead(stage, exp)
+        started = exp is not None and compile_solver_ahead(self.cfg, self.registry, exp)
         if started:
-            note(f"forces [{choice.plugin}]: its numba kernels have no compiled copy in this "
-                 "environment yet; compiling them in a background process while the "
-                 "earlier steps run (once, then cached on disk)", self.progress)
+            note(f"forces [{self.cfg.stages['force_solver'].plugin}]: its numba kernels "
+                 "have no compiled copy in this environment yet; compiling them in a "
+                 "background process while the earlier steps run (once, then cached on "
+                 "disk)", self.progress)
         return started
 
     def later_step(self, step: str) -> dict[str, Any]:

@@ -14,11 +14,15 @@ does the same for a sequence of frames outside the pipeline.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from .contacts import ContactList
+
+if TYPE_CHECKING:
+    from granlab.core.experiment import Experiment
 
 
 def previous_guess(ids: np.ndarray, cl: ContactList, previous: pd.DataFrame,
@@ -86,7 +90,7 @@ def usable_previous(previous: pd.DataFrame | None, frame: int, experiment,
 
 def solve_frames(fringes: Mapping[int, np.ndarray], trajectories: pd.DataFrame,
                  geometry: dict, force_unit_n: float, use_previous: bool = True,
-                 experiment=None, max_travel_d: float = 0.4,
+                 experiment: Experiment | None = None, max_travel_d: float = 0.4,
                  **kwargs) -> dict[int, dict]:
     """Solve a sequence of frames, each warm-started from the previous one.
 
