@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -180,3 +182,13 @@ def test_weighted_fit_recovers_intrinsic_scatter():
     fit = fit_line("loglog", mae, v, v_sem=meas * v)
     assert fit.weighted and fit.sigma_int == pytest.approx(0.2, rel=0.15)
     assert fit.c == pytest.approx(-1.1, abs=3 * fit.c_se)
+
+
+def test_predicting_at_a_wall_with_mae_zero_is_nan_without_a_warning():
+    v = 1e-3 * (MAE / MAE[0]) ** 1.5
+    fit = fit_line("loglog", MAE, v)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a 0/0 of the MAE's relative error used to warn
+        yhat, lo, hi = predict_line(fit, np.array([0.0, 0.02]), mae_sem=np.array([0.0, 0.001]))
+    assert np.all(np.isfinite([yhat[1], lo[1], hi[1]])) and lo[1] < yhat[1] < hi[1]
+    assert np.isnan(hi[0])

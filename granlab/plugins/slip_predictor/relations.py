@@ -170,10 +170,11 @@ def _errors(form: str, mae: np.ndarray, v: np.ndarray, v_sem, mae_sem
         return np.where(np.isfinite(e) & (e > 0), e, 0.0)
 
     sy, sx = clean(v_sem), clean(mae_sem)
-    if form != "semilog":
-        sy = sy / v
-    if form != "exp":
-        sx = sx / mae
+    with np.errstate(divide="ignore", invalid="ignore"):  # a wall with MAE 0: NaN, no warning
+        if form != "semilog":
+            sy = sy / v
+        if form != "exp":
+            sx = sx / mae
     return sy, sx
 
 
