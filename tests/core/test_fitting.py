@@ -3,6 +3,7 @@
 import json
 import math
 import types
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -11,6 +12,7 @@ import pytest
 from granlab.core.engine.registry import Registry, make_plugin_manager
 from granlab.core.errors import ConfigError
 from granlab.core.hookspecs import hookimpl
+from granlab.core.rheology.fit_problem import aligned_prediction
 from granlab.core.rheology.fitting import FitOptions, fit_model, fit_models, predict_with
 from granlab.core.stages import ExperimentProfiles, Parameter, RheologyModel, StageOptions
 
@@ -125,6 +127,36 @@ def test_predictions_and_predict_with():
     assert np.allclose(again["v_theta"], pred["v_theta"])
     one = predict_with(ExpDecay(), {"lam": 1.0}, data[0])  # amp from the default
     assert np.isclose(one["v_theta"].iloc[0], 1e-5 + 0.01 * np.exp(-0.325 / 1.0))
+
+
+def test_aligned_prediction_keeps_the_rows_and_resets_a_shifted_index():
+    data = _decay_data()[0]
+    pred = ExpDecay().predict({"amp": 0.02, "lam": 3.0}, data)
+    same = aligned_prediction(pred, data)
+    pd.testing.assert_frame_equal(same, pred)
+    shifted = aligned_prediction(pred.set_axis(np.arange(5, 5 + len(pred))), data)
+    assert list(shifted.index) == list(range(len(pred)))
+    np.testing.assert_array_equal(shifted["v_theta"], pred["v_theta"])
+    # a model on other radii is interpolated onto the measured bins
+    coarse = pred.iloc[::2].reset_index(drop=True)
+    on_bins = aligned_prediction(coarse, data)
+    np.testing.assert_array_equal(on_bins["r"], data.measured["r"])
+    assert np.allclose(on_bins["v_theta"].iloc[1], pred["v_theta"].iloc[1], rtol=0.05)
+
+
+def test_derived_values_are_kept_per_object_and_not_copied_by_replace():
+    data = _decay_data()[0]
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return len(calls)
+
+    assert data.derived("k", compute) == 1 and data.derived("k", compute) == 1
+    assert data.derived(("k", 2), compute) == 2
+    changed = replace(data, measured=data.measured.copy())
+    assert changed.derived("k", compute) == 3  # a changed copy starts with no cache
+    assert "_derived" not in repr(data)
 
 
 def test_weights_follow_standard_errors():

@@ -1,5 +1,7 @@
 """Built-in rheology models and the six-wall parameter recovery of nonlocal-kk."""
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,6 +15,7 @@ from granlab.plugins.rheology_model.figures import (
     mu_of_i_figure,
     speed_profiles_figure,
 )
+from granlab.plugins.rheology_model.inputs import profile_inputs
 from granlab.plugins.rheology_model.synthetic import synthetic_walls
 
 TRUTH = {"A": 0.5, "b": 1.9, "mu_s": 0.38}
@@ -79,6 +82,20 @@ def test_zero_flux_and_smoothing_options_change_the_solve(walls):
     assert not np.allclose(base["g"], zf["g"], rtol=1e-3)
     assert not np.allclose(base["mu"], sm["mu"], rtol=1e-4)
     assert np.all(np.isfinite(sm["v_theta"])) and np.all(sm["v_theta"] > 0)
+
+
+def test_profiles_are_prepared_once_and_a_changed_copy_is_solved_anew(walls):
+    data = walls[0][3]
+    model = NonlocalKK()
+    base = model.predict(TRUTH, data)
+    inputs = profile_inputs(data, model.options)
+    assert profile_inputs(data, model.options) is inputs  # kept on the profiles
+    assert not inputs.mu_bins.flags.writeable  # shared by every solve: read-only
+    meas = data.measured.copy()
+    meas["mu"] = meas["mu"] * 1.05
+    changed = model.predict(TRUTH, replace(data, measured=meas))
+    assert not np.allclose(changed["v_theta"], base["v_theta"], rtol=1e-4)
+    np.testing.assert_array_equal(model.predict(TRUTH, data)["v_theta"], base["v_theta"])
 
 
 def _bouzid_walls(seed=0):

@@ -251,11 +251,21 @@ def _block(ob: _Obs, pred: pd.DataFrame, log_v: np.ndarray, mu: np.ndarray):
     return rv, rm
 
 
+def _same_radii(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.array_equal(a, b) or np.allclose(a, b))
+
+
+def _default_index(df: pd.DataFrame) -> bool:
+    """Whether ``df``'s index is already 0, 1, ..., n - 1 (what ``reset_index`` makes)."""
+    idx = df.index
+    return isinstance(idx, pd.RangeIndex) and idx.start == 0 and idx.step == 1
+
+
 def aligned_prediction(pred: pd.DataFrame, data: ExperimentProfiles) -> pd.DataFrame:
     """Predictions on the measured bins (interpolated by r if a model used other radii)."""
     r = data.measured["r"].to_numpy(float)
-    if len(pred) == len(r) and ("r" not in pred or np.allclose(pred["r"].to_numpy(float), r)):
-        return pred.reset_index(drop=True)
+    if len(pred) == len(r) and ("r" not in pred or _same_radii(pred["r"].to_numpy(float), r)):
+        return pred if _default_index(pred) else pred.reset_index(drop=True)
     if "r" not in pred:
         raise DataError(f"model predictions for {data.name!r} have {len(pred)} rows for "
                         f"{len(r)} bins and no r column", stage="fit")

@@ -7,11 +7,14 @@ The model interface that uses them is :class:`granlab.core.stages.RheologyModel`
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import pandas as pd
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -33,6 +36,10 @@ class ExperimentProfiles:
 
     ``velocity`` is the ``velocity_profile`` table, ``stress`` the ``stress_profile``
     (None for tracking-only data), ``measured`` the ``rheology_measured`` table.
+
+    Treat it as read-only once built: models cache what they derive from it
+    (:meth:`derived`). For changed profiles make a changed copy
+    (``dataclasses.replace(data, measured=...)``), which starts with an empty cache.
     """
 
     name: str
@@ -46,6 +53,22 @@ class ExperimentProfiles:
     v_slip_m_s: float
     inner_wall_speed_m_s: float
     extra: dict[str, Any] = field(default_factory=dict)
+    _derived: dict[Hashable, Any] = field(default_factory=dict, init=False, repr=False,
+                                          compare=False)
+
+    def derived(self, key: Hashable, compute: Callable[[], T]) -> T:
+        """``compute()``, computed once per ``key`` and kept on this object.
+
+        For what a model derives from the profiles alone, not from its parameters
+        (interpolants, bins, the slip anchor): a fit evaluates the model thousands of
+        times on the same profiles. ``key`` must name everything else the result depends
+        on (e.g. the model's options, a frozen and hashable object).
+        """
+        try:
+            return self._derived[key]
+        except KeyError:
+            value = self._derived[key] = compute()
+            return value
 
 
 @dataclass(frozen=True)

@@ -34,9 +34,10 @@ class ProfileModelOptions(StageOptions):
     slip_bins: int = option(3, "bins that define v_slip (kinematics uses 3)", "", ge=1)
 
 
-@dataclass
+@dataclass(frozen=True)
 class ProfileInputs:
-    """One experiment's bins and interpolants, in SI units."""
+    """One experiment's bins and interpolants, in SI units (read-only: shared by every
+    evaluation of a model on the experiment)."""
 
     r: np.ndarray  # (n,) bin radii, m
     dr: np.ndarray  # (n,) m
@@ -140,7 +141,12 @@ def slip_anchor(data: ExperimentProfiles, opts: ProfileModelOptions) -> SlipAnch
 
 
 def profile_inputs(data: ExperimentProfiles, opts: ProfileModelOptions) -> ProfileInputs:
-    """Bins, μ and P profiles, anchor of the slip for one experiment."""
+    """Bins, μ and P profiles, anchor of the slip for one experiment (computed once per
+    ``data`` and ``opts``: :meth:`ExperimentProfiles.derived`)."""
+    return data.derived(("profile_inputs", opts), lambda: _profile_inputs(data, opts))
+
+
+def _profile_inputs(data: ExperimentProfiles, opts: ProfileModelOptions) -> ProfileInputs:
     meas = data.measured
     r = meas["r"].to_numpy(dtype=float)
     if len(r) < 5:
@@ -163,8 +169,18 @@ def profile_inputs(data: ExperimentProfiles, opts: ProfileModelOptions) -> Profi
     gd = np.where(valid, gd, np.nan)
     given = data.extra.get("wall_fluidity_1_s")
     given = None if given is None else (float(given[0]), float(given[1]))
-    return ProfileInputs(r=r, dr=meas["dr"].to_numpy(dtype=float), mu_bins=mu, pressure_bins=p,
-                         gamma_dot_bins=gd, r_lo=r_lo, r_hi=r_hi, r_anchor=anchor.radii_m,
-                         v_anchor_m_s=anchor.v_m_s, d_m=float(data.diameter_m),
-                         rho_a=float(data.areal_density_kg_m2), mu_interp=opts.mu_interp,
-                         wall_fluidity=given)
+    return ProfileInputs(r=_frozen(r), dr=_frozen(meas["dr"].to_numpy(dtype=float)),
+                         mu_bins=_frozen(mu), pressure_bins=_frozen(p),
+                         gamma_dot_bins=_frozen(gd), r_lo=r_lo, r_hi=r_hi,
+                         r_anchor=_frozen(anchor.radii_m), v_anchor_m_s=anchor.v_m_s,
+                         d_m=float(data.diameter_m), rho_a=float(data.areal_density_kg_m2),
+                         mu_interp=opts.mu_interp, wall_fluidity=given)
+
+
+def _frozen(values):
+    """A read-only copy of an array (a float unchanged)."""
+    if not isinstance(values, np.ndarray):
+        return values
+    out = values.copy()
+    out.flags.writeable = False
+    return out

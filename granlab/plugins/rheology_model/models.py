@@ -34,10 +34,11 @@ B = Parameter("b", 1.9, 0.05, 50.0, "", "local slope b of mu - mu_s = b I (tenso
 
 
 def _frame(inp, out: Mapping[str, np.ndarray]) -> pd.DataFrame:
-    cols = {"dr": inp.dr, "r": inp.r}
-    cols.update({k: np.asarray(out[k], float) for k in
-                 ("v_theta", "gamma_dot", "g", "mu", "I") if k in out})
-    return pd.DataFrame(cols)
+    """The prediction table: bins (dr, r) and the predicted fields, one float block (a
+    fit builds thousands: one 2-D array is half the cost of a table of columns)."""
+    names = ["dr", "r"] + [k for k in ("v_theta", "gamma_dot", "g", "mu", "I") if k in out]
+    cols = [inp.dr, inp.r] + [np.asarray(out[k], float) for k in names[2:]]
+    return pd.DataFrame(np.column_stack(cols), columns=names)
 
 
 class NonlocalKK(RheologyModel):
