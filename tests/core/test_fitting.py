@@ -157,6 +157,7 @@ def test_derived_values_are_kept_per_object_and_not_copied_by_replace():
     changed = replace(data, measured=data.measured.copy())
     assert changed.derived("k", compute) == 3  # a changed copy starts with no cache
     assert "_derived" not in repr(data)
+    assert data.derived(("k", [1]), compute) == 4 and data.derived(("k", [1]), compute) == 5
 
 
 def test_weights_follow_standard_errors():

@@ -62,13 +62,17 @@ class ExperimentProfiles:
         For what a model derives from the profiles alone, not from its parameters
         (interpolants, bins, the slip anchor): a fit evaluates the model thousands of
         times on the same profiles. ``key`` must name everything else the result depends
-        on (e.g. the model's options, a frozen and hashable object).
+        on (e.g. the model's options, a frozen and hashable object); with a key that cannot
+        be hashed (options holding a list, say) nothing is kept and ``compute`` runs on
+        every call.
         """
         try:
             return self._derived[key]
         except KeyError:
             value = self._derived[key] = compute()
             return value
+        except TypeError:  # an unhashable key
+            return compute()
 
 
 @dataclass(frozen=True)
