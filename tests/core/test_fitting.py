@@ -144,6 +144,20 @@ def test_aligned_prediction_keeps_the_rows_and_resets_a_shifted_index():
     assert np.allclose(on_bins["v_theta"].iloc[1], pred["v_theta"].iloc[1], rtol=0.05)
 
 
+def test_predict_with_leaves_a_models_own_table_alone():
+    data = _decay_data()[0]
+    kept = ExpDecay().predict({"amp": 0.02, "lam": 3.0}, data)
+
+    class Keeping(ExpDecay):
+        def predict(self, params, data):
+            return kept  # a model that keeps (and returns) its last table
+
+    first = predict_with(Keeping(), {}, data)
+    again = predict_with(Keeping(), {}, data)
+    assert "experiment" not in kept.columns
+    pd.testing.assert_frame_equal(first, again)
+
+
 def test_derived_values_are_kept_per_object_and_not_copied_by_replace():
     data = _decay_data()[0]
     calls = []

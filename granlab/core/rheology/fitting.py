@@ -148,7 +148,8 @@ def predict_with(model: RheologyModel, params: Mapping[str, float],
     full.update({k: float(v) for k, v in params.items()})
     frames = []
     for d in items:
-        pred = aligned_prediction(model.predict(full, d), d)
+        # a copy: an aligned prediction may be the model's own table, which it may keep
+        pred = aligned_prediction(model.predict(full, d), d).copy()
         pred.insert(0, "experiment", d.name)
         frames.append(pred)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
